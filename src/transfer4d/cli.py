@@ -1,0 +1,60 @@
+"""Command-line interface ``t4d``: the only place that parses flags, sets up logging and progress bars.
+
+Each subcommand lives in ``transfer4d.commands.<name>`` as a click command named ``command``; add its module
+name to ``COMMANDS`` to register it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+
+import click
+
+from transfer4d import __version__
+from transfer4d.errors import InputError
+
+COMMANDS = ("info", "synth")
+
+
+class _Group(click.Group):
+    def list_commands(self, ctx):
+        return list(COMMANDS)
+
+    def get_command(self, ctx, name):
+        if name not in COMMANDS:
+            return None
+        return importlib.import_module(f"transfer4d.commands.{name}").command
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="t4d")
+@click.option("-v", "--verbose", count=True, help="More log output (-v info, -vv debug).")
+@click.option("-q", "--quiet", is_flag=True, help="Only warnings and errors.")
+def cli(verbose: int, quiet: bool) -> None:
+    """transfer4d — motion capture from one depth camera, retargeted onto any mesh."""
+    level = logging.WARNING if quiet else (logging.DEBUG if verbose >= 2 else logging.INFO)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr, force=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: user mistakes (``InputError``) print one line and exit 2, never a traceback."""
+    try:
+        cli.main(args=argv, prog_name="t4d", standalone_mode=False)
+    except InputError as exc:
+        click.echo(f"t4d: error: {exc}", err=True)
+        return 2
+    except click.exceptions.Abort:
+        click.echo("t4d: aborted", err=True)
+        return 130
+    except click.ClickException as exc:
+        exc.show()
+        return exc.exit_code
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,54 @@
+"""Options and helpers shared by subcommands."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+import click
+
+from transfer4d.errors import InputError
+
+
+def capture_options(func):
+    """``--intrinsics FILE`` and ``--depth-scale S`` for commands that read a capture."""
+    func = click.option(
+        "--depth-scale",
+        type=float,
+        default=0.001,
+        show_default=True,
+        help="Metres per depth unit of the PNGs (0.001 = millimetres; RealSense D4xx default 0.001).",
+    )(func)
+    func = click.option(
+        "--intrinsics",
+        type=click.Path(dir_okay=False, path_type=Path),
+        default=None,
+        help="Intrinsics file (3×3 / 4×4 text matrix or JSON with fx, fy, cx, cy, width, height). "
+        "Default: found in the capture folder.",
+    )(func)
+    return func
+
+
+@contextmanager
+def atomic_directory(target: Path, *, overwrite: bool):
+    """Yield a temporary folder beside ``target``; on success it replaces ``target`` (never half-written)."""
+    target = Path(target)
+    if target.exists() and any(target.iterdir()) and not overwrite:
+        raise InputError(f"{target}: folder exists and is not empty; pass --overwrite to replace it")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if target.exists():
+        old = target.with_name(f".{target.name}.old-{os.getpid()}")
+        os.replace(target, old)
+        os.replace(tmp, target)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, target)

@@ -1,0 +1,210 @@
+"""Read a depth capture: a folder ``depth/*.png`` (16-bit, sensor units, 0 = no reading) + intrinsics
+(+ optional ``mask/``), or a single ``.npz`` / ``.npy`` depth stack.
+
+Frames are ordered by the last number in their file name (``frame_2.png`` before ``frame_10.png``).
+Masks are matched to depth frames by that number (or, failing it, by file stem); a mask may exist for only
+some frames.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+from transfer4d.errors import InputError
+from transfer4d.io.intrinsics import find_intrinsics, read_intrinsics
+from transfer4d.records import Capture
+
+log = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = (".png",)
+DEFAULT_DEPTH_SCALE = 0.001  # metres per depth unit (millimetres)
+
+
+def frame_number(path: Path) -> int | None:
+    """The last integer in a file stem, used to order frames and pair masks with depth."""
+    numbers = re.findall(r"\d+", path.stem)
+    return int(numbers[-1]) if numbers else None
+
+
+def sorted_frames(folder: Path) -> list[Path]:
+    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
+    return sorted(files, key=lambda p: (frame_number(p) is None, frame_number(p) or 0, p.name))
+
+
+def _open_image(path: Path) -> Image.Image:
+    try:
+        image = Image.open(path)
+        image.load()
+    except (UnidentifiedImageError, OSError, SyntaxError) as exc:
+        raise InputError(f"{path}: unreadable image ({exc})") from None
+    return image
+
+
+def read_depth_png(path: Path) -> np.ndarray:
+    """(H, W) uint16 raw depth units. 8-bit, colour or palette images are rejected with a clear message."""
+    image = _open_image(path)
+    mode = image.mode
+    if mode in ("I;16", "I;16B", "I;16L"):
+        return np.asarray(image, dtype=np.uint16)
+    if mode == "I":  # some writers store 16-bit greyscale as 32-bit 'I'; accept it if the values fit
+        raw = np.asarray(image)
+        if raw.min() < 0 or raw.max() > 65535:
+            raise InputError(f"{path}: 32-bit depth values outside 0–65535; depth frames must be 16-bit")
+        return raw.astype(np.uint16)
+    if mode in ("L", "P", "1", "LA"):
+        raise InputError(f"{path}: {mode} 8-bit image; depth frames must be 16-bit single-channel PNGs (millimetres)")
+    if mode in ("RGB", "RGBA", "CMYK", "YCbCr"):
+        raise InputError(f"{path}: {mode} colour image; depth frames must be 16-bit single-channel PNGs")
+    raise InputError(f"{path}: unsupported image mode {mode}; depth frames must be 16-bit single-channel PNGs")
+
+
+def read_mask_png(path: Path) -> np.ndarray:
+    """(H, W) bool: any non-zero channel is object."""
+    raw = np.asarray(_open_image(path))
+    return raw.any(axis=-1) if raw.ndim == 3 else raw != 0
+
+
+def _read_folder_depth(depth_dir: Path, depth_scale: float) -> tuple[np.ndarray, list[Path]]:
+    frames = sorted_frames(depth_dir)
+    if not frames:
+        raise InputError(f"{depth_dir}: no depth frames (*.png) found")
+    with ThreadPoolExecutor(max_workers=4) as pool:  # PNG decoding releases the GIL
+        raw = list(pool.map(read_depth_png, frames))
+    first_shape = raw[0].shape
+    for path, image in zip(frames, raw, strict=True):
+        if image.shape != first_shape:
+            raise InputError(
+                f"{path}: frame size {image.shape[1]}×{image.shape[0]} differs from "
+                f"{frames[0].name} ({first_shape[1]}×{first_shape[0]})"
+            )
+    depth = np.stack(raw).astype(np.float32) * np.float32(depth_scale)
+    return depth, frames
+
+
+def _read_masks(mask_dir: Path, frames: list[Path], image_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    mask_files = sorted_frames(mask_dir)
+    by_number = {frame_number(p): p for p in mask_files if frame_number(p) is not None}
+    by_stem = {p.stem: p for p in mask_files}
+    masks = np.zeros((len(frames), *image_hw), dtype=bool)
+    present = np.zeros(len(frames), dtype=bool)
+    for t, frame in enumerate(frames):
+        number = frame_number(frame)
+        path = by_number.get(number) if number is not None else None
+        path = path or by_stem.get(frame.stem)
+        if path is None:
+            continue
+        mask = read_mask_png(path)
+        if mask.shape != image_hw:
+            raise InputError(
+                f"{path}: mask size {mask.shape[1]}×{mask.shape[0]} differs from its depth frame "
+                f"{frame.name} ({image_hw[1]}×{image_hw[0]})"
+            )
+        masks[t] = mask
+        present[t] = True
+    if not present.any():
+        log.warning("%s: no mask file matches a depth frame; masks ignored", mask_dir)
+    return masks, present
+
+
+def _read_stack(path: Path, depth_scale: float) -> tuple[np.ndarray, np.ndarray | None]:
+    try:
+        if path.suffix.lower() == ".npy":
+            array, K = np.load(path, allow_pickle=False), None
+        else:
+            with np.load(path, allow_pickle=False) as data:
+                keys = list(data.files)
+                key = "depth" if "depth" in keys else (keys[0] if len(keys) == 1 else None)
+                if key is None:
+                    raise InputError(f"{path}: .npz depth stack needs a 'depth' array (found {', '.join(keys)})")
+                array = data[key]
+                K = next((data[k] for k in ("K", "intrinsics") if k in keys), None)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: unreadable depth stack ({exc})") from None
+    if array.ndim == 2:
+        array = array[None]
+    if array.ndim != 3 or array.shape[0] == 0:
+        raise InputError(f"{path}: depth stack must be (T, H, W) or (H, W), got shape {array.shape}")
+    if np.issubdtype(array.dtype, np.integer):
+        depth = array.astype(np.float32) * np.float32(depth_scale)
+    elif np.issubdtype(array.dtype, np.floating):
+        depth = np.nan_to_num(array.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)  # floats are metres
+    else:
+        raise InputError(f"{path}: depth stack has dtype {array.dtype}; expected integers (sensor units) or metres")
+    if K is not None:
+        K = np.asarray(K, dtype=np.float64)
+        K = K[:3, :3] if K.shape == (4, 4) else K
+        if K.shape != (3, 3):
+            raise InputError(f"{path}: intrinsics array must be 3×3 or 4×4, got {K.shape}")
+    return depth, K
+
+
+def read_capture(
+    path: str | Path, *, intrinsics: str | Path | None = None, depth_scale: float = DEFAULT_DEPTH_SCALE
+) -> Capture:
+    """Read a capture folder or depth stack into a ``Capture`` (depth in metres = raw × ``depth_scale``).
+
+    Raises ``InputError`` (one line, naming the file) for every user mistake: missing folder, no frames,
+    8-bit/colour PNGs, frames of different sizes, a mask of the wrong size, missing/ambiguous/malformed
+    intrinsics, intrinsics whose stated image size differs from the frames.
+    """
+    path = Path(path)
+    if not depth_scale > 0:
+        raise InputError(f"--depth-scale must be positive, got {depth_scale}")
+    if not path.exists():
+        raise InputError(f"{path}: no such capture folder or file")
+    masks = present = None
+    if path.is_file():
+        if path.suffix.lower() not in (".npz", ".npy"):
+            raise InputError(f"{path}: a capture is a folder with depth/ or a .npz/.npy depth stack")
+        depth, K = _read_stack(path, depth_scale)
+        names = tuple(f"frame_{t:06d}" for t in range(depth.shape[0]))
+        folder = path.parent
+    else:
+        depth_dir = path / "depth"
+        if not depth_dir.is_dir():
+            raise InputError(f"{path}: no depth/ folder (a capture folder holds depth/*.png and an intrinsics file)")
+        depth, frames = _read_folder_depth(depth_dir, depth_scale)
+        names = tuple(p.stem for p in frames)
+        if (path / "mask").is_dir():
+            masks, present = _read_masks(path / "mask", frames, depth.shape[1:])
+            if not present.any():
+                masks = present = None
+        K, folder = None, path
+    if intrinsics is not None or K is None:
+        info = read_intrinsics(intrinsics if intrinsics is not None else find_intrinsics(folder))
+        if info.image_size is not None and info.image_size != depth.shape[1:]:
+            raise InputError(
+                f"{info.path}: intrinsics are for {info.image_size[1]}×{info.image_size[0]} images "
+                f"but the depth frames are {depth.shape[2]}×{depth.shape[1]}"
+            )
+        K = info.K
+    log.info("read %d frames of %d×%d from %s", depth.shape[0], depth.shape[2], depth.shape[1], path)
+    return Capture(depth_m=depth, K=K, frame_names=names, masks=masks, mask_present=present, source=str(path))
+
+
+def write_capture_folder(folder: str | Path, capture: Capture, *, depth_scale: float = DEFAULT_DEPTH_SCALE) -> Path:
+    """Write a capture in the folder format ``read_capture`` reads: ``depth/<name>.png`` (16-bit, units of
+    ``depth_scale``), ``intrinsics.txt`` (3×3) and, if the capture has masks, ``mask/<name>.png`` (0/255)."""
+    from transfer4d.io.intrinsics import write_intrinsics_txt
+
+    folder = Path(folder)
+    (folder / "depth").mkdir(parents=True, exist_ok=True)
+    raw = np.rint(capture.depth_m / depth_scale)
+    if raw.max(initial=0) > 65535:
+        raise InputError(f"{folder}: depth beyond {65535 * depth_scale:g} m cannot be stored as 16-bit")
+    raw = raw.astype(np.uint16)
+    for name, frame in zip(capture.frame_names, raw, strict=True):
+        Image.fromarray(frame).save(folder / "depth" / f"{name}.png")
+    if capture.masks is not None:
+        (folder / "mask").mkdir(exist_ok=True)
+        for name, mask, present in zip(capture.frame_names, capture.masks, capture.mask_present, strict=True):
+            if present:
+                Image.fromarray(mask.astype(np.uint8) * 255).save(folder / "mask" / f"{name}.png")
+    write_intrinsics_txt(folder / "intrinsics.txt", capture.K)
+    return folder

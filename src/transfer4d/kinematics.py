@@ -1,0 +1,163 @@
+"""Forward kinematics, linear blend skinning and rotation helpers (vectorised over frames and joints).
+
+Transform convention: see ``transfer4d.records`` (axis-aligned rest frames at rest joint positions).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from transfer4d.errors import ShapeError
+
+
+def forward_kinematics(
+    joint_parents: np.ndarray,
+    rest_joint_positions: np.ndarray,
+    local_rotations: np.ndarray,
+    root_translations: np.ndarray,
+) -> np.ndarray:
+    """World joint transforms.
+
+    joint_parents        : (J,) int, −1 for the root, parents before children
+    rest_joint_positions : (J, 3) metres
+    local_rotations      : (T, J, 3, 3)
+    root_translations    : (T, 3) — root joint position per frame
+    returns              : (T, J, 4, 4) float64 world transforms M[t, j]
+    """
+    parents = np.asarray(joint_parents, dtype=np.int64)
+    rest = np.asarray(rest_joint_positions, dtype=np.float64)
+    rot = np.asarray(local_rotations, dtype=np.float64)
+    root_t = np.asarray(root_translations, dtype=np.float64)
+    T, J = rot.shape[:2]
+    if rest.shape != (J, 3) or parents.shape != (J,) or root_t.shape != (T, 3):
+        raise ShapeError(
+            f"forward_kinematics: parents {parents.shape}, rest {rest.shape}, rotations {rot.shape}, "
+            f"root {root_t.shape} do not agree on J={J}, T={T}"
+        )
+    world = np.zeros((T, J, 4, 4))
+    world[:, :, 3, 3] = 1.0
+    # Joints are in topological order, so one pass over joints (J ≈ 20–60) vectorised over frames suffices.
+    for j in range(J):
+        p = parents[j]
+        if p < 0:
+            world[:, j, :3, :3] = rot[:, j]
+            world[:, j, :3, 3] = root_t
+        else:
+            offset = rest[j] - rest[p]
+            world[:, j, :3, :3] = world[:, p, :3, :3] @ rot[:, j]
+            world[:, j, :3, 3] = world[:, p, :3, 3] + world[:, p, :3, :3] @ offset
+    return world
+
+
+def skinning_matrices(world_transforms: np.ndarray, rest_joint_positions: np.ndarray) -> np.ndarray:
+    """Per-joint transforms taking rest-pose points to frame t: M[t, j] @ translate(−rest_j).
+
+    world_transforms     : (T, J, 4, 4)
+    rest_joint_positions : (J, 3)
+    returns              : (T, J, 4, 4)
+    """
+    rest = np.asarray(rest_joint_positions, dtype=np.float64)
+    S = np.array(world_transforms, dtype=np.float64, copy=True)
+    S[..., :3, 3] -= np.einsum("tjab,jb->tja", S[..., :3, :3], rest)
+    return S
+
+
+def linear_blend_skinning(rest_vertices: np.ndarray, skin_weights: np.ndarray, skinning: np.ndarray) -> np.ndarray:
+    """Deform rest vertices: v_t = Σ_j w_vj S[t, j] v.
+
+    rest_vertices : (V, 3)
+    skin_weights  : (V, J) rows sum to 1 (dense; sparse rows are fine)
+    skinning      : (T, J, 4, 4) from ``skinning_matrices``
+    returns       : (T, V, 3) float64
+    """
+    V = np.asarray(rest_vertices, dtype=np.float64)
+    W = np.asarray(skin_weights, dtype=np.float64)
+    S = np.asarray(skinning, dtype=np.float64)
+    if W.shape != (V.shape[0], S.shape[1]):
+        raise ShapeError(f"skin_weights must be (V={V.shape[0]}, J={S.shape[1]}), got {W.shape}")
+    # Blend the 3×4 matrices per vertex first: (T, V, 12) = W @ (T, J, 12), one BLAS call per frame.
+    blended = np.einsum("vj,tjk->tvk", W, S[:, :, :3, :].reshape(S.shape[0], S.shape[1], 12))
+    blended = blended.reshape(S.shape[0], V.shape[0], 3, 4)
+    return np.einsum("tvab,vb->tva", blended[..., :3], V) + blended[..., 3]
+
+
+def axis_angle_to_matrix(axis_angle: np.ndarray) -> np.ndarray:
+    """Rodrigues. axis_angle (..., 3) radians → (..., 3, 3)."""
+    aa = np.asarray(axis_angle, dtype=np.float64)
+    theta = np.linalg.norm(aa, axis=-1, keepdims=True)
+    safe = np.where(theta > 1e-12, theta, 1.0)
+    k = aa / safe
+    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
+    zero = np.zeros_like(kx)
+    Kx = np.stack([zero, -kz, ky, kz, zero, -kx, -ky, kx, zero], axis=-1).reshape(*aa.shape[:-1], 3, 3)
+    s = np.sin(theta)[..., None]
+    c = np.cos(theta)[..., None]
+    eye = np.broadcast_to(np.eye(3), Kx.shape)
+    return eye + s * Kx + (1 - c) * (Kx @ Kx)
+
+
+def kabsch(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Best rigid motion (R, t) with target ≈ R @ source + t, batched.
+
+    source, target : (..., n, 3)
+    weights        : (..., n) non-negative, or None
+    returns        : R (..., 3, 3) with det +1, t (..., 3)
+    """
+    P = np.asarray(source, dtype=np.float64)
+    Q = np.asarray(target, dtype=np.float64)
+    w = np.ones(P.shape[:-1]) if weights is None else np.asarray(weights, dtype=np.float64)
+    wsum = np.maximum(w.sum(axis=-1, keepdims=True), 1e-300)
+    p_bar = (w[..., None] * P).sum(axis=-2) / wsum
+    q_bar = (w[..., None] * Q).sum(axis=-2) / wsum
+    H = np.einsum("...n,...na,...nb->...ab", w, P - p_bar[..., None, :], Q - q_bar[..., None, :])
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(Vt.swapaxes(-1, -2) @ U.swapaxes(-1, -2)))
+    d = np.where(d == 0, 1.0, d)
+    D = np.zeros(H.shape)
+    D[..., 0, 0] = 1.0
+    D[..., 1, 1] = 1.0
+    D[..., 2, 2] = d
+    R = Vt.swapaxes(-1, -2) @ D @ U.swapaxes(-1, -2)
+    t = q_bar - np.einsum("...ab,...b->...a", R, p_bar)
+    return R, t
+
+
+def world_rotations_from_local(joint_parents: np.ndarray, local_rotations: np.ndarray) -> np.ndarray:
+    """(T, J, 3, 3) world joint rotations G[t, j] = G[t, parent] @ L[t, j]."""
+    parents = np.asarray(joint_parents, dtype=np.int64)
+    L = np.asarray(local_rotations, dtype=np.float64)
+    G = np.empty_like(L)
+    for j, p in enumerate(parents):
+        G[:, j] = L[:, j] if p < 0 else G[:, p] @ L[:, j]
+    return G
+
+
+def local_from_world_rotations(joint_parents: np.ndarray, world_rotations: np.ndarray) -> np.ndarray:
+    """Inverse of ``world_rotations_from_local``: L[t, j] = G[t, parent]ᵀ @ G[t, j]."""
+    parents = np.asarray(joint_parents, dtype=np.int64)
+    G = np.asarray(world_rotations, dtype=np.float64)
+    L = G.copy()
+    child = parents >= 0
+    L[:, child] = np.swapaxes(G[:, parents[child]], -1, -2) @ G[:, child]
+    return L
+
+
+def rebase_motion(
+    joint_parents: np.ndarray, joint_positions: np.ndarray, local_rotations: np.ndarray, frame: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Re-express a motion so that frame ``frame`` becomes the rest pose (identity rotations there).
+
+    The world motion is unchanged: world rotations become G'[t] = G[t] @ G[frame]ᵀ, which keeps
+    every rest-frame-relative transform M[t] @ inv(M[frame]) the same.
+
+    joint_positions : (T, J, 3) world joint positions
+    local_rotations : (T, J, 3, 3) in the original rest convention
+    returns         : rest_joint_positions (J, 3), local_rotations' (T, J, 3, 3), root_translations (T, 3)
+    """
+    G = world_rotations_from_local(joint_parents, local_rotations)
+    G_rebased = G @ np.swapaxes(G[frame], -1, -2)[None]
+    return (
+        np.array(joint_positions[frame], dtype=np.float64),
+        local_from_world_rotations(joint_parents, G_rebased),
+        np.array(joint_positions[:, 0], dtype=np.float64),
+    )

@@ -1,0 +1,251 @@
+"""Embedded deformation graph on the incomplete source mesh.
+
+Construction (``build_deformation_graph``):
+
+1. **Nodes** — farthest-point sampling per connected piece of the mesh until every vertex lies within
+   ``sigma_m`` (Euclidean) of a node of its own piece (σ-coverage with near-minimal node count).
+2. **Geodesic Voronoi cells** — one multi-source Dijkstra on the mesh edge graph (edge lengths in metres,
+   ``scipy.sparse.csgraph.dijkstra(min_only=True)``) labels each vertex with its geodesically nearest node.
+3. **Edges** — two nodes are neighbours when their cells touch along a mesh edge (their influence regions
+   overlap along the surface, so legs that nearly touch in space but not along the mesh stay unlinked). A node
+   keeps at most ``max_neighbours`` (8) edges: an edge survives when it is among the ``max_neighbours``
+   shortest of both its ends.
+4. **Skinning** — each vertex is bound to the ≤4 nearest (Euclidean) nodes among its cell's node and that
+   node's graph neighbours, with w ∝ exp(−‖v − g‖² / (2σ²)), normalised.
+
+Deformation of a point bound to nodes j with weights w_j: ``v' = Σ_j w_j (R_j (v − g_j) + g_j + T_j)``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+from transfer4d.errors import InputError, ShapeError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["DeformationGraph", "build_deformation_graph", "deform_points", "farthest_point_cover"]
+
+MAX_INFLUENCES = 4
+
+
+@dataclass(frozen=True)
+class DeformationGraph:
+    """Embedded deformation graph on the source mesh.
+
+    node_positions : (N, 3) float64 — metres, camera frame of the source frame
+    node_edges     : (E, 2) int64 — node pairs, i < j, ≤ 8 neighbours per node
+    vertex_nodes   : (V, 4) int64 — the ≤4 nodes influencing each vertex (-1 = unused)
+    vertex_weights : (V, 4) float64 — rows sum to 1 (0 where unused)
+    node_vertex    : (N,) int64 — the mesh vertex each node sits on
+    sigma_m        : node spacing / Gaussian width in metres
+    """
+
+    node_positions: np.ndarray
+    node_edges: np.ndarray
+    vertex_nodes: np.ndarray
+    vertex_weights: np.ndarray
+    node_vertex: np.ndarray
+    sigma_m: float
+
+    @property
+    def num_nodes(self) -> int:
+        return self.node_positions.shape[0]
+
+
+@njit(cache=True)
+def _fps(points, sigma, start):
+    """Farthest-point sampling until the covering radius is ≤ sigma. points (n, 3); returns chosen indices."""
+    n = points.shape[0]
+    dist = np.full(n, np.inf)
+    chosen = np.empty(n, dtype=np.int64)
+    k = 0
+    cur = start
+    while True:
+        chosen[k] = cur
+        k += 1
+        px, py, pz = points[cur, 0], points[cur, 1], points[cur, 2]
+        best = -1.0
+        arg = 0
+        for i in range(n):
+            dx = points[i, 0] - px
+            dy = points[i, 1] - py
+            dz = points[i, 2] - pz
+            d = dx * dx + dy * dy + dz * dz
+            if d < dist[i]:
+                dist[i] = d
+            if dist[i] > best:
+                best = dist[i]
+                arg = i
+        if best <= sigma * sigma or k == n:
+            break
+        cur = arg
+    return chosen[:k]
+
+
+def farthest_point_cover(points: np.ndarray, sigma_m: float) -> np.ndarray:
+    """Indices of points chosen by farthest-point sampling so that every point is within ``sigma_m`` of one.
+
+    points  : (n, 3) float64 metres
+    returns : (k,) int64 indices into ``points`` (the first is the point nearest the centroid)
+    """
+    P = np.ascontiguousarray(points, dtype=np.float64)
+    if P.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    start = int(np.argmin(((P - P.mean(axis=0)) ** 2).sum(axis=1)))
+    return _fps(P, float(sigma_m), start)
+
+
+def mesh_edge_graph(vertices: np.ndarray, faces: np.ndarray):
+    """Symmetric sparse (V, V) csr matrix of mesh edge lengths (metres)."""
+    F = np.asarray(faces, dtype=np.int64)
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    length = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1)
+    length = np.maximum(length, 1e-12)  # zero weights would read as missing edges
+    n = vertices.shape[0]
+    g = coo_matrix((np.r_[length, length], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
+    return g.tocsr(), e
+
+
+def build_deformation_graph(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    *,
+    sigma_m: float = 0.05,
+    max_neighbours: int = 8,
+) -> DeformationGraph:
+    """Build the embedded deformation graph of a mesh (see the module docstring for the method).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64 metres
+    faces    : (F, 3) int64
+    sigma_m  : coverage radius and Gaussian skinning width, metres
+    max_neighbours : most graph neighbours per node
+
+    Returns
+    -------
+    DeformationGraph
+    """
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    if V.ndim != 2 or V.shape[1] != 3:
+        raise ShapeError(f"vertices must be (V, 3), got {V.shape}")
+    if F.ndim != 2 or F.shape[1] != 3:
+        raise ShapeError(f"faces must be (F, 3), got {F.shape}")
+    if not sigma_m > 0:
+        raise InputError(f"sigma must be > 0 m, got {sigma_m}")
+    n_vert = V.shape[0]
+    graph, mesh_edges = mesh_edge_graph(V, F)
+    n_comp, comp = connected_components(graph, directed=False)
+
+    # 1. σ-coverage nodes, per connected piece
+    order = np.argsort(comp, kind="stable")
+    bounds = np.searchsorted(comp[order], np.arange(n_comp + 1))
+    node_vertex = np.concatenate(
+        [order[bounds[k]:bounds[k + 1]][farthest_point_cover(V[order[bounds[k]:bounds[k + 1]]], sigma_m)]
+         for k in range(n_comp)]
+    ).astype(np.int64)
+    node_pos = V[node_vertex].copy()
+    N = node_vertex.size
+
+    # 2. geodesic Voronoi cells
+    _, _, source = dijkstra(graph, directed=False, indices=node_vertex, min_only=True, return_predecessors=True)
+    node_of_vertex = np.full(n_vert, -1, dtype=np.int64)
+    node_of_vertex[node_vertex] = np.arange(N)
+    cell = node_of_vertex[source]  # source is the vertex index of the nearest node
+    if np.any(cell < 0):  # cannot happen: every piece has a node
+        raise RuntimeError("deformation graph: a vertex is unreachable from every node")
+
+    # 3. edges between touching cells, ≤ max_neighbours per node (kept when in both ends' shortest lists)
+    pairs = np.sort(cell[mesh_edges], axis=1)
+    pairs = np.unique(pairs[pairs[:, 0] != pairs[:, 1]], axis=0)
+    if pairs.shape[0]:
+        length = np.linalg.norm(node_pos[pairs[:, 0]] - node_pos[pairs[:, 1]], axis=1)
+        ends = np.r_[pairs[:, 0], pairs[:, 1]]
+        o = np.lexsort((np.r_[length, length], ends))
+        ends_sorted = ends[o]
+        start = np.searchsorted(ends_sorted, ends_sorted, side="left")
+        rank = np.arange(o.size) - start
+        ok_end = np.zeros(o.size, dtype=bool)
+        ok_end[o] = rank < max_neighbours
+        keep = ok_end[: pairs.shape[0]] & ok_end[pairs.shape[0]:]
+        node_edges = pairs[keep].astype(np.int64)
+    else:
+        node_edges = np.zeros((0, 2), dtype=np.int64)
+
+    # 4. skinning: ≤4 nearest among the cell node and its neighbours
+    nbr = np.full((N, max_neighbours + 1), -1, dtype=np.int64)
+    nbr[:, 0] = np.arange(N)
+    if node_edges.shape[0]:
+        ends = np.r_[node_edges[:, 0], node_edges[:, 1]]
+        other = np.r_[node_edges[:, 1], node_edges[:, 0]]
+        o = np.argsort(ends, kind="stable")
+        ends, other = ends[o], other[o]
+        slot = np.arange(ends.size) - np.searchsorted(ends, ends, side="left")
+        nbr[ends, slot + 1] = other
+    cand = nbr[cell]  # (V, 9)
+    d2 = np.where(cand >= 0, ((V[:, None, :] - node_pos[np.maximum(cand, 0)]) ** 2).sum(-1), np.inf)
+    k = min(MAX_INFLUENCES, cand.shape[1])
+    pick = np.argsort(d2, axis=1)[:, :k]
+    vertex_nodes = np.take_along_axis(cand, pick, axis=1)
+    d2k = np.take_along_axis(d2, pick, axis=1)
+    w = np.where(np.isfinite(d2k), np.exp(-(d2k - d2k[:, :1]) / (2.0 * sigma_m**2)), 0.0)
+    w /= w.sum(axis=1, keepdims=True)
+    vertex_nodes = np.where(w > 0, vertex_nodes, -1)
+    if k < MAX_INFLUENCES:
+        pad = MAX_INFLUENCES - k
+        vertex_nodes = np.pad(vertex_nodes, ((0, 0), (0, pad)), constant_values=-1)
+        w = np.pad(w, ((0, 0), (0, pad)))
+    log.info("deformation graph: %d nodes, %d edges (σ = %.3f m) on %d vertices", N, node_edges.shape[0],
+             sigma_m, n_vert)
+    return DeformationGraph(
+        node_positions=node_pos,
+        node_edges=node_edges,
+        vertex_nodes=vertex_nodes.astype(np.int64),
+        vertex_weights=w,
+        node_vertex=node_vertex,
+        sigma_m=float(sigma_m),
+    )
+
+
+def deform_points(
+    points: np.ndarray,
+    point_nodes: np.ndarray,
+    point_weights: np.ndarray,
+    node_positions: np.ndarray,
+    rotations: np.ndarray,
+    translations: np.ndarray,
+) -> np.ndarray:
+    """Apply the graph deformation: v' = Σ_j w_j (R_j (v − g_j) + g_j + T_j).
+
+    points        : (n, 3) metres (positions at the source frame)
+    point_nodes   : (n, k) int64 node indices (-1 = unused, weight must be 0)
+    point_weights : (n, k) float64
+    node_positions: (N, 3)
+    rotations     : (N, 3, 3)
+    translations  : (N, 3)
+    returns       : (n, 3) float64
+    """
+    nodes = np.maximum(point_nodes, 0)
+    g = node_positions[nodes]  # (n, k, 3)
+    local = np.einsum("nkab,nkb->nka", rotations[nodes], points[:, None, :] - g)
+    return np.einsum("nk,nka->na", point_weights, local + g + translations[nodes])
+
+
+def deform_normals(
+    normals: np.ndarray, point_nodes: np.ndarray, point_weights: np.ndarray, rotations: np.ndarray
+) -> np.ndarray:
+    """Rotate normals with the blended node rotations and renormalise. Shapes as in ``deform_points``."""
+    nodes = np.maximum(point_nodes, 0)
+    R = np.einsum("nk,nkab->nab", point_weights, rotations[nodes])
+    n = np.einsum("nab,nb->na", R, normals)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)

@@ -1,0 +1,31 @@
+"""Shared fixtures: tiny captures written to tmp folders."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+MOOSE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "moose_pair"
+K_SMALL = np.array([[60.0, 0.0, 16.0], [0.0, 60.0, 12.0], [0.0, 0.0, 1.0]])
+
+
+def write_depth_folder(folder: Path, frames: np.ndarray, *, names=None, K=K_SMALL) -> Path:
+    """Write (T, H, W) uint16 frames as depth/*.png plus intrinsics.txt."""
+    (folder / "depth").mkdir(parents=True, exist_ok=True)
+    names = names or [f"frame_{t}" for t in range(len(frames))]
+    for name, frame in zip(names, frames, strict=True):
+        Image.fromarray(frame.astype(np.uint16)).save(folder / "depth" / f"{name}.png")
+    if K is not None:
+        np.savetxt(folder / "intrinsics.txt", K)
+    return folder
+
+
+@pytest.fixture
+def small_capture_dir(tmp_path) -> Path:
+    """3 frames of 24×32 px: a box at 1.5 m on a 0 background."""
+    frames = np.zeros((3, 24, 32), dtype=np.uint16)
+    frames[:, 6:18, 8:24] = 1500
+    return write_depth_folder(tmp_path / "cap", frames)
