@@ -1,10 +1,14 @@
-# Two commands: `make demo` and `make test`. Each creates .venv (if missing) and installs pinned deps.
+# The two commands: `make demo` and `make test`. Each sets everything up itself on a fresh machine:
+# .venv with pinned Python packages, node_modules (three.js, glTF validator) and, for the browser test,
+# Debian's chromium (installed with apt-get when running as root, as CI does).
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+NODE_STAMP := node_modules/.installed
+CHROMIUM := /usr/bin/chromium
 
-.PHONY: demo test lint setup clean
+.PHONY: demo test lint setup browser clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -12,15 +16,27 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install -q -c constraints.txt -e ".[test]"
 	touch $(STAMP)
 
-setup: $(STAMP)
+$(NODE_STAMP): package.json package-lock.json
+	npm ci --no-audit --no-fund --loglevel=error
+	touch $(NODE_STAMP)
+
+browser:
+	@if [ ! -x $(CHROMIUM) ]; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "installing Debian chromium for the browser test"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; \
+	  else echo "warning: $(CHROMIUM) missing and not root: the browser test will be skipped"; fi; \
+	fi
+
+setup: $(STAMP) $(NODE_STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 
-test: $(STAMP) lint
+test: setup browser lint
 	$(BIN)/python -m pytest -q -n 2 -m "not slow"
 
-demo: $(STAMP)
+demo: setup
 	$(BIN)/t4d demo -o demo-output
 
 clean:

@@ -33,7 +33,9 @@ def blob_mesh(target_faces: int) -> tuple[np.ndarray, np.ndarray]:
         g = np.linspace(-0.9, 0.9, n)
         X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
         P = np.stack([X, Y, Z], axis=-1)
-        field = sum(np.exp(-np.sum((P - c) ** 2, axis=-1) / r**2) for c, r in zip(centres, radii, strict=True))
+        field = sum(
+            np.exp(-np.sum((P - c) ** 2, axis=-1) / r**2) for c, r in zip(centres, radii, strict=True)
+        )
         verts, faces, _, _ = marching_cubes(field, level=0.5, spacing=(g[1] - g[0],) * 3)
         return verts + g[0], faces
 

@@ -199,7 +199,9 @@ def test_sequence_matches_single_frames_and_reports_progress():
     V_T = mesh.vertices[None] + shifts[:, None]
     K = make_K()
     calls = []
-    depth, fid, bary = rasterize_sequence(V_T, mesh.faces, K, H, W, progress=lambda d, n: calls.append((d, n)))
+    depth, fid, bary = rasterize_sequence(
+        V_T, mesh.faces, K, H, W, progress=lambda done, total: calls.append((done, total))
+    )
     assert depth.shape == (T, H, W) and depth.dtype == np.float32
     assert fid.dtype == np.int32 and bary.shape == (T, H, W, 3) and bary.dtype == np.float32
     assert calls and calls[-1] == (T, T)

@@ -100,11 +100,16 @@ def test_edge_dropout_hits_silhouette_only():
     interior[:, :-1] &= covered[:, 1:]
     boundary = covered & ~interior
     assert boundary.sum() > 50
-    all_drop = apply_sensor_noise(r, n, K, rng=np.random.default_rng(4), noise=SensorNoise(edge_dropout_prob=1.0))
+
+    def noisy(p):
+        noise = SensorNoise(edge_dropout_prob=p)
+        return apply_sensor_noise(r, n, K, rng=np.random.default_rng(4), noise=noise)
+
+    all_drop = noisy(1.0)
     assert np.all(all_drop[boundary] == 0) and np.all(all_drop[interior] > 0)
-    none_drop = apply_sensor_noise(r, n, K, rng=np.random.default_rng(4), noise=SensorNoise(edge_dropout_prob=0.0))
+    none_drop = noisy(0.0)
     assert np.all(none_drop[covered] > 0)
-    some = apply_sensor_noise(r, n, K, rng=np.random.default_rng(4), noise=SensorNoise(edge_dropout_prob=0.3))
+    some = noisy(0.3)
     dropped = np.mean(some[boundary] == 0)
     assert 0.15 < dropped < 0.45 and np.all(some[interior] > 0)
 

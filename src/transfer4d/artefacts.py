@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -20,18 +21,31 @@ SCHEMA_VERSION = 1
 
 
 def _atomic_target(path: Path) -> tuple[int, str]:
+    """A temporary file beside ``path`` with the permissions a plain ``open`` would give (mkstemp uses 0600)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    return tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    return fd, tmp
 
 
 def save_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], *, compress: bool = True) -> Path:
-    """Write ``arrays`` (plus ``schema_version``) to ``path`` atomically."""
+    """Write ``arrays`` (plus ``schema_version``) to ``path`` atomically, as a standard ``.npz``.
+
+    Compression uses zlib level 1: bulk artefacts (per-pixel truth, trajectories) are mostly zeros or smooth,
+    and level 1 writes them several times faster than numpy's default for a few percent more bytes.
+    """
     path = Path(path)
     fd, tmp = _atomic_target(path)
+    os.close(fd)
+    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
     try:
-        with os.fdopen(fd, "wb") as fh:
-            payload = {"schema_version": np.int64(SCHEMA_VERSION), **arrays}
-            (np.savez_compressed if compress else np.savez)(fh, **payload)
+        payload = {"schema_version": np.int64(SCHEMA_VERSION), **arrays}
+        with zipfile.ZipFile(tmp, "w", compression=method, compresslevel=1 if compress else None) as archive:
+            for key, value in payload.items():
+                with archive.open(f"{key}.npy", "w", force_zip64=True) as member:
+                    np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

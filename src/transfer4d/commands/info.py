@@ -9,11 +9,11 @@ import numpy as np
 
 from transfer4d.commands._common import capture_options
 from transfer4d.io.capture import read_capture
-from transfer4d.io.ground_truth import find_ground_truth
+from transfer4d.io.ground_truth import ground_truth_summary
 
 
-def summarise_capture(capture, gt=None) -> list[str]:
-    """Human-readable summary lines of a capture."""
+def summarise_capture(capture, gt: dict | None = None) -> list[str]:
+    """Human-readable summary lines of a capture (``gt``: ``ground_truth_summary`` of its gt.npz)."""
     T = capture.num_frames
     H, W = capture.image_size
     K = capture.K
@@ -46,9 +46,11 @@ def summarise_capture(capture, gt=None) -> list[str]:
             f"masks       {int(capture.mask_present.sum())} of {T} frames; object px mean {object_px.mean():.0f}"
         )
     if gt is not None:
-        what = f"{gt.metadata.get('family', '?')}/{gt.metadata.get('preset', '?')} {gt.metadata.get('motion', '')}"
-        skeleton = f"{len(gt.joint_names)} joints" if gt.has_skeleton else "no skeleton"
-        lines.append(f"truth       gt.npz: {what.strip()}, {gt.vertices.shape[1]} mesh vertices, {skeleton}")
+        what = f"{gt.get('family', '?')}/{gt.get('preset', '?')} {gt.get('motion', '')}".strip()
+        if gt.get("source") == "anime":
+            what = f"rendered from {gt.get('path')}"
+        skeleton = f"{gt['joints']} joints" if gt["joints"] else "no skeleton"
+        lines.append(f"truth       gt.npz: {what}, {gt['mesh_vertices']} mesh vertices, {skeleton}")
     return lines
 
 
@@ -58,5 +60,5 @@ def summarise_capture(capture, gt=None) -> list[str]:
 def command(capture: Path, intrinsics: Path | None, depth_scale: float) -> None:
     """Summarise a capture: frames, image size, intrinsics, depth range, valid pixels, masks."""
     cap = read_capture(capture, intrinsics=intrinsics, depth_scale=depth_scale)
-    gt = find_ground_truth(capture)
+    gt = ground_truth_summary(capture)
     click.echo("\n".join(summarise_capture(cap, gt)))

@@ -92,3 +92,16 @@ def motion_skeleton_from_gt(gt: GroundTruth, *, rest_frame: int = 0) -> MotionSk
         root_translations=root,
         joint_positions=gt.joint_positions,
     )
+
+
+def ground_truth_summary(capture_path: str | Path) -> dict | None:
+    """Cheap look at the ``gt.npz`` beside a capture (reads only small keys): metadata, vertex and joint counts."""
+    capture_path = Path(capture_path)
+    gt_path = (capture_path if capture_path.is_dir() else capture_path.parent) / GT_FILENAME
+    if not gt_path.is_file():
+        return None
+    with np.load(gt_path, allow_pickle=False) as data:
+        summary = json.loads(str(data["metadata_json"])) if "metadata_json" in data.files else {}
+        summary["mesh_vertices"] = int(data["rest_vertices"].shape[0]) if "rest_vertices" in data.files else None
+        summary["joints"] = int(data["joint_names"].shape[0]) if "joint_names" in data.files else 0
+    return summary

@@ -1,8 +1,8 @@
 """Exact z-buffer rasteriser of triangle meshes for a pinhole depth camera.
 
 Camera conventions are those of :mod:`transfer4d.camera`: OpenCV frame (x right, y down, z forward, metres),
-``K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]``, and the pixel at row ``r``, column ``c`` is sampled at its centre
-``u = (c, r)``, i.e. it sees the ray ``d = K⁻¹ [c, r, 1] = (x, y, 1)``.
+``K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]``, and the pixel at row ``r``, column ``c`` is sampled at its
+centre ``u = (c, r)``, i.e. it sees the ray ``d = K⁻¹ [c, r, 1] = (x, y, 1)``.
 
 Method (per triangle, compiled with numba):
 
@@ -248,7 +248,7 @@ def _check_inputs(vertices, faces, K, height, width, z_near_m, *, sequence: bool
     if K.shape != (3, 3):
         raise ShapeError(f"K must be (3, 3), got {K.shape}")
     if not (K[0, 0] > 0 and K[1, 1] > 0) or K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
-        raise InputError(f"K: must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
+        raise InputError(f"K: must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]], fx, fy > 0; got {K.tolist()}")
     if int(height) != height or int(width) != width or height < 1 or width < 1:
         raise InputError(f"image size must be positive integers, got height={height}, width={width}")
     if not z_near_m > 0:
@@ -303,6 +303,8 @@ def rasterize_sequence(
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Render every frame of a vertex animation (frames in parallel over numba threads).
+
+    Call it from one Python thread at a time (numba's default "workqueue" threading layer is not re-entrant).
 
     Parameters
     ----------

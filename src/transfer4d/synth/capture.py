@@ -103,12 +103,12 @@ def render_sequence(
     *,
     noise: str = "none",
     seed: int = 0,
-    floor: np.ndarray | None = None,
+    floor: tuple[np.ndarray, np.ndarray] | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> RenderedSequence:
     """Render a camera-frame mesh sequence (T, V, 3) to depth with per-pixel ground-truth correspondence.
 
-    ``floor`` (4, 3) optional quad (camera frame) rendered as background geometry: it occludes and appears in
+    ``floor`` optional (vertices, faces) mesh (camera frame) rendered as background geometry: it occludes and appears in
     depth but is not object (pixel_face −1 there). Pixels the noise model invalidates lose their truth too.
     """
     from transfer4d.render.rasterize import face_normals_at_pixels, rasterize
@@ -121,14 +121,14 @@ def render_sequence(
     T = vertices.shape[0]
     n_faces = faces.shape[0]
     if floor is not None:
-        floor_faces = np.array([[0, 1, 2], [0, 2, 3]]) + vertices.shape[1]
-        faces = np.concatenate([faces, floor_faces])
+        floor_vertices, floor_faces = floor
+        faces = np.concatenate([faces, floor_faces + vertices.shape[1]])
     depth = np.zeros((T, height, width), dtype=np.float32)
     pixel_face = np.full((T, height, width), -1, dtype=np.int32)
     pixel_bary = np.zeros((T, height, width, 3), dtype=np.float32)
     rng = np.random.default_rng(seed)
     for t in range(T):
-        verts = vertices[t] if floor is None else np.concatenate([vertices[t], floor])
+        verts = vertices[t] if floor is None else np.concatenate([vertices[t], floor_vertices])
         raster = rasterize(verts, faces, K, height, width)
         d = raster.depth_m
         if model is not None:
@@ -143,11 +143,21 @@ def render_sequence(
     return RenderedSequence(depth, pixel_face, pixel_bary)
 
 
-def floor_quad(camera_from_creature: np.ndarray, *, half_size_m: float = 6.0) -> np.ndarray:
-    """(4, 3) the creature frame's ground plane y = 0 as a large quad in the camera frame."""
-    s = half_size_m
-    corners = np.array([[-s, 0.0, -s], [s, 0.0, -s], [s, 0.0, s], [-s, 0.0, s]])
-    return to_camera_frame(camera_from_creature, corners)
+def floor_mesh(camera_from_creature: np.ndarray, *, half_size_m: float = 6.0, cells: int = 40):
+    """The creature frame's ground plane y = 0 as a grid mesh in the camera frame: (vertices (n, 3), faces).
+
+    A grid rather than one quad because the rasteriser skips triangles reaching behind the camera; cells that
+    do so are dropped (the camera cannot see them anyway).
+    """
+    ticks = np.linspace(-half_size_m, half_size_m, cells + 1)
+    gx, gz = np.meshgrid(ticks, ticks, indexing="ij")
+    grid = np.stack([gx.ravel(), np.zeros(gx.size), gz.ravel()], axis=1)
+    vertices = to_camera_frame(camera_from_creature, grid)
+    idx = np.arange(gx.size).reshape(cells + 1, cells + 1)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    faces = faces[(vertices[faces, 2] > 0.05).all(axis=1)]
+    return vertices, faces
 
 
 def _posed(creature, local_rotations, root_translations):
@@ -224,7 +234,7 @@ def make_synthetic_capture(
     gt = animated_ground_truth(creature, local_rotations, root_translations, camera_from_creature, metadata)
     z = gt.vertices[..., 2]
     gt.metadata["distance_m"] = float((z.min() + z.max()) / 2.0)
-    floor_geom = floor_quad(camera_from_creature) if floor else None
+    floor_geom = floor_mesh(camera_from_creature) if floor else None
     rendered = render_sequence(gt.vertices, gt.faces, K, image_size, noise=noise, seed=seed, floor=floor_geom,
                                progress=progress)
     gt = _with_pixels(gt, rendered)

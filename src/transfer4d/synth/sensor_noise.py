@@ -3,8 +3,8 @@
 Applied to an exact :class:`~transfer4d.render.rasterize.Raster`, in this order:
 
 1. **Invalid readings** (read 0): pixels with no surface; pixels outside the operating range
-   ``[min_range_m, max_range_m]``; pixels whose surface normal is more than ``grazing_angle_deg`` away from the
-   viewing ray (ToF sensors return no or unreliable readings at grazing incidence).
+   ``[min_range_m, max_range_m]``; pixels whose surface normal is more than ``grazing_angle_deg`` away from
+   the viewing ray (ToF sensors return no or unreliable readings at grazing incidence).
 2. **Axial noise**: zero-mean Gaussian along z with standard deviation following the model form of
    Nguyen, Izadi & Lovell, "Modeling Kinect Sensor Noise for Improved 3D Reconstruction and Tracking",
    3DIMPVT 2012 (eq. for the axial noise):
@@ -14,9 +14,9 @@ Applied to an exact :class:`~transfer4d.render.rasterize.Raster`, in this order:
    with z in metres and theta (radians) the angle between the surface normal and the viewing ray.
    Nguyen et al. fit a = 1.2 mm, b = 1.9 mm/m², z0 = 0.4 m, c = 0.1 mm·m^½ for the structured-light Kinect v1,
    whose error grows quadratically with depth. Time-of-flight sensors (Kinect v2, Azure Kinect) grow far more
-   slowly — about 1–2 mm at 1 m to a few mm at 4 m (Azure Kinect hardware spec: random error σ ≤ 17 mm, typically
-   much less) — so the defaults keep Nguyen's form and angle term but use a smaller quadratic coefficient:
-   σ ≈ 1.8 mm at 1.5 m, 2.6 mm at 2.5 m, 4.7 mm at 4 m for a fronto-parallel surface.
+   slowly — about 1–2 mm at 1 m to a few mm at 4 m (Azure Kinect hardware spec: random error σ ≤ 17 mm,
+   typically much less) — so the defaults keep Nguyen's form and angle term but use a smaller quadratic
+   coefficient: σ ≈ 1.8 mm at 1.5 m, 2.6 mm at 2.5 m, 4.7 mm at 4 m for a fronto-parallel surface.
 3. **Silhouette-edge dropout**: pixels on the boundary of the rendered surface (a 4-neighbour is background
    or differs in depth by more than ``edge_jump_m``) are dropped with probability ``edge_dropout_prob``
    (ToF "flying pixel" filtering removes many such mixed pixels).
@@ -82,7 +82,9 @@ class SensorNoise:
             if getattr(self, name) > 1:
                 raise InputError(f"sensor noise: {name} must be in [0, 1], got {getattr(self, name)}")
         if not 0 < self.grazing_angle_deg < 90:
-            raise InputError(f"sensor noise: grazing_angle_deg must be in (0, 90), got {self.grazing_angle_deg}")
+            raise InputError(
+                f"sensor noise: grazing_angle_deg must be in (0, 90), got {self.grazing_angle_deg}"
+            )
         if self.max_range_m <= self.min_range_m:
             raise InputError(
                 f"sensor noise: max_range_m ({self.max_range_m}) must exceed min_range_m ({self.min_range_m})"

@@ -33,11 +33,12 @@ def _check_depth(depth_m: np.ndarray) -> np.ndarray:
     return depth
 
 
-def largest_component(mask: np.ndarray) -> np.ndarray:
-    """Largest 4-connected component of a boolean image.
+def largest_component(mask: np.ndarray, *, fraction: float = 1.0) -> np.ndarray:
+    """Largest 4-connected component of a boolean image (and any others at least ``fraction`` of its size).
 
-    mask    : (H, W) bool
-    returns : (H, W) bool — only the largest component (all False if ``mask`` is empty)
+    mask     : (H, W) bool
+    fraction : keep components with ≥ fraction × the largest one's pixel count (1.0 = only the largest)
+    returns  : (H, W) bool (all False if ``mask`` is empty)
     """
     mask = np.asarray(mask, dtype=bool)
     labels, n = ndimage.label(mask, structure=_FOUR)
@@ -45,7 +46,11 @@ def largest_component(mask: np.ndarray) -> np.ndarray:
         return mask.copy()
     sizes = np.bincount(labels.ravel(), minlength=n + 1)
     sizes[0] = 0
-    return labels == int(np.argmax(sizes))
+    if fraction >= 1.0:
+        return labels == int(np.argmax(sizes))
+    keep = sizes >= fraction * sizes.max()
+    keep[0] = False
+    return keep[labels]
 
 
 def depth_continuous_components(depth_m: np.ndarray, valid: np.ndarray, *, max_step_m: float) -> np.ndarray:
@@ -155,13 +160,14 @@ def segment_frame(
     far_m: float | None = None,
     remove_floor: bool = False,
     erode_px: int = 1,
-    keep_largest: bool = True,
+    component_fraction: float = 1.0,
     region: np.ndarray | None = None,
 ) -> np.ndarray:
     """Object mask of one depth frame.
 
     Order: valid depth ∧ (``mask`` if given, else near ≤ z ≤ far), ∧ ``region`` if given, optional floor
-    plane removal (RANSAC), largest 4-connected component (``keep_largest``), then erosion of the border by
+    plane removal (RANSAC), the largest 4-connected component (plus any others of at least
+    ``component_fraction`` of its size), then erosion of the border by
     ``erode_px`` pixels (removes flying pixels at depth edges).
 
     depth_m : (H, W) metres, 0 = no reading
@@ -190,8 +196,7 @@ def segment_frame(
         m &= np.asarray(region, dtype=bool)
     if remove_floor:
         m = remove_floor_plane(backproject_image(depth, K), m)
-    if keep_largest:
-        m = largest_component(m)
+    m = largest_component(m, fraction=component_fraction)
     if erode_px > 0:
         m = ndimage.binary_erosion(m, structure=_FOUR, iterations=int(erode_px))
     return m

@@ -1,0 +1,401 @@
+"""Smooth skinning decomposition with rigid bones (SSDR, Le & Deng 2012), vectorised numpy.
+
+Model: AM_v^t = Σ_b W(v, b) (R_b^t x_v + T_b^t), W ≥ 0, rows sum to 1, ≤ ``max_influences`` non-zeros per row.
+Alternates
+- **bone transforms** (Gauss–Seidel over bones): with the other bones fixed, bone b's transform is a weighted
+  Kabsch fit of x_v to r_v / W(v, b) with weights W(v, b)², batched over frames;
+- **weights** (independent per vertex): min ‖A_v w − y_v‖² + λ ‖w − w̄_v‖² s.t. w ≥ 0, Σ w = 1 over the vertex's
+  candidate bones, where w̄_v is the mean weight of its mesh neighbours (Laplacian smoothness). The normal matrix
+  A_vᵀA_v needs only per-bone-pair sums Σ_t S_kᵀ S_l (4×4), so it costs O(V·C²) after an O(B²T) precompute; the
+  constrained solve is a batched active-set on the small KKT systems.
+
+Why not py-dem-bones (Dem Bones)? Its API works when seeded with one-hot labels (see the test), but at 70k vertices
+× 120 frames × 20 bones ten iterations take ≈ 14 s on 2 cores — the whole stage budget. Here transforms are fitted
+on a stratified vertex sample and the weights solved for every vertex, which keeps bear-scale inputs to a few
+seconds. ``dem_bones_ssdr`` wraps Dem Bones for cross-checks.
+
+Coordinates are centred on the rest centroid internally (camera-frame offsets of metres would swamp the normal
+equations); returned transforms are in the caller's frame.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from transfer4d.errors import ShapeError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SSDRResult:
+    """Skinning decomposition.
+
+    weights    : (V, B) float64 — ≥ 0, rows sum to 1, ≤ max_influences non-zeros per row
+    transforms : (T, B, 4, 4) float64 — rigid, rest-pose point → frame t (camera frame)
+    rmse_m     : RMS over vertices and frames of ‖trajectory − AM‖, metres
+    """
+
+    weights: np.ndarray
+    transforms: np.ndarray
+    rmse_m: float
+
+
+# ----------------------------------------------------------------------------------------------- helpers
+def _homogeneous(X: np.ndarray) -> np.ndarray:
+    return np.concatenate([X, np.ones((len(X), 1))], axis=1)
+
+
+def _weighted_kabsch(X: np.ndarray, Y: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Rigid 3×4 [R | t] per frame with Y ≈ R X + t. X (n, 3), Y (T, n, 3), w (n,) → (T, 3, 4)."""
+    ws = max(float(w.sum()), 1e-300)
+    xb = w @ X / ws
+    yb = np.einsum("n,tnc->tc", w, Y) / ws
+    H = np.einsum("na,tnb->tab", (X - xb) * w[:, None], Y)  # Σ w (x − x̄) yᵀ = Σ w (x − x̄)(y − ȳ)ᵀ
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
+    d = np.where(d == 0, 1.0, d)
+    D = np.broadcast_to(np.eye(3), H.shape).copy()
+    D[:, 2, 2] = d
+    R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
+    t = yb - np.einsum("tab,b->ta", R, xb)
+    return np.concatenate([R, t[:, :, None]], axis=2)
+
+
+def label_transforms(rest: np.ndarray, trajectory: np.ndarray, labels: np.ndarray, num_bones: int) -> np.ndarray:
+    """One Kabsch fit per label and frame. rest (V, 3), trajectory (T, V, 3), labels (V,) → (T, B, 3, 4)."""
+    T = trajectory.shape[0]
+    S = np.zeros((T, num_bones, 3, 4))
+    S[:, :, :, :3] = np.eye(3)
+    for b in range(num_bones):
+        vs = np.flatnonzero(labels == b)
+        if len(vs) >= 3:
+            S[:, b] = _weighted_kabsch(rest[vs], trajectory[:, vs], np.ones(len(vs)))
+        elif len(vs):
+            S[:, b, :, 3] = trajectory[:, vs].mean(axis=1) - rest[vs].mean(axis=0)
+    return S
+
+
+def predict(rest: np.ndarray, idx: np.ndarray, w: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """AM for sparse weights. rest (V, 3), idx/w (V, K), S (T, B, 3, 4) → (T, V, 3)."""
+    Xh = _homogeneous(rest)
+    out = np.zeros((S.shape[0], len(rest), 3))
+    for k in range(idx.shape[1]):
+        out += w[None, :, k, None] * np.einsum("tvab,vb->tva", S[:, idx[:, k]], Xh)
+    return out
+
+
+def bone_candidates(
+    faces: np.ndarray, labels: np.ndarray, num_bones: int, *, extra_adjacency: np.ndarray | None, count: int
+) -> np.ndarray:
+    """(B, count) candidate bones per label (itself first, then neighbours by shared mesh edges; −1 padded)."""
+    F = np.asarray(faces, dtype=np.int64)
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    la, lb = labels[e[:, 0]], labels[e[:, 1]]
+    cross = la != lb
+    A = sp.coo_matrix((np.ones(int(cross.sum())), (la[cross], lb[cross])), shape=(num_bones, num_bones)).toarray()
+    A = A + A.T
+    if extra_adjacency is not None:
+        A = A + np.asarray(extra_adjacency, dtype=np.float64) * (A.max() + 1.0)
+    np.fill_diagonal(A, np.inf)
+    order = np.argsort(-A, axis=1, kind="stable")[:, :count]
+    valid = np.take_along_axis(A, order, axis=1) > 0
+    return np.where(valid, order, -1)
+
+
+def _neighbour_mean_operator(faces: np.ndarray, num_vertices: int) -> sp.csr_matrix:
+    F = np.asarray(faces, dtype=np.int64)
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(num_vertices, num_vertices)).tocsr()
+    A = ((A + A.T) > 0).astype(np.float64)
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    return sp.diags(1.0 / np.maximum(deg, 1.0)) @ A
+
+
+# ----------------------------------------------------------------------------------------------- weights
+def _active_set_qp(G: np.ndarray, h: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Batched min wᵀGw − 2hᵀw, w ≥ 0, Σw = 1 over ``free`` entries. G (n, C, C), h (n, C), free (n, C) bool."""
+    n, C = h.shape
+    free = free.copy()
+    eye = np.eye(C)
+    w = np.zeros((n, C))
+    for _ in range(C):
+        M = np.zeros((n, C + 1, C + 1))
+        f2 = free[:, :, None] & free[:, None, :]
+        M[:, :C, :C] = np.where(f2, G, 0.0) + eye[None] * (~free)[:, :, None]
+        M[:, :C, C] = free
+        M[:, C, :C] = free
+        rhs = np.concatenate([np.where(free, h, 0.0), np.ones((n, 1))], axis=1)
+        sol = np.linalg.solve(M, rhs[..., None])[..., 0]
+        w = np.where(free, sol[:, :C], 0.0)
+        neg = free & (w < -1e-12)
+        if not neg.any():
+            break
+        # Drop the most negative weight of each vertex that has one.
+        worst = np.argmin(np.where(neg, w, np.inf), axis=1)
+        has = neg.any(axis=1)
+        free[np.flatnonzero(has), worst[has]] = False
+    w = np.maximum(w, 0.0)
+    s = w.sum(axis=1, keepdims=True)
+    return np.where(s > 0, w / np.maximum(s, 1e-300), free / np.maximum(free.sum(axis=1, keepdims=True), 1))
+
+
+def solve_weights(
+    rest: np.ndarray,
+    trajectory: np.ndarray,
+    S: np.ndarray,
+    candidates: np.ndarray,
+    *,
+    max_influences: int = 4,
+    prior: np.ndarray | None = None,
+    smoothness: float = 0.0,
+    chunk: int = 8192,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-vertex constrained weights given bone transforms.
+
+    rest       : (V, 3) centred rest positions
+    trajectory : (T, V, 3) centred positions
+    S          : (T, B, 3, 4) bone transforms
+    candidates : (V, C) candidate bones per vertex (−1 = none); column 0 must be valid
+    prior      : (V, C) smoothness targets w̄ (neighbour means) or None
+    smoothness : λ (m² per unit weight², summed over frames)
+    returns    : idx (V, K), w (V, K) with K = max_influences (unused slots: idx = column-0 bone, w = 0)
+    """
+    T, B = S.shape[:2]
+    V, C = candidates.shape
+    Q = np.einsum("tbij,tcik->bcjk", S, S)  # (B, B, 4, 4): Σ_t S_bᵀ S_c
+    Sflat = S.transpose(0, 2, 1, 3).reshape(T * 3, B * 4)  # rows (t, i), cols (b, j)
+    idx_out = np.zeros((V, max_influences), dtype=np.int64)
+    w_out = np.zeros((V, max_influences))
+    for lo in range(0, V, chunk):
+        hi = min(V, lo + chunk)
+        cand = candidates[lo:hi]
+        valid = cand >= 0
+        c0 = np.where(valid, cand, cand[:, :1])
+        Xh = _homogeneous(rest[lo:hi])
+        Qv = Q[c0[:, :, None], c0[:, None, :]]  # (n, C, C, 4, 4)
+        G = np.einsum("nj,nklji,ni->nkl", Xh, Qv, Xh)
+        Yc = trajectory[:, lo:hi].transpose(1, 0, 2).reshape(hi - lo, T * 3)
+        Z = (Yc @ Sflat).reshape(hi - lo, B, 4)
+        h = np.einsum("nkj,nj->nk", np.take_along_axis(Z, c0[:, :, None], axis=1), Xh)
+        scale = np.maximum(np.einsum("nkk->n", G) / C, 1e-12)
+        G = G + (smoothness + 1e-9 * scale)[:, None, None] * np.eye(C)[None]
+        if prior is not None and smoothness > 0:
+            h = h + smoothness * prior[lo:hi]
+        w = _active_set_qp(G, h, valid)
+        if C > max_influences:
+            keep = np.argsort(-w, axis=1)[:, :max_influences]
+            free = np.zeros_like(valid)
+            np.put_along_axis(free, keep, True, axis=1)
+            free &= valid
+            w = _active_set_qp(G, h, free)
+        order = np.argsort(-w, axis=1)[:, :max_influences]
+        k = order.shape[1]
+        idx_out[lo:hi, :k] = np.take_along_axis(c0, order, axis=1)
+        idx_out[lo:hi, k:] = c0[:, :1]
+        w_out[lo:hi, :k] = np.take_along_axis(w, order, axis=1)
+    return idx_out, w_out
+
+
+def dense_weights(idx: np.ndarray, w: np.ndarray, num_bones: int) -> np.ndarray:
+    """(V, K) sparse weights → (V, B) dense."""
+    W = np.zeros((idx.shape[0], num_bones))
+    np.add.at(W, (np.repeat(np.arange(idx.shape[0]), idx.shape[1]), idx.ravel()), w.ravel())
+    return W
+
+
+# ----------------------------------------------------------------------------------------------- transforms
+def update_transforms(rest: np.ndarray, trajectory: np.ndarray, idx: np.ndarray, w: np.ndarray, S: np.ndarray):
+    """One Gauss–Seidel sweep over bones (see module docstring). Returns new S (T, B, 3, 4)."""
+    S = S.copy()
+    Xh = _homogeneous(rest)
+    AM = predict(rest, idx, w, S)
+    B = S.shape[1]
+    for b in range(B):
+        mask = idx == b
+        wb = (w * mask).sum(axis=1)
+        vs = np.flatnonzero(wb > 1e-3)
+        if len(vs) < 3:
+            continue
+        wv = wb[vs]
+        own_old = np.einsum("tab,vb->tva", S[:, b], Xh[vs])
+        resid = trajectory[:, vs] - AM[:, vs] + wv[None, :, None] * own_old
+        new = _weighted_kabsch(rest[vs], resid / wv[None, :, None], wv * wv)
+        S[:, b] = new
+        AM[:, vs] += wv[None, :, None] * (np.einsum("tab,vb->tva", new, Xh[vs]) - own_old)
+    return S
+
+
+def _stratified_sample(labels: np.ndarray, num_bones: int, size: int, seed: int) -> np.ndarray:
+    V = len(labels)
+    if V <= size:
+        return np.arange(V)
+    rng = np.random.default_rng(seed)
+    pick = rng.random(V) < size / V
+    for b in range(num_bones):  # keep at least a few hundred vertices of every bone
+        vs = np.flatnonzero(labels == b)
+        if len(vs):
+            pick[rng.choice(vs, size=min(len(vs), 200), replace=False)] = True
+    return np.flatnonzero(pick)
+
+
+# ----------------------------------------------------------------------------------------------- driver
+def ssdr(
+    rest_vertices: np.ndarray,
+    trajectory: np.ndarray,
+    faces: np.ndarray,
+    labels: np.ndarray,
+    *,
+    num_bones: int | None = None,
+    bone_adjacency: np.ndarray | None = None,
+    iterations: int = 10,
+    max_influences: int = 4,
+    num_candidates: int = 6,
+    smoothness: float = 1e-4,
+    max_sample_vertices: int = 12000,
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+) -> SSDRResult:
+    """SSDR seeded by hard bone labels.
+
+    rest_vertices  : (V, 3) float64 — rest pose (the source frame), metres
+    trajectory     : (T, V, 3) float64 — target positions
+    faces          : (F, 3) int64 — mesh (vertex neighbourhoods for smoothness and candidate bones)
+    labels         : (V,) int64 — initial bone of each vertex (0..B−1)
+    bone_adjacency : (B, B) bool or None — bones that may share vertices (e.g. sharing a joint)
+    smoothness     : Laplacian weight λ relative to T · diag², where diag is the rest bounding-box diagonal
+    returns        : ``SSDRResult``
+    """
+    X0 = np.asarray(rest_vertices, dtype=np.float64)
+    Y0 = np.asarray(trajectory, dtype=np.float64)
+    labels = np.asarray(labels, dtype=np.int64)
+    if Y0.ndim != 3 or Y0.shape[1:] != X0.shape or labels.shape != (X0.shape[0],):
+        raise ShapeError(f"ssdr: rest {X0.shape}, trajectory {Y0.shape}, labels {labels.shape} disagree")
+    B = int(labels.max()) + 1 if num_bones is None else int(num_bones)
+    T, V, _ = Y0.shape
+    centre = X0.mean(axis=0)
+    X = X0 - centre
+    Y = Y0 - centre
+    diag = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0)))
+    lam = smoothness * T * diag**2
+    cand_of_bone = bone_candidates(faces, labels, B, extra_adjacency=bone_adjacency, count=num_candidates)
+    cand_of_bone[:, 0] = np.arange(B)
+    candidates = cand_of_bone[labels]
+    mean_op = _neighbour_mean_operator(faces, V)
+    sample = _stratified_sample(labels, B, max_sample_vertices, seed)
+    Xs, Ys = X[sample], Y[:, sample]
+    S = label_transforms(Xs, Ys, labels[sample], B)
+    idx = np.zeros((V, max_influences), dtype=np.int64)
+    idx[:, 0] = labels
+    w = np.zeros((V, max_influences))
+    w[:, 0] = 1.0
+    total = iterations + 1
+    for it in range(iterations):
+        W = dense_weights(idx, w, B)
+        prior = np.take_along_axis(mean_op @ W, np.maximum(candidates, 0), axis=1)
+        idx_s, w_s = solve_weights(
+            Xs, Ys, S, candidates[sample], max_influences=max_influences, prior=prior[sample], smoothness=lam
+        )
+        idx[sample], w[sample] = idx_s, w_s
+        S = update_transforms(Xs, Ys, idx_s, w_s, S)
+        if progress is not None:
+            progress(it + 1, total)
+    W = dense_weights(idx, w, B)
+    prior = np.take_along_axis(mean_op @ W, np.maximum(candidates, 0), axis=1)
+    idx, w = solve_weights(X, Y, S, candidates, max_influences=max_influences, prior=prior, smoothness=lam)
+    if progress is not None:
+        progress(total, total)
+    sq = 0.0
+    for lo in range(0, V, 8192):
+        hi = min(V, lo + 8192)
+        sq += float(((predict(X[lo:hi], idx[lo:hi], w[lo:hi], S) - Y[:, lo:hi]) ** 2).sum())
+    rmse = float(np.sqrt(sq / (T * V)))
+    # Back to the caller's frame: x ↦ R (x − c) + t + c.
+    M = np.zeros((T, B, 4, 4))
+    M[..., :3, :3] = S[..., :3]
+    M[..., :3, 3] = S[..., 3] + centre - np.einsum("tbij,j->tbi", S[..., :3], centre)
+    M[..., 3, 3] = 1.0
+    log.info("SSDR: %d bones, %d iterations, rmse %.5f m", B, iterations, rmse)
+    return SSDRResult(weights=dense_weights(idx, w, B), transforms=M, rmse_m=rmse)
+
+
+def motion_cluster_labels(rest: np.ndarray, trajectory: np.ndarray, num_bones: int, *, seed: int = 0) -> np.ndarray:
+    """Skeleton-free initial labels for the plain-SSDR baseline: k-means on rest positions and displacements.
+
+    rest (V, 3), trajectory (T, V, 3) → (V,) labels in 0..num_bones−1.
+    """
+    from scipy.cluster.vq import kmeans2
+
+    T = trajectory.shape[0]
+    frames = np.linspace(0, T - 1, min(T, 10)).round().astype(int)
+    feat = np.concatenate([rest, (trajectory[frames] - rest[None]).transpose(1, 0, 2).reshape(len(rest), -1)], axis=1)
+    feat = (feat - feat.mean(axis=0)) / max(float(feat.std()), 1e-12)
+    rng = np.random.default_rng(seed)
+    sub = rng.choice(len(rest), size=min(len(rest), 20000), replace=False)
+    centroids, _ = kmeans2(feat[sub], num_bones, minit="++", seed=seed, iter=20)
+    d = ((feat[:, None, :] - centroids[None]) ** 2).sum(-1) if len(rest) * num_bones < 5e6 else None
+    if d is None:
+        labels = np.empty(len(rest), dtype=np.int64)
+        for lo in range(0, len(rest), 20000):
+            hi = min(len(rest), lo + 20000)
+            labels[lo:hi] = np.argmin(((feat[lo:hi, None, :] - centroids[None]) ** 2).sum(-1), axis=1)
+        return labels
+    return np.argmin(d, axis=1).astype(np.int64)
+
+
+def reconstruct(rest_vertices: np.ndarray, weights: np.ndarray, transforms: np.ndarray) -> np.ndarray:
+    """AM (T, V, 3) from dense weights (V, B) and transforms (T, B, 4, 4) (frame by frame, low memory)."""
+    X = np.asarray(rest_vertices, dtype=np.float64)
+    W = np.asarray(weights, dtype=np.float64)
+    M = np.asarray(transforms, dtype=np.float64)
+    Xh = _homogeneous(X)
+    out = np.empty((M.shape[0], len(X), 3))
+    for t in range(M.shape[0]):
+        blended = (W @ M[t, :, :3, :].reshape(M.shape[1], 12)).reshape(len(X), 3, 4)
+        out[t] = np.einsum("vab,vb->va", blended, Xh)
+    return out
+
+
+def dem_bones_ssdr(
+    rest_vertices: np.ndarray,
+    trajectory: np.ndarray,
+    faces: np.ndarray,
+    labels: np.ndarray,
+    *,
+    iterations: int = 20,
+    max_influences: int = 4,
+) -> SSDRResult:
+    """Dem Bones (py-dem-bones) seeded with one-hot labels; same result type as ``ssdr``."""
+    import py_dem_bones as pdb
+
+    X = np.asarray(rest_vertices, dtype=np.float64)
+    Y = np.asarray(trajectory, dtype=np.float64)
+    T, V, _ = Y.shape
+    B = int(labels.max()) + 1
+    db = pdb.DemBones()
+    db.nIters = iterations
+    db.nInitIters = 10
+    db.nTransIters = 5
+    db.nWeightsIters = 3
+    db.nnz = max_influences
+    db.weightsSmooth = 1e-4
+    db.nV, db.nB, db.nF, db.nS = V, B, T, 1
+    db.fStart = np.array([0, T])  # nS + 1 entries: a 1-entry array crashes the C++ side
+    db.subjectID = np.zeros(T, dtype=int)
+    db.u = X.T.copy()
+    db.v = Y.transpose(0, 2, 1).reshape(3 * T, V).copy()
+    db.fv = [list(map(int, f)) for f in np.asarray(faces)]
+    w0 = np.zeros((B, V))
+    w0[labels, np.arange(V)] = 1.0
+    db.set_weights(w0)
+    db.compute()
+    W = np.asarray(db.get_weights()).T
+    m = np.asarray(db.m)  # (4T, 4B): block (t, b) is the 4×4 transform
+    M = m.reshape(T, 4, B, 4).transpose(0, 2, 1, 3).copy()
+    rmse = float(np.sqrt(((reconstruct(X, W, M) - Y) ** 2).sum(-1).mean()))
+    return SSDRResult(weights=W, transforms=M, rmse_m=rmse)

@@ -1,0 +1,579 @@
+"""Gauss–Newton / Levenberg–Marquardt registration of an embedded deformation graph to a depth frame.
+
+Unknowns: per node j a rotation R_j and translation T_j; each iteration solves for a tangent update
+(δθ_j, δt_j) ∈ R⁶ and applies R_j ← exp([δθ_j]×) R_j, T_j ← T_j + δt_j (so rotations stay orthonormal).
+A source point v bound to nodes k with weights w_k moves to v' = Σ_k w_k (R_k (v − g_k) + g_k + T_k).
+
+Energy (per iteration, with correspondences (v', p, n) held fixed)::
+
+    E = λ_data · mean_c ψ(c) [ (n·(v'−p))² + λ_pt ‖v'−p‖² ]  +  λ_arap · mean_(i,j) ‖R_i(g_j−g_i) + g_i + T_i − g_j − T_j‖²
+
+- correspondences in both directions: sampled source points → nearest target point (k-d tree, or projective
+  look-up), and sampled target points → nearest deformed source point, each with the *target* normal n;
+  pairs farther than ``max_distance_m`` or whose normals differ by more than ``max_normal_angle_deg`` are
+  rejected; ψ is the Huber IRLS weight of the point-to-plane residual (scale ``huber_m``);
+- E_arap runs over both directions of every graph edge;
+- the 6N×6N normal equations JᵀJ δ = −Jᵀr are accumulated by a numba kernel straight into 6×6 blocks of a
+  *fixed* block-sparsity pattern (all node pairs that share a vertex, graph edges, the diagonal), built once
+  per mesh; the CSR index arrays are reused every iteration, only the values change;
+- the linear system is solved by block-Jacobi preconditioned conjugate gradients (default; inexact steps are
+  fine inside GN) or by a sparse Cholesky factorisation (cholespy); LM damping μ·(diag(H) + ε) with
+  step acceptance on the fixed-correspondence energy.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy.sparse import csr_matrix
+from scipy.spatial import cKDTree
+
+from transfer4d.errors import InputError
+from transfer4d.kinematics import axis_angle_to_matrix
+from transfer4d.track.deformation_graph import DeformationGraph, deform_normals, deform_points
+from transfer4d.track.target import TargetFrame
+
+log = logging.getLogger(__name__)
+
+__all__ = ["GNSettings", "GraphRegistration", "RegistrationInfo"]
+
+
+@dataclass(frozen=True)
+class GNSettings:
+    """Options of the Gauss–Newton / LM tracker (energy weights are for *mean* residuals).
+
+    iterations          : GN iterations per frame (correspondences re-estimated each iteration)
+    rigid_iterations    : global rigid point-to-plane ICP iterations run first (coarse stage; 0 = off)
+    points              : source points sampled per iteration (and as many target points, backward term)
+    lambda_data         : weight of the data term
+    lambda_arap         : weight of the ARAP term
+    lambda_point        : relative weight of the point-to-point part of the data term
+    backward_weight     : weight of the target → source correspondences relative to source → target
+    max_distance_m      : correspondence rejection distance, metres
+    max_normal_angle_deg: correspondence rejection angle between source and target normals
+    huber_m             : Huber scale of the point-to-plane residual, metres
+    association         : "nearest" (k-d tree) or "projective" (pixel look-up) for source → target
+    linear_solver       : "cg" (block-Jacobi PCG) or "cholesky" (cholespy)
+    cg_iterations       : most PCG iterations per GN step
+    damping             : initial LM damping μ (relative to diag(H))
+    tol                 : stop when the largest update is below this (radians / metres)
+    """
+
+    iterations: int = 8
+    rigid_iterations: int = 5
+    points: int = 4000
+    lambda_data: float = 1.0
+    lambda_arap: float = 1.0
+    lambda_point: float = 0.1
+    backward_weight: float = 0.5
+    max_distance_m: float = 0.05
+    max_normal_angle_deg: float = 60.0
+    huber_m: float = 0.01
+    association: str = "nearest"
+    linear_solver: str = "cg"
+    cg_iterations: int = 60
+    damping: float = 1e-4
+    tol: float = 1e-5
+
+    def __post_init__(self):
+        if self.association not in ("nearest", "projective"):
+            raise InputError(f"association must be 'nearest' or 'projective', got {self.association!r}")
+        if self.linear_solver not in ("cg", "cholesky"):
+            raise InputError(f"linear_solver must be 'cg' or 'cholesky', got {self.linear_solver!r}")
+        if self.iterations < 1 or self.points < 1:
+            raise InputError("iterations and points must be ≥ 1")
+
+
+@dataclass(frozen=True)
+class RegistrationInfo:
+    """What one frame's registration did.
+
+    iterations : GN iterations run
+    energy     : (iterations + 1,) energy history (fixed-correspondence energies after each step)
+    inliers    : correspondences kept in the last iteration
+    rmse_m     : RMS point-to-plane residual of the inliers in the last iteration, metres
+    seconds    : wall time
+    """
+
+    iterations: int
+    energy: np.ndarray
+    inliers: int
+    rmse_m: float
+    seconds: float
+
+
+# ------------------------------------------------------------------------------------------ numba kernels
+
+
+@njit(cache=True)
+def _accumulate_data(vid, p, n, cw, V, nodes, weights, G, R, T, vert_block, lam_pt, huber, blocks, rhs):
+    """Add the data term of every correspondence to the 6×6 blocks and the right-hand side.
+
+    vid (C,) source vertex, p (C,3) target point, n (C,3) target normal, cw (C,) weight (incl. λ and 1/C).
+    Returns (energy, sum of squared point-to-plane residuals, count).
+    """
+    C = vid.shape[0]
+    energy = 0.0
+    sq = 0.0
+    J = np.zeros((4, 4, 6))  # [k, row(0 plane, 1..3 point), 6]
+    a = np.zeros((4, 3))
+    for c in range(C):
+        i = vid[c]
+        vx = 0.0
+        vy = 0.0
+        vz = 0.0
+        for k in range(4):
+            j = nodes[i, k]
+            w = weights[i, k]
+            if j < 0 or w == 0.0:
+                a[k, 0] = 0.0
+                a[k, 1] = 0.0
+                a[k, 2] = 0.0
+                continue
+            dx = V[i, 0] - G[j, 0]
+            dy = V[i, 1] - G[j, 1]
+            dz = V[i, 2] - G[j, 2]
+            ax = R[j, 0, 0] * dx + R[j, 0, 1] * dy + R[j, 0, 2] * dz
+            ay = R[j, 1, 0] * dx + R[j, 1, 1] * dy + R[j, 1, 2] * dz
+            az = R[j, 2, 0] * dx + R[j, 2, 1] * dy + R[j, 2, 2] * dz
+            a[k, 0] = ax
+            a[k, 1] = ay
+            a[k, 2] = az
+            vx += w * (ax + G[j, 0] + T[j, 0])
+            vy += w * (ay + G[j, 1] + T[j, 1])
+            vz += w * (az + G[j, 2] + T[j, 2])
+        ex = vx - p[c, 0]
+        ey = vy - p[c, 1]
+        ez = vz - p[c, 2]
+        nx = n[c, 0]
+        ny = n[c, 1]
+        nz = n[c, 2]
+        r_pl = nx * ex + ny * ey + nz * ez
+        ar = abs(r_pl)
+        psi = 1.0 if ar <= huber else huber / ar
+        s_pl = cw[c] * psi
+        s_pt = cw[c] * psi * lam_pt
+        if ar <= huber:
+            energy += cw[c] * (r_pl * r_pl + lam_pt * (ex * ex + ey * ey + ez * ez))
+        else:
+            energy += cw[c] * (2.0 * huber * ar - huber * huber + lam_pt * psi * (ex * ex + ey * ey + ez * ez))
+        sq += r_pl * r_pl
+        for k in range(4):
+            w = weights[i, k]
+            ax = a[k, 0]
+            ay = a[k, 1]
+            az = a[k, 2]
+            # plane row: w [a × n, n]
+            J[k, 0, 0] = w * (ay * nz - az * ny)
+            J[k, 0, 1] = w * (az * nx - ax * nz)
+            J[k, 0, 2] = w * (ax * ny - ay * nx)
+            J[k, 0, 3] = w * nx
+            J[k, 0, 4] = w * ny
+            J[k, 0, 5] = w * nz
+            # point rows: w [−[a]×, I]; −[a]× = [[0, az, −ay], [−az, 0, ax], [ay, −ax, 0]]
+            J[k, 1, 0] = 0.0
+            J[k, 1, 1] = w * az
+            J[k, 1, 2] = -w * ay
+            J[k, 2, 0] = -w * az
+            J[k, 2, 1] = 0.0
+            J[k, 2, 2] = w * ax
+            J[k, 3, 0] = w * ay
+            J[k, 3, 1] = -w * ax
+            J[k, 3, 2] = 0.0
+            for q in range(1, 4):
+                for s in range(3, 6):
+                    J[k, q, s] = w if (s - 3) == (q - 1) else 0.0
+        res1 = ex
+        res2 = ey
+        res3 = ez
+        for k in range(4):
+            jk = nodes[i, k]
+            if jk < 0 or weights[i, k] == 0.0:
+                continue
+            for u in range(6):
+                rhs[jk, u] -= s_pl * J[k, 0, u] * r_pl + s_pt * (
+                    J[k, 1, u] * res1 + J[k, 2, u] * res2 + J[k, 3, u] * res3
+                )
+            for m in range(4):
+                jm = nodes[i, m]
+                if jm < 0 or weights[i, m] == 0.0:
+                    continue
+                b = vert_block[i, k, m]
+                for u in range(6):
+                    pu = s_pl * J[k, 0, u]
+                    q1 = s_pt * J[k, 1, u]
+                    q2 = s_pt * J[k, 2, u]
+                    q3 = s_pt * J[k, 3, u]
+                    for v in range(6):
+                        blocks[b, u, v] += pu * J[m, 0, v] + q1 * J[m, 1, v] + q2 * J[m, 2, v] + q3 * J[m, 3, v]
+    return energy, sq, C
+
+
+@njit(cache=True)
+def _accumulate_arap(edges, G, R, T, ew, edge_block, blocks, rhs):
+    """ARAP over directed edges (i, j): r = R_i(g_j − g_i) + g_i + T_i − g_j − T_j.
+
+    J_i = [−[b]×, I], J_j = [0, −I] with b = R_i (g_j − g_i). edge_block (E, 4): blocks (ii, ij, ji, jj).
+    """
+    energy = 0.0
+    Ji = np.zeros((3, 6))
+    for e in range(edges.shape[0]):
+        i = edges[e, 0]
+        j = edges[e, 1]
+        dx = G[j, 0] - G[i, 0]
+        dy = G[j, 1] - G[i, 1]
+        dz = G[j, 2] - G[i, 2]
+        bx = R[i, 0, 0] * dx + R[i, 0, 1] * dy + R[i, 0, 2] * dz
+        by = R[i, 1, 0] * dx + R[i, 1, 1] * dy + R[i, 1, 2] * dz
+        bz = R[i, 2, 0] * dx + R[i, 2, 1] * dy + R[i, 2, 2] * dz
+        r0 = bx + G[i, 0] + T[i, 0] - G[j, 0] - T[j, 0]
+        r1 = by + G[i, 1] + T[i, 1] - G[j, 1] - T[j, 1]
+        r2 = bz + G[i, 2] + T[i, 2] - G[j, 2] - T[j, 2]
+        energy += ew * (r0 * r0 + r1 * r1 + r2 * r2)
+        Ji[0, 0] = 0.0
+        Ji[0, 1] = bz
+        Ji[0, 2] = -by
+        Ji[1, 0] = -bz
+        Ji[1, 1] = 0.0
+        Ji[1, 2] = bx
+        Ji[2, 0] = by
+        Ji[2, 1] = -bx
+        Ji[2, 2] = 0.0
+        for q in range(3):
+            for s in range(3):
+                Ji[q, 3 + s] = 1.0 if q == s else 0.0
+        r = (r0, r1, r2)
+        bii = edge_block[e, 0]
+        bij = edge_block[e, 1]
+        bji = edge_block[e, 2]
+        bjj = edge_block[e, 3]
+        for u in range(6):
+            g = Ji[0, u] * r[0] + Ji[1, u] * r[1] + Ji[2, u] * r[2]
+            rhs[i, u] -= ew * g
+            for v in range(6):
+                blocks[bii, u, v] += ew * (Ji[0, u] * Ji[0, v] + Ji[1, u] * Ji[1, v] + Ji[2, u] * Ji[2, v])
+        # J_j = [0, −I]: Jiᵀ J_j → −Ji[:, u] in column 3+s ; J_jᵀ J_j = I on translations
+        for u in range(6):
+            for s in range(3):
+                blocks[bij, u, 3 + s] -= ew * Ji[s, u]
+                blocks[bji, 3 + s, u] -= ew * Ji[s, u]
+        for s in range(3):
+            blocks[bjj, 3 + s, 3 + s] += ew
+            rhs[j, 3 + s] += ew * r[s]
+    return energy
+
+
+@njit(cache=True)
+def _arap_energy(edges, G, R, T):
+    energy = 0.0
+    for e in range(edges.shape[0]):
+        i = edges[e, 0]
+        j = edges[e, 1]
+        for a in range(3):
+            b = R[i, a, 0] * (G[j, 0] - G[i, 0]) + R[i, a, 1] * (G[j, 1] - G[i, 1]) + R[i, a, 2] * (G[j, 2] - G[i, 2])
+            r = b + G[i, a] + T[i, a] - G[j, a] - T[j, a]
+            energy += r * r
+    return energy
+
+
+# ------------------------------------------------------------------------------------------ the solver
+
+
+def _huber_energy(r_pl: np.ndarray, e2: np.ndarray, cw: np.ndarray, huber: float, lam_pt: float) -> float:
+    ar = np.abs(r_pl)
+    psi = np.where(ar <= huber, 1.0, huber / np.maximum(ar, 1e-300))
+    rho = np.where(ar <= huber, r_pl**2, 2 * huber * ar - huber**2)
+    return float(np.sum(cw * (rho + lam_pt * psi * e2)))
+
+
+class GraphRegistration:
+    """Register a deformation graph to depth frames; build once per source mesh, call ``register`` per frame.
+
+    Parameters
+    ----------
+    vertices : (V, 3) source mesh vertices at the source frame (metres)
+    normals  : (V, 3) unit source normals
+    graph    : the mesh's DeformationGraph
+    settings : GNSettings
+    seed     : random seed of the point sampling
+    """
+
+    def __init__(self, vertices, normals, graph: DeformationGraph, settings: GNSettings = GNSettings(), *, seed=0):
+        self.V = np.ascontiguousarray(vertices, dtype=np.float64)
+        self.normals = np.ascontiguousarray(normals, dtype=np.float64)
+        self.graph = graph
+        self.settings = settings
+        self.rng = np.random.default_rng(seed)
+        self.nodes = np.ascontiguousarray(graph.vertex_nodes, dtype=np.int64)
+        self.weights = np.ascontiguousarray(graph.vertex_weights, dtype=np.float64)
+        self.G = np.ascontiguousarray(graph.node_positions, dtype=np.float64)
+        N = self.G.shape[0]
+        self.N = N
+        e = np.asarray(graph.node_edges, dtype=np.int64).reshape(-1, 2)
+        self.directed_edges = np.ascontiguousarray(np.concatenate([e, e[:, ::-1]]), dtype=np.int64)
+        self._build_pattern()
+
+    # -------- fixed block sparsity pattern
+
+    def _build_pattern(self) -> None:
+        N = self.N
+        nodes = self.nodes
+        valid = nodes >= 0
+        k_idx = np.where(valid, nodes, 0)
+        pairs_v = (k_idx[:, :, None] * N + k_idx[:, None, :]).reshape(-1)
+        ok_v = (valid[:, :, None] & valid[:, None, :]).reshape(-1)
+        de = self.directed_edges
+        keys = np.concatenate([
+            pairs_v[ok_v],
+            de[:, 0] * N + de[:, 1],
+            de[:, 1] * N + de[:, 0],
+            np.arange(N) * N + np.arange(N),
+        ])
+        keys = np.unique(keys)
+        self.block_keys = keys
+        nb = keys.size
+        vb = np.searchsorted(keys, pairs_v).reshape(-1, 4, 4)
+        vb[~(valid[:, :, None] & valid[:, None, :])] = 0
+        self.vert_block = np.ascontiguousarray(vb, dtype=np.int64)
+        i, j = de[:, 0], de[:, 1]
+        self.edge_block = np.ascontiguousarray(
+            np.stack([np.searchsorted(keys, i * N + i), np.searchsorted(keys, i * N + j),
+                      np.searchsorted(keys, j * N + i), np.searchsorted(keys, j * N + j)], axis=1),
+            dtype=np.int64,
+        )
+        self.diag_block = np.searchsorted(keys, np.arange(N) * N + np.arange(N))
+        br, bc = np.divmod(keys, N)
+        # CSR of the 6N × 6N matrix from the (nb, 6, 6) blocks: rows 6·br+u, cols 6·bc+v
+        u = np.arange(6)
+        rows = (6 * br[:, None, None] + u[None, :, None]) + 0 * u[None, None, :]
+        cols = (6 * bc[:, None, None] + u[None, None, :]) + 0 * u[None, :, None]
+        rows = rows.reshape(-1)
+        cols = cols.reshape(-1)
+        order = np.lexsort((cols, rows))
+        self.csr_perm = order
+        self.csr_indices = cols[order].astype(np.int32)
+        self.csr_indptr = np.searchsorted(rows[order], np.arange(6 * N + 1)).astype(np.int32)
+        self.coo_rows = rows[order].astype(np.int32)
+        self.num_blocks = nb
+
+    # -------- correspondences
+
+    def _sample(self, count: int, total: int) -> np.ndarray:
+        if count >= total:
+            return np.arange(total)
+        return self.rng.choice(total, size=count, replace=False)
+
+    def _correspondences(self, target: TargetFrame, R, T):
+        s = self.settings
+        cos_max = np.cos(np.deg2rad(s.max_normal_angle_deg))
+        # forward: source samples → target
+        vid = self._sample(s.points, self.V.shape[0])
+        vs = deform_points(self.V[vid], self.nodes[vid], self.weights[vid], self.G, R, T)
+        ns = deform_normals(self.normals[vid], self.nodes[vid], self.weights[vid], R)
+        if s.association == "nearest":
+            d, ti = target.tree.query(vs, k=1, distance_upper_bound=s.max_distance_m)
+            ok = np.isfinite(d)
+            ti = np.where(ok, ti, 0)
+        else:
+            uv = vs @ target.K.T
+            with np.errstate(divide="ignore", invalid="ignore"):
+                col = np.rint(uv[:, 0] / uv[:, 2])
+                row = np.rint(uv[:, 1] / uv[:, 2])
+            H, W = target.valid.shape
+            inside = (uv[:, 2] > 0) & (col >= 0) & (col < W) & (row >= 0) & (row < H)
+            rr = np.where(inside, row, 0).astype(np.int64)
+            cc = np.where(inside, col, 0).astype(np.int64)
+            ti = target.pixel_index[rr, cc]
+            ok = inside & (ti >= 0)
+            ti = np.where(ok, ti, 0)
+            ok &= np.linalg.norm(target.points[ti] - vs, axis=1) < s.max_distance_m
+        ok &= np.einsum("ij,ij->i", ns, target.normals[ti]) > cos_max
+        f_vid, f_p, f_n = vid[ok], target.points[ti[ok]], target.normals[ti[ok]]
+        f_w = np.full(f_vid.size, s.lambda_data / max(vid.size, 1))
+        if s.backward_weight <= 0:
+            return f_vid, f_p, f_n, f_w
+        # backward: target samples → nearest deformed source sample
+        tid = self._sample(s.points, target.num_points)
+        pool = self._sample(2 * s.points, self.V.shape[0])
+        vp = deform_points(self.V[pool], self.nodes[pool], self.weights[pool], self.G, R, T)
+        npool = deform_normals(self.normals[pool], self.nodes[pool], self.weights[pool], R)
+        d, si = cKDTree(vp).query(target.points[tid], k=1, distance_upper_bound=s.max_distance_m)
+        okb = np.isfinite(d)
+        si = np.where(okb, si, 0)
+        okb &= np.einsum("ij,ij->i", npool[si], target.normals[tid]) > cos_max
+        b_vid, b_p, b_n = pool[si[okb]], target.points[tid[okb]], target.normals[tid[okb]]
+        b_w = np.full(b_vid.size, s.lambda_data * s.backward_weight / max(tid.size, 1))
+        return (np.concatenate([f_vid, b_vid]), np.concatenate([f_p, b_p]), np.concatenate([f_n, b_n]),
+                np.concatenate([f_w, b_w]))
+
+    def _energy(self, vid, p, n, cw, R, T) -> float:
+        s = self.settings
+        v = deform_points(self.V[vid], self.nodes[vid], self.weights[vid], self.G, R, T)
+        e = v - p
+        r_pl = np.einsum("ij,ij->i", e, n)
+        data = _huber_energy(r_pl, np.einsum("ij,ij->i", e, e), cw, s.huber_m, s.lambda_point)
+        return data + self._arap_weight() * _arap_energy(self.directed_edges, self.G, R, T)
+
+    def _arap_weight(self) -> float:
+        return self.settings.lambda_arap / max(self.directed_edges.shape[0], 1)
+
+    # -------- linear algebra
+
+    def _assemble(self, vid, p, n, cw, R, T):
+        s = self.settings
+        blocks = np.zeros((self.num_blocks, 6, 6))
+        rhs = np.zeros((self.N, 6))
+        e_data, sq, _ = _accumulate_data(
+            np.ascontiguousarray(vid, dtype=np.int64), np.ascontiguousarray(p), np.ascontiguousarray(n),
+            np.ascontiguousarray(cw), self.V, self.nodes, self.weights, self.G, R, T, self.vert_block,
+            float(s.lambda_point), float(s.huber_m), blocks, rhs,
+        )
+        e_arap = _accumulate_arap(self.directed_edges, self.G, R, T, self._arap_weight(), self.edge_block,
+                                  blocks, rhs)
+        return blocks, rhs, e_data + e_arap, sq
+
+    def _solve(self, blocks: np.ndarray, rhs: np.ndarray, mu: float) -> np.ndarray:
+        s = self.settings
+        N = self.N
+        diag = blocks[self.diag_block]  # (N, 6, 6)
+        dvals = np.einsum("nii->ni", diag)
+        scale = float(np.mean(dvals)) if dvals.size else 1.0
+        damp = mu * (dvals + 1e-6 * scale) + 1e-12
+        blocks = blocks.copy()
+        idx = np.arange(6)
+        blocks[self.diag_block[:, None], idx[None, :], idx[None, :]] += damp
+        data = blocks.reshape(-1)[self.csr_perm]
+        b = rhs.reshape(-1)
+        if s.linear_solver == "cholesky":
+            from cholespy import CholeskySolverD, MatrixType
+
+            solver = CholeskySolverD(6 * N, self.coo_rows, self.csr_indices, data, MatrixType.COO)
+            x = np.zeros(6 * N)
+            solver.solve(b, x)
+            return x.reshape(N, 6)
+        A = csr_matrix((data, self.csr_indices, self.csr_indptr), shape=(6 * N, 6 * N))
+        Minv = np.linalg.inv(blocks[self.diag_block])  # block-Jacobi preconditioner
+        return _pcg(A, b, Minv, s.cg_iterations).reshape(N, 6)
+
+    def _rigid_align(self, target: TargetFrame, R, T):
+        """Global rigid ICP on the deformed source (coarse stage): x ↦ Q(x − c) + c + d applied to all nodes."""
+        s = self.settings
+        for _ in range(s.rigid_iterations):
+            vid, p, n, cw = self._correspondences(target, R, T)
+            if vid.size < 6:
+                break
+            x = deform_points(self.V[vid], self.nodes[vid], self.weights[vid], self.G, R, T)
+            c = x.mean(axis=0)
+            xc = x - c
+            e = x - p
+            r_pl = np.einsum("ij,ij->i", e, n)
+            ar = np.abs(r_pl)
+            psi = cw * np.where(ar <= s.huber_m, 1.0, s.huber_m / np.maximum(ar, 1e-300))
+            Jp = np.concatenate([np.cross(xc, n), n], axis=1)  # (C, 6)
+            A = np.einsum("c,ci,cj->ij", psi, Jp, Jp)
+            b = -np.einsum("c,ci,c->i", psi, Jp, r_pl)
+            # point-to-point: J = [−[xc]×, I]; JᵀJ = [[[xc]×ᵀ[xc]×, [xc]×], [[xc]×ᵀ, I]] summed
+            w = s.lambda_point * psi
+            xx = np.einsum("c,ci,cj->ij", w, xc, xc)
+            sx = np.einsum("c,ci->i", w, xc)
+            A[:3, :3] += np.trace(xx) * np.eye(3) - xx
+            skew = np.array([[0, -sx[2], sx[1]], [sx[2], 0, -sx[0]], [-sx[1], sx[0], 0]])
+            A[:3, 3:] += skew
+            A[3:, :3] += skew.T
+            A[3:, 3:] += w.sum() * np.eye(3)
+            b[:3] -= np.einsum("c,ci->i", w, np.cross(xc, e))
+            b[3:] -= np.einsum("c,ci->i", w, e)
+            A += 1e-9 * np.trace(A) * np.eye(6)
+            delta = np.linalg.solve(A, b)
+            Q = axis_angle_to_matrix(delta[:3])
+            R = Q[None] @ R
+            T = (self.G + T - c) @ Q.T + c + delta[3:] - self.G
+            if np.abs(delta).max() < s.tol:
+                break
+        return R, T
+
+    # -------- public
+
+    def register(self, target: TargetFrame, rotations: np.ndarray, translations: np.ndarray):
+        """Fit the graph to one target frame, starting from the given node transforms.
+
+        target       : TargetFrame
+        rotations    : (N, 3, 3) initial node rotations (e.g. the previous frame's)
+        translations : (N, 3) initial node translations (metres)
+        returns      : rotations (N, 3, 3), translations (N, 3), RegistrationInfo
+        """
+        t0 = time.perf_counter()
+        s = self.settings
+        R = np.array(rotations, dtype=np.float64, copy=True)
+        T = np.array(translations, dtype=np.float64, copy=True)
+        if target.num_points == 0:
+            log.warning("empty target frame: transforms kept from the previous frame")
+            return R, T, RegistrationInfo(0, np.zeros(1), 0, float("nan"), time.perf_counter() - t0)
+        R, T = self._rigid_align(target, R, T)
+        history = []
+        mu = s.damping
+        it = 0
+        inliers, sq = 0, 0.0
+        for it in range(1, s.iterations + 1):
+            vid, p, n, cw = self._correspondences(target, R, T)
+            inliers = vid.size
+            if inliers == 0:
+                log.warning("no correspondences survive rejection; frame left at its initial pose")
+                break
+            blocks, rhs, energy, sq = self._assemble(vid, p, n, cw, R, T)
+            if not history:
+                history.append(energy)
+            accepted = False
+            for _ in range(4):
+                delta = self._solve(blocks, rhs, mu)
+                R_new = axis_angle_to_matrix(delta[:, :3]) @ R
+                T_new = T + delta[:, 3:]
+                e_new = self._energy(vid, p, n, cw, R_new, T_new)
+                if e_new <= energy:
+                    accepted = True
+                    mu = max(mu / 3.0, 1e-8)
+                    break
+                mu *= 10.0
+            if not accepted:
+                history.append(energy)
+                break
+            R, T = R_new, T_new
+            history.append(e_new)
+            if np.abs(delta).max() < s.tol:
+                break
+        rmse = float(np.sqrt(sq / max(inliers, 1)))
+        return R, T, RegistrationInfo(it, np.asarray(history), int(inliers), rmse, time.perf_counter() - t0)
+
+
+def _pcg(A, b: np.ndarray, Minv: np.ndarray, maxiter: int, rtol: float = 1e-6) -> np.ndarray:
+    """Conjugate gradients with a block-diagonal (6×6) preconditioner. A (n, n) csr, b (n,), Minv (n/6, 6, 6)."""
+    def precond(r):
+        return np.einsum("nij,nj->ni", Minv, r.reshape(-1, 6)).reshape(-1)
+
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = precond(r)
+    d = z.copy()
+    rz = r @ z
+    b_norm = np.linalg.norm(b)
+    if b_norm == 0:
+        return x
+    for _ in range(maxiter):
+        Ad = A @ d
+        dAd = d @ Ad
+        if dAd <= 0:
+            break
+        alpha = rz / dAd
+        x += alpha * d
+        r -= alpha * Ad
+        if np.linalg.norm(r) < rtol * b_norm:
+            break
+        z = precond(r)
+        rz_new = r @ z
+        d = z + (rz_new / rz) * d
+        rz = rz_new
+    return x

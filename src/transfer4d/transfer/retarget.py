@@ -1,0 +1,119 @@
+"""Retargeting: drive the embedded target skeleton with the source motion, then skin the target mesh.
+
+The target's rest pose is generally not the source's (a spread leg, a lowered head), so source local rotations
+are not applied blindly. Per joint j we find the rest alignment ``A_j`` taking the target's rest bone frame to the
+source's: the parent's alignment, then the smallest rotation bringing the (aligned) target bone direction onto the
+source bone direction (one child), or the best rotation for all child directions (several children, Kabsch); the
+twist therefore comes from the parent's frame. At frame t the target's world rotation is ``G_src[t, j] @ A_j``:
+every target bone points where the source's bone points at t. Local rotations follow from the world ones; the
+root translation is the source's displacement scaled by the size ratio.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from transfer4d.errors import ShapeError
+from transfer4d.kinematics import (
+    forward_kinematics,
+    linear_blend_skinning,
+    local_from_world_rotations,
+    skinning_matrices,
+    world_rotations_from_local,
+)
+from transfer4d.records import MotionSkeleton
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Smallest rotation taking direction a to direction b (3,) → (3, 3), det +1 (antiparallel handled)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    a = a / max(np.linalg.norm(a), 1e-300)
+    b = b / max(np.linalg.norm(b), 1e-300)
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if c < -1.0 + 1e-10:
+        # 180°: rotate about any axis perpendicular to a
+        axis = np.cross(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(axis) < 1e-6:
+            axis = np.cross(a, [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return 2.0 * np.outer(axis, axis) - np.eye(3)
+    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return np.eye(3) + K + K @ K / (1.0 + c)
+
+
+def rest_alignment(
+    joint_parents: np.ndarray, source_rest: np.ndarray, target_rest: np.ndarray
+) -> np.ndarray:
+    """Per-joint rotations A (J, 3, 3) taking the target's rest bone frames onto the source's.
+
+    joint_parents : (J,)
+    source_rest   : (J, 3) source rest joints
+    target_rest   : (J, 3) embedded target rest joints (same frame)
+    """
+    parents = np.asarray(joint_parents, dtype=np.int64)
+    J = parents.shape[0]
+    A = np.tile(np.eye(3), (J, 1, 1))
+    for j in range(J):
+        base = A[parents[j]] if parents[j] >= 0 else np.eye(3)
+        kids = np.nonzero(parents == j)[0]
+        if kids.size == 0:
+            A[j] = base
+            continue
+        dt = (target_rest[kids] - target_rest[j]) @ base.T
+        ds = source_rest[kids] - source_rest[j]
+        nt = np.linalg.norm(dt, axis=1)
+        ns = np.linalg.norm(ds, axis=1)
+        good = (nt > 1e-9) & (ns > 1e-9)
+        if not np.any(good):
+            A[j] = base
+            continue
+        dt, ds = dt[good] / nt[good, None], ds[good] / ns[good, None]
+        if dt.shape[0] == 1:
+            A[j] = rotation_between(dt[0], ds[0]) @ base
+            continue
+        H = dt.T @ ds
+        U, S, Vt = np.linalg.svd(H)
+        if S[1] < 1e-6 * max(S[0], 1e-300):  # all child directions parallel: no twist information
+            A[j] = rotation_between(dt.mean(0), ds.mean(0)) @ base
+            continue
+        D = np.eye(3)
+        D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+        A[j] = (Vt.T @ D @ U.T) @ base
+    return A
+
+
+def retarget_motion(
+    source: MotionSkeleton, target_rest_joint_positions: np.ndarray, *, size_ratio: float = 1.0
+) -> MotionSkeleton:
+    """The source motion on the target skeleton (rest = ``target_rest_joint_positions``, same frame).
+
+    returns : MotionSkeleton with the source's names and topology, the target's rest joints, local rotations
+              (T, J, 3, 3), root translations scaled by ``size_ratio`` about the rest root, joint positions (T, J, 3)
+    """
+    target_rest = np.asarray(target_rest_joint_positions, dtype=np.float64)
+    if target_rest.shape != source.rest_joint_positions.shape:
+        raise ShapeError(f"target rest joints {target_rest.shape} differ from the source's "
+                         f"{source.rest_joint_positions.shape}")
+    parents = np.asarray(source.joint_parents, dtype=np.int64)
+    A = rest_alignment(parents, source.rest_joint_positions, target_rest)
+    G = world_rotations_from_local(parents, source.local_rotations) @ A[None]
+    local = local_from_world_rotations(parents, G)
+    root = target_rest[0] + size_ratio * (source.root_translations - source.rest_joint_positions[0])
+    world = forward_kinematics(parents, target_rest, local, root)
+    return MotionSkeleton(
+        joint_names=tuple(source.joint_names),
+        joint_parents=parents.copy(),
+        rest_joint_positions=target_rest.copy(),
+        local_rotations=local,
+        root_translations=root,
+        joint_positions=world[..., :3, 3].copy(),
+    )
+
+
+def deform(motion: MotionSkeleton, rest_vertices: np.ndarray, skin_weights: np.ndarray) -> np.ndarray:
+    """Linear blend skinning of the target mesh with its retargeted motion → (T, V, 3) metres."""
+    world = forward_kinematics(motion.joint_parents, motion.rest_joint_positions, motion.local_rotations,
+                               motion.root_translations)
+    return linear_blend_skinning(rest_vertices, skin_weights, skinning_matrices(world, motion.rest_joint_positions))

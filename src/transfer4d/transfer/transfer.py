@@ -1,0 +1,170 @@
+"""The transfer stage: source motion skeleton + target mesh → rigged, skinned, animated target (pure, no I/O).
+
+Steps (each timed in ``TransferResult.seconds``): prepare (clean, align), embed (skeleton into the target), weights
+(bone heat), retarget (motion on the embedded skeleton + linear blend skinning). Export is done by the command.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from transfer4d.records import MotionSkeleton
+from transfer4d.transfer.bone_heat import BoneHeatResult, bone_heat_weights, dense_from_influences, limit_influences
+from transfer4d.transfer.embed import Embedding, embed_skeleton
+from transfer4d.transfer.prepare import AlignedTarget, PreparedTarget, align_target_candidates, prepare_target
+from transfer4d.transfer.retarget import deform, retarget_motion
+
+log = logging.getLogger(__name__)
+
+STEPS = ("prepare", "embed", "weights", "retarget")
+
+
+@dataclass(frozen=True)
+class TransferSettings:
+    """Options of the transfer stage.
+
+    keep_largest   : keep only the target's largest connected component
+    fill_holes     : close boundary loops of the target
+    rotate         : (3, 3) explicit file→source rotation of the target (skips the orientation search), or None
+    up             : (3,) the target file's up axis (restricts the search), or None
+    unit_scale     : multiply the target's coordinates by this (None: automatic for gross unit mismatches)
+    refine         : articulated refinement of the embedding (None: automatic)
+    heat_constant  : c in the bone-heat H_vv = c / d²
+    max_influences : joints per vertex in the exported skin
+    orientation_candidates : how many of the best rigid alignments to embed before choosing
+    """
+
+    keep_largest: bool = False
+    fill_holes: bool = True
+    rotate: np.ndarray | None = None
+    up: np.ndarray | None = None
+    unit_scale: float | None = None
+    refine: bool | None = None
+    heat_constant: float = 1.0
+    max_influences: int = 4
+    orientation_candidates: int = 4
+
+
+@dataclass(frozen=True)
+class TransferResult:
+    """Everything the transfer produced (source frame, metres).
+
+    prepared     : cleaned target (file axes) with ``prepared_of_original``
+    aligned      : the target moved into the source frame (``aligned.vertices`` is the rest mesh)
+    embedding    : embedded skeleton
+    heat         : bone-heat weights and fallback counts
+    skin_joints  : (V, k) int64 — exported influences
+    skin_weights : (V, k) float64 — rows sum to 1
+    motion       : the target's MotionSkeleton (rest = embedded joints)
+    vertices     : (T, V, 3) float64 — retargeted mesh per frame (prepared vertex order)
+    seconds      : wall time per step
+    """
+
+    prepared: PreparedTarget
+    aligned: AlignedTarget
+    embedding: Embedding
+    heat: BoneHeatResult
+    skin_joints: np.ndarray
+    skin_weights: np.ndarray
+    motion: MotionSkeleton
+    vertices: np.ndarray
+    seconds: dict = field(default_factory=dict)
+
+    @property
+    def faces(self) -> np.ndarray:
+        return self.aligned.faces
+
+    @property
+    def rest_vertices(self) -> np.ndarray:
+        return self.aligned.vertices
+
+    def vertices_in_file_order(self) -> tuple[np.ndarray, np.ndarray]:
+        """(T, n, 3) retargeted vertices of the file vertices that were kept, and their file indices (n,)."""
+        kept = np.nonzero(self.prepared.prepared_of_original >= 0)[0]
+        return self.vertices[:, self.prepared.prepared_of_original[kept]], kept
+
+    def report(self) -> dict:
+        names = self.motion.joint_names
+        return {
+            "target": self.prepared.report,
+            "alignment": {k: v for k, v in self.aligned.report.items()},
+            "embedding": {**self.embedding.report,
+                          "not_embedded_names": [names[j] for j in self.embedding.report["not_embedded"]]},
+            "weights": {
+                "invisible_vertices": self.heat.invisible_vertices,
+                "fallback_components": self.heat.fallback_components,
+                "fallback_vertices": self.heat.fallback_vertices,
+            },
+        }
+
+
+def transfer(
+    source: MotionSkeleton,
+    target_vertices: np.ndarray,
+    target_faces: np.ndarray,
+    *,
+    settings: TransferSettings | None = None,
+    name: str = "target",
+    progress: Callable[[int, int], None] | None = None,
+) -> TransferResult:
+    """Embed ``source``'s skeleton into the target mesh, skin it and retarget the motion.
+
+    source          : motion skeleton (camera frame of the source frame)
+    target_vertices : (V, 3) as read from the file (any units, any orientation)
+    target_faces    : (F, 3) int
+    name            : the target's file name, for messages
+    raises          : InputError for unusable meshes (naming ``name``)
+    """
+    settings = settings or TransferSettings()
+    seconds: dict[str, float] = {}
+    done = 0
+
+    def tick(step: str, t0: float) -> None:
+        nonlocal done
+        seconds[step] = time.perf_counter() - t0
+        done += 1
+        if progress is not None:
+            progress(done, len(STEPS))
+
+    t0 = time.perf_counter()
+    joints = np.asarray(source.rest_joint_positions, dtype=np.float64)
+    source_size = float(np.linalg.norm(joints.max(0) - joints.min(0)))
+    prepared = prepare_target(
+        target_vertices, target_faces, name=name, keep_largest=settings.keep_largest, fill_holes=settings.fill_holes,
+        unit_scale=settings.unit_scale, source_size_m=source_size if source_size > 0 else None,
+    )
+    candidates = align_target_candidates(prepared, joints, source.joint_parents, rotate=settings.rotate,
+                                         up=settings.up, name=name, top_k=settings.orientation_candidates)
+    tick("prepare", t0)
+
+    # A rigid fit cannot rank orientations of a differently posed target reliably: embed the best few and keep
+    # the one whose embedded skeleton fits the target best.
+    t0 = time.perf_counter()
+    tried = [(a, embed_skeleton(a, joints, source.joint_parents, refine=settings.refine)) for a in candidates]
+    aligned, embedding = min(tried, key=lambda ae: ae[1].report["fit_cost"])
+    if len(tried) > 1:
+        log.info("orientation: %s (embedding costs %s)", aligned.report["orientation"],
+                 ", ".join(f"{e.report['fit_cost']:.3f}" for _, e in tried))
+    tick("embed", t0)
+
+    t0 = time.perf_counter()
+    heat = bone_heat_weights(aligned.vertices, aligned.faces, embedding.rest_joint_positions, source.joint_parents,
+                             heat_constant=settings.heat_constant)
+    skin_joints, skin_weights = limit_influences(heat.weights, settings.max_influences)
+    tick("weights", t0)
+
+    t0 = time.perf_counter()
+    motion = retarget_motion(source, embedding.rest_joint_positions, size_ratio=embedding.size_ratio)
+    dense = dense_from_influences(skin_joints, skin_weights, len(source.joint_names))
+    vertices = deform(motion, aligned.vertices, dense)
+    tick("retarget", t0)
+    log.info("transfer: %s", ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()))
+    return TransferResult(
+        prepared=prepared, aligned=aligned, embedding=embedding, heat=heat, skin_joints=skin_joints,
+        skin_weights=skin_weights, motion=motion, vertices=vertices, seconds=seconds,
+    )

@@ -1,0 +1,456 @@
+"""Artefacts → compact binary data for the viewer page (``OUT/viewer/data.js``).
+
+The viewer never calls an algorithm: it reads what the stages wrote (``capture.json`` → the capture's depth
+frames, ``track.npz``, ``skeleton.npz``, ``result.glb``, ``*_metrics.json``) and packs it small:
+
+- every position is converted from the camera frame (x right, y down, z forward) to the glTF frame
+  (``C = diag(1, −1, −1)``, as ``transfer4d.io.gltf`` does), so the object stands upright in three.js
+  (+Y up) and lines up with ``result.glb``;
+- point clouds and the tracked mesh are int16-quantised relative to one scene box (three.js reads them as
+  *normalised* Int16 attributes in [−1, 1] and the box's centre/half-extent become the object transform);
+  point clouds are subsampled (at most ``max_points`` per frame, a fixed pixel priority so the sample does not
+  shimmer between frames) and cropped to the tracked object's neighbourhood;
+- the tracked mesh is decimated on its pixel grid when it has more than ``max_mesh_vertices`` vertices;
+- the data file is one classic script, ``window.T4D_DATA = {meta, blobs}``, blobs base64-encoded, so the
+  page also works from ``file://`` (where Chromium blocks ``fetch`` and ES-module imports).
+
+Any artefact may be missing; ``meta["missing"]`` says what, and the page shows the rest.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import logging
+import math
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from transfer4d.errors import InputError, ShapeError
+
+log = logging.getLogger(__name__)
+
+#: camera frame → glTF / three.js frame (rotation by 180° about x), as in ``transfer4d.io.gltf``.
+VIEW_FROM_CAMERA = np.diag([1.0, -1.0, -1.0])
+DEFAULT_MAX_POINTS = 30_000
+DEFAULT_MAX_MESH_VERTICES = 30_000
+DEFAULT_FPS = 30.0
+DATA_FORMAT_VERSION = 1
+METRIC_FILES = ("track_metrics.json", "skeleton_metrics.json", "transfer_metrics.json")
+
+
+@dataclass
+class ViewerData:
+    """What the page gets: JSON-able ``meta`` and named binary ``blobs`` (raw little-endian bytes)."""
+
+    meta: dict = field(default_factory=dict)
+    blobs: dict[str, bytes] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------------------------- quantisation
+def scene_box(points: Iterable[np.ndarray], *, pad: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned box around several point sets, padded by ``pad`` × its diagonal (at least 1 mm).
+
+    points  : iterable of (..., 3) arrays, metres (empty arrays are ignored)
+    returns : lo (3,), hi (3,) float64 metres; the unit box around 0 if there is no point at all
+    """
+    los, his = [], []
+    for p in points:
+        p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+        p = p[np.isfinite(p).all(axis=1)]
+        if len(p):
+            los.append(p.min(axis=0))
+            his.append(p.max(axis=0))
+    if not los:
+        return -np.ones(3), np.ones(3)
+    lo, hi = np.min(los, axis=0), np.max(his, axis=0)
+    margin = max(pad * float(np.linalg.norm(hi - lo)), 1e-3)
+    return lo - margin, hi + margin
+
+
+def quantize(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Quantise positions to int16 relative to a box: q = round((p − centre) / half · 32767).
+
+    points : (..., 3) metres; values outside the box are clipped to it
+    lo, hi : (3,) box corners, metres
+    returns: (..., 3) int16; ``dequantize`` inverts it to within half a step (half / 32767 / 2)
+    """
+    centre, half = _centre_half(lo, hi)
+    q = np.rint((np.asarray(points, dtype=np.float64) - centre) / half * 32767.0)
+    return np.clip(q, -32767, 32767).astype(np.int16)
+
+
+def dequantize(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Inverse of ``quantize`` (what three.js computes from a normalised Int16 attribute and the transform).
+
+    q       : (..., 3) int16
+    returns : (..., 3) float64 metres
+    """
+    centre, half = _centre_half(lo, hi)
+    return np.asarray(q, dtype=np.float64) / 32767.0 * half + centre
+
+
+def _centre_half(lo, hi) -> tuple[np.ndarray, np.ndarray]:
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64)
+    return (lo + hi) / 2.0, np.maximum((hi - lo) / 2.0, 1e-6)
+
+
+# --------------------------------------------------------------------------------------------- point clouds
+def sample_point_clouds(
+    depth_m: np.ndarray,
+    K: np.ndarray,
+    *,
+    max_points: int = DEFAULT_MAX_POINTS,
+    crop: tuple[np.ndarray, np.ndarray] | None = None,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Back-project every depth frame and keep at most ``max_points`` points per frame.
+
+    depth_m    : (T, H, W) metres, 0 = no reading
+    K          : (3, 3) intrinsics
+    max_points : cap per frame; the kept pixels are those of lowest fixed random priority (the same for all
+                 frames, so a static surface keeps the same sample and the cloud does not shimmer)
+    crop       : optional (lo, hi) box in the **camera** frame, metres; points outside are dropped first
+    returns    : points (N, 3) float32 camera-frame metres, all frames concatenated; counts (T,) int64 points
+                 kept per frame; candidates (T,) int64 valid (in-crop) pixels per frame before the cap
+    """
+    from transfer4d.camera import backproject_pixels
+
+    depth = np.asarray(depth_m)
+    if depth.ndim != 3:
+        raise ShapeError(f"depth_m must be (T, H, W), got {depth.shape}")
+    T, H, W = depth.shape
+    priority = np.random.default_rng(seed).permutation(H * W).astype(np.int64)
+    chunks, counts, candidates = [], np.zeros(T, dtype=np.int64), np.zeros(T, dtype=np.int64)
+    for t in range(T):  # frames, not pixels: each frame is vectorised
+        flat = depth[t].reshape(-1)
+        valid = flat > 0
+        if crop is not None:
+            valid &= (flat >= crop[0][2]) & (flat <= crop[1][2])
+        idx = np.flatnonzero(valid)
+        pts = backproject_pixels(idx // W, idx % W, flat[idx], K)
+        if crop is not None and len(idx):
+            inside = np.all((pts >= crop[0]) & (pts <= crop[1]), axis=1)
+            idx, pts = idx[inside], pts[inside]
+        candidates[t] = len(idx)
+        if len(idx) > max_points:
+            pick = np.argpartition(priority[idx], max_points - 1)[:max_points]
+            pts = pts[np.sort(pick)]
+        chunks.append(pts.astype(np.float32))
+        counts[t] = len(pts)
+    points = np.concatenate(chunks) if chunks else np.zeros((0, 3), np.float32)
+    return points, counts, candidates
+
+
+# --------------------------------------------------------------------------------------------- mesh
+def decimate_grid_mesh(
+    vertices: np.ndarray, faces: np.ndarray, vertex_pixel: np.ndarray | None, *, max_vertices: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Coarsen a depth-image mesh (one vertex per pixel) to at most ``max_vertices`` vertices.
+
+    Keeps the vertices whose pixel row and column are multiples of a stride s and re-triangulates the coarse
+    grid: two triangles per s×s block whose 4 corners exist and whose 5 edges are all shorter than s × the
+    longest edge of the original mesh (so holes and depth jumps stay open).
+
+    vertices     : (V, 3) metres (source frame)
+    faces        : (F, 3) int
+    vertex_pixel : (V, 2) int (row, column) or None (then only a mesh small enough is accepted as is)
+    returns      : keep (V',) int64 indices into ``vertices``; faces (F', 3) int64 into ``keep``
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    V = len(vertices)
+    if V <= max_vertices or vertex_pixel is None or len(faces) == 0:
+        return np.arange(V, dtype=np.int64), faces
+    pix = np.asarray(vertex_pixel, dtype=np.int64)
+    if pix.shape != (V, 2):
+        raise ShapeError(f"vertex_pixel must be (V={V}, 2), got {pix.shape}")
+    e = vertices[faces] - vertices[np.roll(faces, 1, axis=1)]
+    max_edge = float(np.sqrt((e**2).sum(-1)).max())
+    s = max(2, math.ceil(math.sqrt(V / max_vertices)))
+    while True:
+        keep = np.flatnonzero((pix[:, 0] % s == 0) & (pix[:, 1] % s == 0))
+        if len(keep) <= max_vertices:
+            break
+        s += 1
+    rows, cols = pix[keep, 0] // s, pix[keep, 1] // s
+    rows -= rows.min()
+    cols -= cols.min()
+    grid = np.full((rows.max() + 2, cols.max() + 2), -1, dtype=np.int64)
+    grid[rows, cols] = np.arange(len(keep))
+    a, b, c, d = grid[:-1, :-1], grid[:-1, 1:], grid[1:, :-1], grid[1:, 1:]
+    ok = (a >= 0) & (b >= 0) & (c >= 0) & (d >= 0)
+    a, b, c, d = a[ok], b[ok], c[ok], d[ok]
+    p = vertices[keep]
+    limit = s * max_edge
+    short = np.ones(len(a), dtype=bool)
+    for i, j in ((a, b), (a, c), (b, d), (c, d), (b, c)):
+        short &= np.linalg.norm(p[i] - p[j], axis=1) < limit
+    a, b, c, d = a[short], b[short], c[short], d[short]
+    new_faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
+    return keep, new_faces
+
+
+# --------------------------------------------------------------------------------------------- metrics
+def per_frame_series(metrics: dict, *, frames: int | None = None, prefix: str = "") -> dict[str, list]:
+    """Find per-frame numeric arrays anywhere in a metrics dict.
+
+    metrics : parsed ``*_metrics.json``
+    frames  : if given, only lists of exactly this length count; else any numeric list of length ≥ 2
+    returns : {dotted key: list of float or None (NaN, inf and null become None)}
+    """
+    found: dict[str, list] = {}
+    for key, value in metrics.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            found.update(per_frame_series(value, frames=frames, prefix=f"{name}."))
+        elif isinstance(value, list) and value and all(_is_number_or_null(x) for x in value):
+            if any(x is not None for x in value) and (len(value) == frames if frames else len(value) >= 2):
+                found[name] = [_finite_or_none(x) for x in value]
+    return found
+
+
+def scalar_metrics(metrics: dict, *, prefix: str = "") -> dict[str, float | str]:
+    """Flat {dotted key: number or short string} of a metrics dict's scalars (lists left out)."""
+    out: dict[str, float | str] = {}
+    for key, value in metrics.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(scalar_metrics(value, prefix=f"{name}."))
+        elif isinstance(value, bool):
+            out[name] = str(value).lower()
+        elif isinstance(value, int | float):
+            out[name] = _finite_or_none(value)
+        elif isinstance(value, str) and len(value) <= 80:
+            out[name] = value
+    return out
+
+
+def _is_number_or_null(x) -> bool:
+    return x is None or (isinstance(x, int | float) and not isinstance(x, bool))
+
+
+def _finite_or_none(x):
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+# --------------------------------------------------------------------------------------------- export
+def export_viewer_data(
+    out_dir: str | os.PathLike,
+    *,
+    max_points: int = DEFAULT_MAX_POINTS,
+    max_mesh_vertices: int = DEFAULT_MAX_MESH_VERTICES,
+) -> ViewerData:
+    """Read every artefact present in ``out_dir`` and pack it for the page.
+
+    out_dir           : a run's output folder (any artefact may be missing)
+    max_points        : point-cloud cap per frame
+    max_mesh_vertices : tracked-mesh cap (decimated on its pixel grid above it)
+    returns           : ``ViewerData``; ``meta["missing"]`` lists human-readable notes on what is absent
+    """
+    from transfer4d.artefacts import load_npz, read_json, recorded_capture_path
+    from transfer4d.io.capture import read_capture
+
+    out = Path(out_dir)
+    if not out.is_dir():
+        raise InputError(f"{out}: no such output folder")
+    C = VIEW_FROM_CAMERA
+    data = ViewerData()
+    meta = data.meta
+    meta.update(
+        version=DATA_FORMAT_VERSION, title=out.resolve().name, fps=DEFAULT_FPS, missing=[], frames=0, has={}
+    )
+    missing: list[str] = meta["missing"]
+    frame_counts: list[int] = []
+
+    # ---- tracked mesh (camera frame in the file)
+    track = None
+    try:
+        track = load_npz(out / "track.npz", required=("vertices", "faces", "trajectory"))
+    except InputError as exc:
+        missing.append(f"track.npz: {_why(exc)} — run `t4d track` (tracked source mesh)")
+    # ---- skeleton
+    skel = None
+    try:
+        skel = load_npz(out / "skeleton.npz", required=("joint_names", "joint_parents", "joint_positions"))
+    except InputError as exc:
+        missing.append(f"skeleton.npz: {_why(exc)} — run `t4d skeleton` (motion skeleton)")
+    # ---- capture
+    capture = None
+    try:
+        capture_path = recorded_capture_path(out)
+        info = read_json(out / "capture.json")
+        kwargs = {k: info[k] for k in ("intrinsics", "depth_scale") if info.get(k) is not None}
+        capture = read_capture(capture_path, **kwargs)
+        meta["capture"] = str(capture_path)
+    except (InputError, KeyError, TypeError) as exc:
+        missing.append(f"capture: {_why(exc)} (input depth frames)")
+
+    traj = None
+    if track is not None:
+        traj = np.asarray(track["trajectory"], dtype=np.float64)
+        if traj.ndim != 3 or traj.shape[2] != 3 or traj.shape[1] != len(track["vertices"]):
+            missing.append(f"track.npz: trajectory has shape {traj.shape}, expected (T, V, 3)")
+            track = traj = None
+    joints = None
+    if skel is not None:
+        joints = np.asarray(skel["joint_positions"], dtype=np.float64)
+        parents = np.asarray(skel["joint_parents"], dtype=np.int64).reshape(-1)
+        if joints.ndim != 3 or joints.shape[1:] != (len(parents), 3):
+            missing.append(
+                f"skeleton.npz: joint_positions has shape {joints.shape}, expected (T, J={len(parents)}, 3)"
+            )
+            skel = joints = None
+
+    # ---- the scene box (camera frame) and the crop for the point clouds
+    crop = None
+    if traj is not None or joints is not None:
+        lo_c, hi_c = scene_box([a for a in (traj, joints) if a is not None], pad=0.0)
+        margin = max(0.25 * float(np.linalg.norm(hi_c - lo_c)), 0.1)
+        crop = (lo_c - margin, hi_c + margin)
+
+    points = counts = None
+    if capture is not None:
+        points, counts, candidates = sample_point_clouds(
+            capture.depth_m, capture.K, max_points=max_points, crop=crop
+        )
+        frame_counts.append(capture.num_frames)
+        if points.shape[0] == 0:
+            missing.append("capture: no depth reading near the tracked object in any frame")
+        H, W = capture.image_size
+        meta["capture_info"] = {
+            "frames": capture.num_frames,
+            "width": W,
+            "height": H,
+            "fx": float(capture.K[0, 0]),
+            "max_points": max_points,
+        }
+
+    view_sets = [(a.reshape(-1, 3) @ C.T) for a in (traj, joints, points) if a is not None and a.size]
+    lo, hi = scene_box(view_sets)
+    meta["box"] = {"lo": lo.tolist(), "hi": hi.tolist()}
+
+    if points is not None and points.shape[0]:
+        data.blobs["points"] = quantize(points.astype(np.float64) @ C.T, lo, hi).tobytes()
+        offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        data.blobs["point_offsets"] = offsets.astype(np.uint32).tobytes()
+        data.blobs["point_counts"] = counts.astype(np.uint32).tobytes()
+        z = points[:, 2]
+        z_lo, z_hi = np.percentile(z, [1, 99]) if len(z) else (0.0, 1.0)
+        stride = math.sqrt(max(1.0, candidates.sum() / max(1, counts.sum())))  # pixels between kept points
+        meta["points"] = {
+            "frames": len(counts),
+            "total": int(counts.sum()),
+            "max_per_frame": int(counts.max()),
+            "mean_per_frame": float(np.mean(counts)),
+            "depth_range_m": [float(z_lo), float(max(z_hi, z_lo + 1e-3))],
+            "point_size_m": float(np.median(z) / capture.K[0, 0] * stride * 1.2),
+        }
+
+    if traj is not None:
+        pixel = track.get("vertex_pixel")
+        keep, faces = decimate_grid_mesh(
+            track["vertices"], track["faces"], pixel, max_vertices=max_mesh_vertices
+        )
+        sub = traj[:, keep] @ C.T
+        data.blobs["mesh_positions"] = quantize(sub, lo, hi).tobytes()
+        data.blobs["mesh_faces"] = faces.astype(np.uint32).tobytes()
+        frame_counts.append(traj.shape[0])
+        meta["mesh"] = {
+            "frames": traj.shape[0],
+            "vertices": len(keep),
+            "faces": len(faces),
+            "source_vertices": int(traj.shape[1]),
+            "source_faces": len(track["faces"]),
+            "source_frame": int(track["source_frame"]) if "source_frame" in track else 0,
+        }
+
+    if joints is not None:
+        data.blobs["joint_positions"] = (joints @ C.T).astype(np.float32).tobytes()
+        data.blobs["joint_parents"] = parents.astype(np.int32).tobytes()
+        frame_counts.append(joints.shape[0])
+        meta["skeleton"] = {
+            "frames": joints.shape[0],
+            "joints": len(parents),
+            "names": [str(n) for n in np.asarray(skel["joint_names"]).reshape(-1)],
+        }
+        if "fps" in skel:
+            meta["fps"] = float(np.asarray(skel["fps"]).reshape(-1)[0])
+
+    # ---- the result (glTF, already +Y up)
+    glb = out / "result.glb"
+    if glb.is_file():
+        raw = glb.read_bytes()
+        if raw[:4] == b"glTF":
+            data.blobs["glb"] = raw
+            meta["glb"] = {"file": glb.name, "bytes": len(raw)}
+        else:
+            missing.append("result.glb: not a binary glTF file")
+    else:
+        missing.append("result.glb: not found — run `t4d transfer` (animated target mesh)")
+
+    # ---- metrics
+    frames = max(frame_counts) if frame_counts else 0
+    meta["frames"] = frames
+    series, scalars = {}, {}
+    for name in METRIC_FILES:
+        path = out / name
+        if not path.is_file():
+            continue
+        try:
+            metrics = read_json(path)
+        except InputError as exc:
+            missing.append(f"{name}: {_why(exc)}")
+            continue
+        if not isinstance(metrics, dict):
+            continue
+        stage = name.removesuffix("_metrics.json")
+        for key, values in per_frame_series(metrics, frames=frames or None).items():
+            series[f"{stage}: {key}"] = values
+        scalars[stage] = scalar_metrics(metrics)
+    if not (out / "track_metrics.json").is_file():
+        missing.append("track_metrics.json: not found (per-frame metric plots)")
+    meta["series"] = series
+    meta["scalars"] = scalars
+    meta["has"] = {
+        "points": "points" in data.blobs,
+        "mesh": "mesh_positions" in data.blobs,
+        "skeleton": "joint_positions" in data.blobs,
+        "glb": "glb" in data.blobs,
+    }
+    return data
+
+
+def _why(exc: Exception) -> str:
+    """The part of an error message after the file name (messages read '<file>: <what is wrong>')."""
+    text = str(exc)
+    return text.split(": ", 1)[1] if ": " in text else text
+
+
+def data_script(data: ViewerData) -> str:
+    """The classic-script text of ``data.js``: ``window.T4D_DATA = {"meta": …, "blobs": {name: base64}};``."""
+    payload = {
+        "meta": data.meta,
+        "blobs": {k: base64.b64encode(v).decode("ascii") for k, v in data.blobs.items()},
+    }
+    text = json.dumps(payload, separators=(",", ":"), allow_nan=False, default=_finite_or_none)
+    return f"window.T4D_DATA = {text};\n"
+
+
+def parse_data_script(text: str) -> ViewerData:
+    """Inverse of ``data_script`` (for tests and tools)."""
+    head = "window.T4D_DATA = "
+    if not text.startswith(head):
+        raise ValueError("not a T4D data script")
+    payload = json.loads(text[len(head) :].rstrip().rstrip(";"))
+    return ViewerData(
+        meta=payload["meta"], blobs={k: base64.b64decode(v) for k, v in payload["blobs"].items()}
+    )

@@ -1,0 +1,45 @@
+import subprocess
+import sys
+
+import numpy as np
+from conftest import MOOSE, write_depth_folder
+from PIL import Image
+
+from transfer4d import __version__
+from transfer4d.cli import COMMANDS, main
+
+
+def test_version(capsys):
+    assert main(["--version"]) == 0
+    assert __version__ in capsys.readouterr().out
+
+
+def test_every_command_has_help(capsys):
+    assert main(["--help"]) == 0
+    for name in COMMANDS:
+        assert main([name, "--help"]) == 0, name
+    out = capsys.readouterr().out
+    assert "Usage" in out
+
+
+def test_info_on_moose(capsys):
+    assert main(["info", str(MOOSE)]) == 0
+    out = capsys.readouterr().out
+    assert "frames      2" in out and "512 × 500 px" in out and "fx=443.68" in out
+    assert "masks       none" in out
+
+
+def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
+    write_depth_folder(tmp_path, np.zeros((1, 4, 4), dtype=np.uint16))
+    Image.fromarray(np.zeros((4, 4), dtype=np.uint8)).save(tmp_path / "depth" / "frame_5.png")
+    assert main(["info", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("t4d: error:") and "frame_5.png" in err[0]
+
+
+def test_console_script_no_traceback(tmp_path):
+    (tmp_path / "depth").mkdir()
+    result = subprocess.run([sys.executable, "-m", "transfer4d.cli", "info", str(tmp_path)],
+                            capture_output=True, text=True)
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr and "no depth frames" in result.stderr
