@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -21,7 +21,7 @@ TARGET = 5000
 ALL = [(family, preset) for family, presets in FAMILIES.items() for preset in presets]
 
 
-@lru_cache(maxsize=None)
+@cache
 def creature(family: str, preset: str, seed: int = 0, vertices: int = TARGET) -> Creature:
     return make_creature(family, preset=preset, seed=seed, vertices=vertices)
 
@@ -75,8 +75,10 @@ def test_skeleton_layout_in_creature_frame(family, preset):
         assert np.sign(pos[leg.joints[0]][2]) == leg.side  # left = −z, right = +z
         assert pos[leg.joints[3]][1] < 0.1 * V[:, 1].max() or leg.kind == "arm"  # feet reach the ground
     # every joint lies in or near the body (a missing limb would leave its joints in the air)
-    tree_dist = np.linalg.norm(c.rest_joint_positions[:, None, :] - V[None, ::3, :], axis=2).min(axis=1)
-    assert tree_dist.max() < 0.1
+    mesh = trimesh.Trimesh(V, c.faces, process=False)
+    inside = mesh.contains(c.rest_joint_positions)
+    near = np.linalg.norm(c.rest_joint_positions[:, None, :] - V[None, :, :], axis=2).min(axis=1) < 0.03
+    assert np.all(inside | near), [n for n, ok in zip(c.joint_names, inside | near, strict=True) if not ok]
 
 
 def test_real_sizes():
@@ -94,16 +96,18 @@ def test_real_sizes():
 
 
 def _proportions(c: Creature) -> np.ndarray:
-    """Scale-free proportions: leg length, girth, head–neck reach, tail/abdomen reach over the spine length."""
+    """Scale-free proportions over the root → chest length: leg length, girth, chest → head-end, tail
+    reach."""
     rig = creature_rig(c)
     p = {n: c.rest_joint_positions[i] for i, n in enumerate(c.joint_names)}
     spine = sum(np.linalg.norm(p[b] - p[a]) for a, b in zip(rig.spine[:-1], rig.spine[1:], strict=True))
-    spine = max(spine, 1e-3) + np.linalg.norm(p[rig.head] - p[rig.spine[-1]])
+    spine = spine if len(rig.spine) > 1 else np.ptp(c.rest_vertices[:, 0])
     leg = rig.legs[0].joints
     leg_len = p[leg[0]][1] - p[leg[3]][1]
     girth = np.ptp(c.rest_vertices[:, 2])
-    head = np.linalg.norm(p[rig.head_end] - p[rig.head])
-    return np.array([leg_len, girth, head]) / spine
+    head = np.linalg.norm(p[rig.head_end] - p[rig.spine[-1]])
+    tail = np.linalg.norm(p[rig.tail[-1]] - p[rig.spine[0]]) if rig.tail else 1.0
+    return np.array([leg_len, girth, head, tail]) / spine
 
 
 @pytest.mark.parametrize("family", list(FAMILIES))
@@ -115,7 +119,10 @@ def test_presets_share_topology_but_not_proportions(family):
     props = [_proportions(c) for c in cs]
     for i in range(len(props)):
         for j in range(i + 1, len(props)):
-            assert np.max(np.abs(props[i] / props[j] - 1.0)) > 0.15, (FAMILIES[family][i], FAMILIES[family][j])
+            assert np.max(np.abs(props[i] / props[j] - 1.0)) > 0.15, (
+                FAMILIES[family][i],
+                FAMILIES[family][j],
+            )
 
 
 def test_bear_and_cow_differ_as_animals():
@@ -166,7 +173,9 @@ def test_identity_pose_reproduces_rest_mesh(family):
     rot = np.broadcast_to(np.eye(3), (1, J, 3, 3))
     world = forward_kinematics(c.joint_parents, c.rest_joint_positions, rot, c.rest_joint_positions[:1])
     np.testing.assert_allclose(world[0, :, :3, 3], c.rest_joint_positions, atol=1e-12)
-    V = linear_blend_skinning(c.rest_vertices, c.skin_weights, skinning_matrices(world, c.rest_joint_positions))
+    V = linear_blend_skinning(
+        c.rest_vertices, c.skin_weights, skinning_matrices(world, c.rest_joint_positions)
+    )
     np.testing.assert_allclose(V[0], c.rest_vertices, atol=1e-10)
 
 
@@ -180,7 +189,9 @@ def test_rigid_root_transform_moves_mesh_rigidly(family):
     rot[0, 0] = R
     root = (R @ c.rest_joint_positions[0] + t)[None]
     world = forward_kinematics(c.joint_parents, c.rest_joint_positions, rot, root)
-    V = linear_blend_skinning(c.rest_vertices, c.skin_weights, skinning_matrices(world, c.rest_joint_positions))
+    V = linear_blend_skinning(
+        c.rest_vertices, c.skin_weights, skinning_matrices(world, c.rest_joint_positions)
+    )
     np.testing.assert_allclose(V[0], c.rest_vertices @ R.T + t, atol=1e-10)
 
 

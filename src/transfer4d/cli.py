@@ -15,7 +15,7 @@ import click
 from transfer4d import __version__
 from transfer4d.errors import InputError
 
-COMMANDS = ("info", "synth")
+COMMANDS = ("info", "synth", "skeleton", "track", "view", "transfer")
 
 
 class _Group(click.Group):

@@ -2,7 +2,8 @@
 
 Format written by ``write_bvh``:
 - units: metres × ``scale`` (default 1, i.e. metres); coordinates as stored in the skeleton (for transfer4d
-  skeletons: the camera frame, x right, y down, z forward — in Blender's importer choose Up = −Y, Forward = Z);
+  skeletons: the camera frame, x right, y down, z forward — in Blender's importer choose Up = −Y, Forward =
+  Z);
 - ``ROOT`` OFFSET = the rest root position; every other OFFSET = rest position minus the parent's;
 - root CHANNELS ``Xposition Yposition Zposition Zrotation Yrotation Xrotation``, other joints
   ``Zrotation Yrotation Xrotation``: the local rotation is R = Rz(z) · Ry(y) · Rx(x) (degrees; channels listed
@@ -38,7 +39,9 @@ def _bvh_name(name: str) -> str:
     return re.sub(r"\s+", "_", str(name)) or "joint"
 
 
-def write_bvh(path: str | os.PathLike, motion_skeleton: MotionSkeleton, *, fps: float = 30.0, scale: float = 1.0) -> Path:
+def write_bvh(
+    path: str | os.PathLike, motion_skeleton: MotionSkeleton, *, fps: float = 30.0, scale: float = 1.0
+) -> Path:
     """Write ``motion_skeleton`` as BVH (see the module docstring); atomic (temp file, then rename)."""
     ms = motion_skeleton
     if not fps > 0:
@@ -64,7 +67,9 @@ def write_bvh(path: str | os.PathLike, motion_skeleton: MotionSkeleton, *, fps: 
         for c in children[j]:
             emit(c, depth + 1)
         if not children[j]:
-            end = 0.25 * offset if parents[j] >= 0 and np.linalg.norm(offset) > 0 else np.array([0.0, 0.0, 0.0])
+            end = (
+                0.25 * offset if parents[j] >= 0 and np.linalg.norm(offset) > 0 else np.array([0.0, 0.0, 0.0])
+            )
             if not np.any(end):
                 end = np.array([0.0, 0.0, 0.01 * scale])
             lines.append(f"{ind}  End Site")

@@ -4,8 +4,10 @@ Frames: our data is in the camera frame (x right, y down, z forward); glTF is +Y
 position and rotation is converted with ``C = diag(1, −1, −1)`` (a rotation by 180° about x): ``p' = C p``,
 ``R' = C R C``. Seen from the glTF origin looking down −Z, the scene then looks as the camera saw it.
 
-Skin: one node per joint, parented as the skeleton; rest node transform = (rest offset, identity rotation) as in
-``transfer4d.records``; inverse bind matrix of joint j = translate(−rest_j). The animation has one rotation and
+Skin: one node per joint, parented as the skeleton; rest node transform = (rest offset, identity
+rotation) as in
+``transfer4d.records``; inverse bind matrix of joint j = translate(−rest_j). The animation has one
+rotation and
 one translation channel per joint (LINEAR, keyframes at ``t / fps``).
 """
 
@@ -47,8 +49,9 @@ class _Blob:
         self.gltf = gltf
         self.data = bytearray()
 
-    def add(self, array: np.ndarray, *, component: int, kind: str, target: int | None = None,
-            minmax: bool = False) -> int:
+    def add(
+        self, array: np.ndarray, *, component: int, kind: str, target: int | None = None, minmax: bool = False
+    ) -> int:
         from pygltflib import Accessor, BufferView
 
         array = np.ascontiguousarray(array)
@@ -62,7 +65,9 @@ class _Blob:
             view.target = target
         self.gltf.bufferViews.append(view)
         count = array.shape[0]
-        acc = Accessor(bufferView=len(self.gltf.bufferViews) - 1, componentType=component, count=count, type=kind)
+        acc = Accessor(
+            bufferView=len(self.gltf.bufferViews) - 1, componentType=component, count=count, type=kind
+        )
         if minmax:
             flat = array.reshape(count, -1)
             acc.min = [float(x) for x in flat.min(0)]
@@ -123,8 +128,10 @@ def build_gltf(
     T, J = L.shape[:2]
     nV = Vr.shape[0]
     if rest.shape != (J, 3) or parents.shape != (J,) or root_t.shape != (T, 3) or len(joint_names) != J:
-        raise ShapeError(f"skeleton arrays disagree: rest {rest.shape}, parents {parents.shape}, "
-                         f"rotations {L.shape}, root {root_t.shape}, names {len(joint_names)}")
+        raise ShapeError(
+            f"skeleton arrays disagree: rest {rest.shape}, parents {parents.shape}, "
+            f"rotations {L.shape}, root {root_t.shape}, names {len(joint_names)}"
+        )
     if sj.shape != (nV, 4) or sw.shape != (nV, 4):
         raise ShapeError(f"skin_joints and skin_weights must be (V={nV}, 4), got {sj.shape}, {sw.shape}")
     if J > 65535:
@@ -152,31 +159,57 @@ def build_gltf(
     w32 = sw.astype(np.float32)
     w32[:, 0] += (1.0 - w32.sum(1, dtype=np.float64)).astype(np.float32)  # exact sum in float32
     a_wgt = blob.add(w32, component=_FLOAT, kind="VEC4", target=_ARRAY_BUFFER)
-    a_idx = blob.add(Fc.astype(np.uint32).ravel(), component=_UINT, kind="SCALAR", target=_ELEMENT_ARRAY_BUFFER,
-                     minmax=True)
+    a_idx = blob.add(
+        Fc.astype(np.uint32).ravel(),
+        component=_UINT,
+        kind="SCALAR",
+        target=_ELEMENT_ARRAY_BUFFER,
+        minmax=True,
+    )
     ibm = np.tile(np.eye(4), (J, 1, 1))
     ibm[:, :3, 3] = -rest_g
     # glTF matrices are column-major: write the transpose of each row-major matrix
-    a_ibm = blob.add(np.ascontiguousarray(ibm.transpose(0, 2, 1)).astype(np.float32).reshape(J, 16),
-                     component=_FLOAT, kind="MAT4")
+    a_ibm = blob.add(
+        np.ascontiguousarray(ibm.transpose(0, 2, 1)).astype(np.float32).reshape(J, 16),
+        component=_FLOAT,
+        kind="MAT4",
+    )
     times = (np.arange(T) / float(fps)).astype(np.float32)
     a_time = blob.add(times, component=_FLOAT, kind="SCALAR", minmax=True)
 
     mesh_node = 0
     joint_node0 = 1
-    gltf.meshes.append(Mesh(name=name, primitives=[Primitive(
-        attributes=Attributes(POSITION=a_pos, NORMAL=a_nrm, JOINTS_0=a_jnt, WEIGHTS_0=a_wgt),
-        indices=a_idx, mode=4)]))
+    gltf.meshes.append(
+        Mesh(
+            name=name,
+            primitives=[
+                Primitive(
+                    attributes=Attributes(POSITION=a_pos, NORMAL=a_nrm, JOINTS_0=a_jnt, WEIGHTS_0=a_wgt),
+                    indices=a_idx,
+                    mode=4,
+                )
+            ],
+        )
+    )
     gltf.nodes.append(Node(name=name, mesh=0, skin=0))
     for j in range(J):
         kids = [joint_node0 + c for c in np.nonzero(parents == j)[0].tolist()]
-        node = Node(name=str(joint_names[j]), translation=[float(x) for x in offsets[j]],
-                    rotation=[0.0, 0.0, 0.0, 1.0])
+        node = Node(
+            name=str(joint_names[j]),
+            translation=[float(x) for x in offsets[j]],
+            rotation=[0.0, 0.0, 0.0, 1.0],
+        )
         if kids:
             node.children = kids
         gltf.nodes.append(node)
-    gltf.skins.append(Skin(name=f"{name}_skin", inverseBindMatrices=a_ibm, skeleton=joint_node0,
-                           joints=[joint_node0 + j for j in range(J)]))
+    gltf.skins.append(
+        Skin(
+            name=f"{name}_skin",
+            inverseBindMatrices=a_ibm,
+            skeleton=joint_node0,
+            joints=[joint_node0 + j for j in range(J)],
+        )
+    )
     quats = _quat_xyzw(L_g).astype(np.float32)  # (T, J, 4)
     samplers, channels = [], []
     for j in range(J):
@@ -185,8 +218,11 @@ def build_gltf(
         a_tr = blob.add(np.ascontiguousarray(trans, dtype=np.float32), component=_FLOAT, kind="VEC3")
         for acc, path in ((a_rot, "rotation"), (a_tr, "translation")):
             samplers.append(AnimationSampler(input=a_time, output=acc, interpolation="LINEAR"))
-            channels.append(AnimationChannel(sampler=len(samplers) - 1,
-                                             target=AnimationChannelTarget(node=joint_node0 + j, path=path)))
+            channels.append(
+                AnimationChannel(
+                    sampler=len(samplers) - 1, target=AnimationChannelTarget(node=joint_node0 + j, path=path)
+                )
+            )
     gltf.animations.append(Animation(name="motion", samplers=samplers, channels=channels))
     gltf.scenes.append(Scene(nodes=[mesh_node, joint_node0]))
     gltf.scene = 0

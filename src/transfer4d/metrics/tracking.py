@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from transfer4d.camera import project
 from transfer4d.errors import ShapeError
 
 __all__ = [
@@ -38,8 +39,12 @@ def silhouette_iou(rendered_mask: np.ndarray, input_mask: np.ndarray) -> float:
     return float(np.count_nonzero(a & b) / union)
 
 
-def depth_inverse_cost(rendered_depth_m: np.ndarray, input_depth_m: np.ndarray,
-                       rendered_mask: np.ndarray | None = None, input_mask: np.ndarray | None = None) -> float:
+def depth_inverse_cost(
+    rendered_depth_m: np.ndarray,
+    input_depth_m: np.ndarray,
+    rendered_mask: np.ndarray | None = None,
+    input_mask: np.ndarray | None = None,
+) -> float:
     """DIC in 1/m²: mean over the union of both silhouettes of (1/D − 1/D̂)², with 1/D = 0 off a silhouette.
 
     rendered_depth_m, input_depth_m : (H, W) metres (0 = none)
@@ -89,7 +94,9 @@ def true_trajectory(
     return traj, ok
 
 
-def tracking_error(trajectory: np.ndarray, true_traj: np.ndarray, *, bbox_diag_m: float | None = None) -> dict:
+def tracking_error(
+    trajectory: np.ndarray, true_traj: np.ndarray, *, bbox_diag_m: float | None = None
+) -> dict:
     """Distance between tracked and true positions over all vertices (with truth) and frames.
 
     trajectory, true_traj : (T, n, 3) metres; NaN rows in ``true_traj`` are ignored
@@ -106,8 +113,13 @@ def tracking_error(trajectory: np.ndarray, true_traj: np.ndarray, *, bbox_diag_m
         pts = b[np.isfinite(b).all(-1)]
         bbox_diag_m = float(np.linalg.norm(pts.max(0) - pts.min(0))) if pts.size else float("nan")
     if not ok.any():
-        return {"track_err_mean_m": float("nan"), "track_err_median_m": float("nan"),
-                "track_err_rel": float("nan"), "bbox_diag_m": bbox_diag_m, "per_frame": []}
+        return {
+            "track_err_mean_m": float("nan"),
+            "track_err_median_m": float("nan"),
+            "track_err_rel": float("nan"),
+            "bbox_diag_m": bbox_diag_m,
+            "per_frame": [],
+        }
     mean = float(d[ok].mean())
     per_frame = [float(row[m].mean()) if m.any() else float("nan") for row, m in zip(d, ok, strict=True)]
     return {
@@ -126,14 +138,38 @@ def render_sequence_masks(
     height: int,
     width: int,
     *,
+    splat_vertices: bool = True,
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Render a tracked mesh at every frame: depth (T, H, W) float32 metres (0 = none) and mask (T, H, W) bool."""
+    """Render a tracked mesh at every frame (z-buffer of its triangles).
+
+    A depth mesh's boundary vertices sit exactly on pixel centres, which an exact rasteriser covers or misses
+    by rounding; with ``splat_vertices`` every vertex also marks the pixel it projects to (depth = its z where
+    no triangle was rendered), so the rendered silhouette of an untouched source mesh equals its pixels.
+
+    trajectory : (T, V, 3) vertex positions per frame, metres
+    faces      : (F, 3)
+    returns    : depth (T, H, W) float32 metres (0 = none) and mask (T, H, W) bool
+    """
     from transfer4d.render.rasterize import rasterize_sequence
 
-    depth, face_id, _ = rasterize_sequence(np.asarray(trajectory, dtype=np.float64), faces, K, height, width,
-                                           progress=progress)
-    return depth, face_id >= 0
+    traj = np.asarray(trajectory, dtype=np.float64)
+    depth, face_id, _ = rasterize_sequence(traj, faces, K, height, width, progress=progress)
+    mask = face_id >= 0
+    if splat_vertices:
+        for t in range(traj.shape[0]):
+            uv, z = project(traj[t], K)
+            col = np.rint(uv[:, 0]).astype(np.int64, copy=False)
+            row = np.rint(uv[:, 1]).astype(np.int64, copy=False)
+            ok = (z > 0) & (col >= 0) & (col < width) & (row >= 0) & (row < height)
+            row, col, z = row[ok], col[ok], z[ok]
+            empty = ~mask[t, row, col]
+            zbuf = np.full((height, width), np.inf)
+            np.minimum.at(zbuf, (row[empty], col[empty]), z[empty])
+            fill = np.isfinite(zbuf)
+            depth[t][fill] = zbuf[fill]
+            mask[t] |= fill
+    return depth, mask
 
 
 def silhouette_metrics(
@@ -142,7 +178,10 @@ def silhouette_metrics(
     """Per-frame IoU and DIC (1/m²) of (T, H, W) rendered vs input depth and masks. Returns (T,), (T,)."""
     T = rendered_mask.shape[0]
     iou = np.array([silhouette_iou(rendered_mask[t], input_mask[t]) for t in range(T)])
-    dic = np.array([
-        depth_inverse_cost(rendered_depth[t], input_depth[t], rendered_mask[t], input_mask[t]) for t in range(T)
-    ])
+    dic = np.array(
+        [
+            depth_inverse_cost(rendered_depth[t], input_depth[t], rendered_mask[t], input_mask[t])
+            for t in range(T)
+        ]
+    )
     return iou, dic

@@ -1,7 +1,8 @@
 """Transfer metrics — pure functions on arrays (plus ``peak_rss_mb``, a process measurement).
 
 - ``joints_embedded_pct``: percentage of source joints embedded in the target (the published PJE).
-- ``re_rel``: RMS vertex error of the retargeted motion against the target's ground-truth motion, divided by the
+- ``re_rel``: RMS vertex error of the retargeted motion against the target's ground-truth motion,
+divided by the
   ground truth's bounding-box diagonal (at its first frame).
 - ``lpe_rel``: the same after a per-frame rigid (rotation + translation, no scale) Procrustes alignment of the
   prediction onto the ground truth — the local pose error.
@@ -92,14 +93,16 @@ def transfer_metrics(
     if pred is not None and gt is not None:
         re = relative_vertex_error(pred, gt)
         lpe = local_pose_error(pred, gt)
-        out.update({
-            "protocol": protocol,
-            "re_rel": float(re.mean()),
-            "lpe_rel": float(lpe.mean()),
-            "re_rel_frames": summarise(re),
-            "lpe_rel_frames": summarise(lpe),
-            "gt_diagonal_m": bbox_diagonal(np.asarray(gt)[0]),
-            "frames": int(re.shape[0]),
-        })
+        out.update(
+            {
+                "protocol": protocol,
+                "re_rel": float(re.mean()),
+                "lpe_rel": float(lpe.mean()),
+                "re_rel_frames": summarise(re),
+                "lpe_rel_frames": summarise(lpe),
+                "gt_diagonal_m": bbox_diagonal(np.asarray(gt)[0]),
+                "frames": int(re.shape[0]),
+            }
+        )
     out["peak_rss_mb"] = peak_rss_mb()
     return out

@@ -2,7 +2,8 @@
 
 Order: cycles are contracted first (each biconnected block with a cycle becomes one node), then disjoint
 components are joined by their nearest node pairs (a minimum spanning tree over components), then leaf
-branches of at most ``max_prune_nodes`` nodes are removed (repeated until none is left). Vertices of removed or
+branches of at most ``max_prune_nodes`` nodes are removed (repeated until none is left). Vertices of removed
+or
 merged nodes move to the node that absorbs them, so the vertex → node map stays complete.
 """
 
@@ -20,7 +21,9 @@ from transfer4d.skeleton.curve_skeleton import CurveSkeleton, canonical_edges
 log = logging.getLogger(__name__)
 
 
-def _relabel(positions: np.ndarray, edges: np.ndarray, vertex_node: np.ndarray, owner: np.ndarray) -> CurveSkeleton:
+def _relabel(
+    positions: np.ndarray, edges: np.ndarray, vertex_node: np.ndarray, owner: np.ndarray
+) -> CurveSkeleton:
     """Collapse nodes by ``owner`` (N,) → representative index; positions averaged by vertex count."""
     reps, new_index = np.unique(owner, return_inverse=True)
     counts = np.bincount(vertex_node, minlength=len(positions)).astype(np.float64) + 1e-3
@@ -87,7 +90,8 @@ def connect_components(skel: CurveSkeleton) -> CurveSkeleton:
 
 
 def prune_leaf_branches(skel: CurveSkeleton, *, max_prune_nodes: int = 3) -> CurveSkeleton:
-    """Remove leaf branches (leaf … up to a branch node, exclusive) of ≤ ``max_prune_nodes`` nodes, repeatedly."""
+    """Remove leaf branches (leaf … up to a branch node, exclusive) of ≤ ``max_prune_nodes`` nodes,
+    repeatedly."""
     owner = np.arange(skel.num_nodes)
     edges = skel.edges
     while True:

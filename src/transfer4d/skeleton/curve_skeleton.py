@@ -1,9 +1,17 @@
 """Curve skeleton by multi-scale local separators (Bærentzen & Rotenberg 2021), via pygel3d.
 
 ``graph.MSLS_skeleton_and_map`` returns a skeleton graph and, for every mesh vertex, the skeleton node whose
-separator it belongs to (the separator vertex sets S_i). MSLS time grows with the vertex count (≈ 2.6 s at
-10k vertices, ≈ 20 s at 70k on 2 cores), so dense meshes are first simplified with
-``hmesh.quadric_simplify``; every original vertex then takes the node of its nearest simplified vertex.
+separator it belongs to (the separator vertex sets S_i). MSLS works on the mesh's vertex–edge graph; its time
+grows with the vertex count (≈ 2.6 s at 10k vertices, ≈ 20 s at 70k on 2 cores), so dense meshes are first
+reduced to about ``max_vertices`` graph nodes.
+
+Reduction: by default *vertex clustering* on a uniform voxel grid (cluster = mean of its vertices, an edge
+between clusters joined by a mesh edge); the vertex → cluster map is exact. Quadric simplification
+(``hmesh.quadric_simplify``, ``simplify="quadric"``, vertices then mapped to their nearest simplified vertex)
+was
+tried first: it keeps very few rings along a cylinder (a long arm becomes a handful of sliver triangles), and
+MSLS on it gave 6–7 skeleton nodes for the test star (4 arms) so that every arm was pruned as a short branch;
+clustering keeps the sampling uniform and the arms.
 """
 
 from __future__ import annotations
@@ -82,19 +90,6 @@ def _quiet_stdout():
         os.close(devnull)
 
 
-def _graph_from_mesh(vertices: np.ndarray, faces: np.ndarray):
-    """pygel3d graph with the mesh's vertices (same indices) and edges."""
-    from pygel3d import graph
-
-    g = graph.Graph()
-    for p in vertices:
-        g.add_node(p)
-    e = canonical_edges(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]))
-    for a, b in e:
-        g.connect_nodes(int(a), int(b))
-    return g
-
-
 def _simplify(vertices: np.ndarray, faces: np.ndarray, keep_fraction: float) -> tuple[np.ndarray, np.ndarray]:
     """Quadric simplification (pygel3d); returns the simplified (vertices, faces)."""
     from pygel3d import hmesh
@@ -111,19 +106,57 @@ def _simplify(vertices: np.ndarray, faces: np.ndarray, keep_fraction: float) -> 
     return pos, np.asarray(tris, dtype=np.int64).reshape(-1, 3)
 
 
+def _cluster(
+    vertices: np.ndarray, faces: np.ndarray, target: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Voxel-grid vertex clustering to about ``target`` clusters.
+
+    returns : cluster positions (C, 3), cluster edges (E, 2), vertex → cluster (V,)
+    """
+    tri = vertices[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    h = np.sqrt(max(area, 1e-12) / target)
+    for _ in range(4):  # rescale the cell once or twice so that the count lands near the target
+        key = np.floor((vertices - vertices.min(axis=0)) / h).astype(np.int64)
+        _, cluster = np.unique(key, axis=0, return_inverse=True)
+        count = int(cluster.max()) + 1
+        if 0.8 * target <= count <= 1.1 * target:
+            break
+        h *= np.sqrt(count / target)
+    cluster = cluster.ravel()
+    counts = np.bincount(cluster, minlength=count).astype(np.float64)
+    pos = np.stack([np.bincount(cluster, weights=vertices[:, d], minlength=count) for d in range(3)], 1)
+    pos /= counts[:, None]
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    return pos, canonical_edges(cluster[e]), cluster
+
+
+def _graph_from_edges(positions: np.ndarray, edges: np.ndarray):
+    from pygel3d import graph
+
+    g = graph.Graph()
+    for p in positions:
+        g.add_node(p)
+    for a, b in edges:
+        g.connect_nodes(int(a), int(b))
+    return g
+
+
 def curve_skeleton(
     vertices: np.ndarray,
     faces: np.ndarray,
     *,
     grow_thresh: int = 64,
-    max_vertices: int = 12000,
+    max_vertices: int = 10000,
+    simplify: str = "cluster",
 ) -> CurveSkeleton:
     """Local-separator curve skeleton of a triangle mesh, with the vertex → node map.
 
     vertices     : (V, 3) float64 — metres
     faces        : (F, 3) int64
     grow_thresh  : MSLS separator growth limit (larger = coarser and faster)
-    max_vertices : meshes with more vertices are quadric-simplified to about this many first
+    max_vertices : meshes with more vertices are reduced to about this many graph nodes first
+    simplify     : "cluster" (voxel-grid vertex clustering, default) or "quadric" (see the module docstring)
     returns      : ``CurveSkeleton`` (not yet cleaned: may have cycles or several components)
     """
     from pygel3d import graph
@@ -131,15 +164,26 @@ def curve_skeleton(
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
     if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
-        raise ShapeError(f"curve_skeleton: vertices (V, 3) and faces (F, 3) expected, got {V.shape}, {F.shape}")
+        raise ShapeError(
+            f"curve_skeleton: vertices (V, 3) and faces (F, 3) expected, got {V.shape}, {F.shape}"
+        )
     if len(V) < 4 or len(F) < 2:
         raise InputError(f"mesh has {len(V)} vertices and {len(F)} faces: too small for a skeleton")
-    work_V, work_F = V, F
-    if len(V) > max_vertices:
+    if simplify not in ("cluster", "quadric"):
+        raise InputError(f"simplify must be 'cluster' or 'quadric', got {simplify!r}")
+    work_V = V
+    vertex_work = None  # exact vertex → work-node map when clustering
+    if len(V) > max_vertices and simplify == "cluster":
+        work_V, work_E, vertex_work = _cluster(V, F, max_vertices)
+        log.info("clustered %d → %d vertices for the curve skeleton", len(V), len(work_V))
+    elif len(V) > max_vertices:
         work_V, work_F = _simplify(V, F, max_vertices / len(V))
+        work_E = canonical_edges(np.concatenate([work_F[:, [0, 1]], work_F[:, [1, 2]], work_F[:, [2, 0]]]))
         log.info("simplified %d → %d vertices for the curve skeleton", len(V), len(work_V))
+    else:
+        work_E = canonical_edges(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]))
     with _quiet_stdout():
-        g = _graph_from_mesh(work_V, work_F)
+        g = _graph_from_edges(work_V, work_E)
         skel, mapping = graph.MSLS_skeleton_and_map(g, grow_thresh=grow_thresh)
     node_ids = np.asarray(list(skel.nodes()), dtype=np.int64)
     positions_all = np.asarray(skel.positions(), dtype=np.float64)
@@ -160,6 +204,8 @@ def curve_skeleton(
         work_node[miss] = nearest
     if work_V is V:
         vertex_node = work_node
+    elif vertex_work is not None:
+        vertex_node = work_node[vertex_work]
     else:
         _, nearest = cKDTree(work_V).query(V)
         vertex_node = work_node[nearest]

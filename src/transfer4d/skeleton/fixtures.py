@@ -32,7 +32,9 @@ def tube(
         a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
     else:
         a, b, c, d = idx[:-1], idx[1:], nxt[1:], nxt[:-1]
-    F = np.concatenate([np.stack([a.ravel(), b.ravel(), c.ravel()], 1), np.stack([a.ravel(), c.ravel(), d.ravel()], 1)])
+    F = np.concatenate(
+        [np.stack([a.ravel(), b.ravel(), c.ravel()], 1), np.stack([a.ravel(), c.ravel(), d.ravel()], 1)]
+    )
     return V, F.astype(np.int64), normals
 
 
@@ -41,8 +43,8 @@ def bending_tube(
 ):
     """Two-segment tube bending at its middle (the elbow at x = L/2) about z, by LBS with known weights.
 
-    returns : vertices (V, 3), faces, normals, trajectory (T, V, 3), weights (V, 2) (smoothstep across the elbow),
-              elbow (3,)
+    returns : vertices (V, 3), faces, normals, trajectory (T, V, 3), weights (V, 2) (smoothstep across the
+              elbow), elbow (3,)
     """
     V, F, N = tube(half=half, **tube_kwargs)
     L = V[:, 0].max()
@@ -82,3 +84,34 @@ def ground_truth_track_fallback(capture, gt, *, source_frame: int = 0):
         node_edges=np.zeros((0, 2), dtype=np.int64), node_rotations=np.zeros((T, 0, 3, 3)),
         node_translations=np.zeros((T, 0, 3)),
     )  # fmt: skip
+
+
+def star_mesh(
+    *,
+    directions: np.ndarray | None = None,
+    arm_length_m: float = 0.8,
+    arm_radius_m: float = 0.08,
+    body_radius_m: float = 0.25,
+    voxel_m: float = 0.025,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Watertight star: a ball with capsule arms along ``directions`` (default ±x, ±y), by marching cubes.
+
+    returns : vertices (V, 3), faces (F, 3) int64, arm tip positions (A, 3)
+    """
+    from skimage import measure
+
+    if directions is None:
+        directions = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]])
+    dirs = np.asarray(directions, dtype=np.float64)
+    dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    reach = body_radius_m + arm_length_m + 2 * arm_radius_m
+    ax = np.arange(-reach, reach + voxel_m, voxel_m)
+    G = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), axis=-1)
+    sdf = np.linalg.norm(G, axis=-1) - body_radius_m
+    tips = dirs * (body_radius_m + arm_length_m)
+    for tip in tips:
+        t = np.clip(G @ tip / (tip @ tip), 0.0, 1.0)
+        d = np.linalg.norm(G - t[..., None] * tip, axis=-1) - arm_radius_m
+        sdf = np.minimum(sdf, d)
+    verts, faces, _, _ = measure.marching_cubes(sdf, 0.0, spacing=(voxel_m,) * 3)
+    return verts + ax[0], faces.astype(np.int64), tips

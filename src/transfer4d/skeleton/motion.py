@@ -7,10 +7,17 @@ Skinning bones are tree edges (parent joint → child joint). In the ``MotionSke
   child bone gets a *helper joint* at the same rest position (zero offset, named ``<joint>.<k>``) carrying it;
 - leaves carry no bone (local rotation identity).
 
+Joint rest positions: a joint between bones a and c moves with both, so where the bones really turn about each
+other it is the point p minimising Σ_t ‖(R_a^t − R_c^t) p + (t_a^t − t_c^t)‖² (a 3×3 linear least squares,
+over every pair of bones meeting at the joint), regularised by μ ‖p − p_placed‖² with μ = T · θ₀² per pair
+(θ₀ = ``min_angle_rad``), so joints that barely bend — and leaves — keep their placed (medial) position; a
+motion estimate further than half the shortest incident bone from the placed joint is rejected.
+
 SSDR transforms are free rigid motions, so joints computed from two adjacent bones disagree slightly. To get a
 motion that is exactly consistent with the tree, rotations are refitted top-down with the joint as pivot: with
 the joint's position p_t fixed by forward kinematics of its parent, R_t = argmin Σ_v W(v, b) ‖R (x_v − p) −
-(y_v^t − p_t)‖² (orthogonal Procrustes about the pivot, batched over frames). The root position per frame is the
+(y_v^t − p_t)‖² (orthogonal Procrustes about the pivot, batched over frames). The root position per frame is
+the
 SSDR-predicted position of the rest root, averaged over the bones incident to it. The source frame is the rest
 pose: rotations identity and root at rest there, exactly.
 """
@@ -18,6 +25,7 @@ pose: rotations identity and root at rest there, exactly.
 from __future__ import annotations
 
 import logging
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,6 +66,49 @@ def _procrustes_about_pivot(X: np.ndarray, Y: np.ndarray, w: np.ndarray) -> np.n
     return np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
 
 
+def refine_joint_positions(
+    tree: JointTree,
+    bone_transforms: np.ndarray,
+    bone_mass: np.ndarray,
+    *,
+    min_angle_rad: float = 0.05,
+    min_bone_mass: float = 20.0,
+) -> np.ndarray:
+    """Joint rest positions (J, 3) from the relative motion of the bones meeting there (module docstring).
+
+    tree            : ``JointTree`` with placed joint positions
+    bone_transforms : (T, B, 4, 4) rest → frame t
+    bone_mass       : (B,) total skin weight of each bone (bones below ``min_bone_mass`` are not trusted)
+    """
+    M = np.asarray(bone_transforms, dtype=np.float64)
+    T = M.shape[0]
+    P0 = tree.joint_positions
+    J = len(P0)
+    incident = [[] for _ in range(J)]
+    for b, (pj, cj) in enumerate(tree.bone_joints):
+        incident[pj].append(b)
+        incident[cj].append(b)
+    out = P0.copy()
+    lengths = np.linalg.norm(P0[tree.bone_joints[:, 1]] - P0[tree.bone_joints[:, 0]], axis=1)
+    for j in range(J):
+        bones = [b for b in incident[j] if bone_mass[b] >= min_bone_mass]
+        if len(bones) < 2:
+            continue
+        pairs = [(bones[0], c) for c in bones[1:]]
+        A = np.zeros((3, 3))
+        rhs = np.zeros(3)
+        for a, c in pairs:
+            D = M[:, a, :3, :3] - M[:, c, :3, :3]  # (T, 3, 3)
+            d = M[:, a, :3, 3] - M[:, c, :3, 3]
+            A += np.einsum("tka,tkb->ab", D, D)
+            rhs -= np.einsum("tka,tk->a", D, d)
+        mu = T * len(pairs) * min_angle_rad**2
+        p = np.linalg.solve(A + mu * np.eye(3), rhs + mu * P0[j])
+        if np.linalg.norm(p - P0[j]) <= 0.5 * lengths[incident[j]].min():
+            out[j] = p
+    return out
+
+
 def skeletal_motion(
     tree: JointTree,
     weights: np.ndarray,
@@ -67,6 +118,7 @@ def skeletal_motion(
     *,
     source_frame: int = 0,
     min_weight: float = 0.2,
+    refine_joints: bool = True,
 ) -> SkeletalMotion:
     """Motion skeleton consistent with the tree (see module docstring).
 
@@ -76,6 +128,7 @@ def skeletal_motion(
     rest_vertices   : (V, 3) source-frame vertices
     trajectory      : (T, V, 3)
     min_weight      : vertices with W(v, b) below this do not take part in bone b's pivot fit
+    refine_joints   : move joint rest positions to the bones' relative rotation centres (module docstring)
     """
     W = np.asarray(weights, dtype=np.float64)
     M = np.asarray(bone_transforms, dtype=np.float64)
@@ -83,51 +136,46 @@ def skeletal_motion(
     Y = np.asarray(trajectory, dtype=np.float64)
     T, B = M.shape[:2]
     Jt = len(tree.joint_parents)
-    tparents = tree.joint_parents
     child_bones = [[] for _ in range(Jt)]
     for b, (pj, _cj) in enumerate(tree.bone_joints):
         child_bones[pj].append(b)
     mass = W.sum(axis=0)
-    # Build the motion-skeleton joint list (depth-first keeps parents before children).
+    joint_rest = refine_joint_positions(tree, M, mass) if refine_joints else tree.joint_positions
+    # Build the motion-skeleton joint list in depth-first order (the order a BVH file has, so that writing and
+    # reading skeleton.bvh keeps joint indices): a joint, the subtree of the bone it carries, then each helper
+    # joint followed by its bone's subtree.
     names, parents, rest, tree_joint, helper, carried = [], [], [], [], [], []
     bone_joint = -np.ones(B, dtype=np.int64)
-    ms_of_tree = -np.ones(Jt, dtype=np.int64)
-    stack = [(0, -1)]
-    children_of_tree = [[] for _ in range(Jt)]
-    for j in range(1, Jt):
-        children_of_tree[tparents[j]].append(j)
-    while stack:
-        tj, ms_parent = stack.pop()
-        me = len(names)
-        ms_of_tree[tj] = me
-        names.append("root" if tj == 0 else f"joint_{tj:02d}")
-        parents.append(ms_parent)
-        rest.append(tree.joint_positions[tj])
+
+    def add(name: str, parent: int, tj: int, is_helper: bool, bone: int) -> int:
+        names.append(name)
+        parents.append(parent)
+        rest.append(joint_rest[tj])
         tree_joint.append(tj)
-        helper.append(False)
+        helper.append(is_helper)
+        carried.append(bone)
+        if bone >= 0:
+            bone_joint[bone] = len(names) - 1
+        return len(names) - 1
+
+    def visit(tj: int, ms_parent: int) -> None:
         bones = sorted(child_bones[tj], key=lambda b: -mass[b])
-        carried.append(bones[0] if bones else -1)
+        name = "root" if tj == 0 else f"joint_{tj:02d}"
+        me = add(name, ms_parent, tj, False, bones[0] if bones else -1)
         if bones:
-            bone_joint[bones[0]] = me
-        parent_for_bone = {bones[0]: me} if bones else {}
+            visit(int(tree.bone_joints[bones[0], 1]), me)
         for k, b in enumerate(bones[1:], start=1):
-            h = len(names)
-            names.append(f"{names[me]}.{k}")
-            parents.append(me)
-            rest.append(tree.joint_positions[tj])
-            tree_joint.append(tj)
-            helper.append(True)
-            carried.append(b)
-            bone_joint[b] = h
-            parent_for_bone[b] = h
-        for b in reversed(bones):
-            stack.append((int(tree.bone_joints[b, 1]), parent_for_bone[b]))
+            h = add(f"{name}.{k}", me, tj, True, b)
+            visit(int(tree.bone_joints[b, 1]), h)
+
+    sys.setrecursionlimit(max(sys.getrecursionlimit(), 4 * Jt + 100))
+    visit(0, -1)
     J = len(names)
     parents = np.asarray(parents, dtype=np.int64)
     rest = np.asarray(rest, dtype=np.float64)
     carried = np.asarray(carried, dtype=np.int64)
     # Root position per frame: SSDR prediction of the rest root by the bones touching the root.
-    root_rest = tree.joint_positions[0]
+    root_rest = joint_rest[0]
     touching = [b for b in range(B) if tree.bone_joints[b, 0] == 0 or tree.bone_joints[b, 1] == 0]
     wt = mass[touching] / max(mass[touching].sum(), 1e-12)
     root_pos = np.einsum("b,tbij,j->ti", wt, M[:, touching, :3, :], np.r_[root_rest, 1.0])

@@ -60,10 +60,11 @@ class SkeletonSettings:
     eps_split: float = 0.2
     max_splits: int = 3  # per curve
     rigid_rms_rel: float = 0.002  # curves whose rigid-fit RMS is below this × diagonal are never split
+    split_sample_vertices: int = 15000  # residual costs are computed on at most this many random vertices
     ssdr_iterations: int = 10
     max_influences: int = 4
     ssdr_smoothness: float = 1e-4
-    ssdr_sample_vertices: int = 12000
+    ssdr_sample_vertices: int = 5000  # bone transforms are fitted on a stratified sample of this many
     baseline: bool = True  # also run plain SSDR (no skeleton) with the same number of bones
     seed: int = 0
 
@@ -130,11 +131,17 @@ def skeletonize(
     tick()
     t = time.perf_counter()
     curves = functional_curves(cleaned.num_nodes, cleaned.edges)
-    moments = node_moments(X, Y, cleaned.vertex_node, cleaned.num_nodes)
+    # RC sums over vertices; a uniform random subset keeps every ε (a ratio of RCs) and bounds the cost.
+    sub = np.arange(len(X))
+    if len(X) > s.split_sample_vertices:
+        sub = np.sort(np.random.default_rng(s.seed).choice(len(X), s.split_sample_vertices, replace=False))
+    moments = node_moments(X[sub], Y[:, sub], cleaned.vertex_node[sub], cleaned.num_nodes)
     diag = bounding_diagonal(X)
     rigid = (s.rigid_rms_rel * diag) ** 2
     splits = [
-        split_curve(c, moments, eps_split=s.eps_split, max_splits=s.max_splits, rigid_cost_per_vertex_m2=rigid)
+        split_curve(
+            c, moments, eps_split=s.eps_split, max_splits=s.max_splits, rigid_cost_per_vertex_m2=rigid
+        )
         for c in curves
     ]
     del moments
@@ -181,7 +188,9 @@ def skeletonize(
 
 
 # ------------------------------------------------------------------------------------------------ artefacts
-def save_skeleton(path: str | Path, result: SkeletonResult, *, settings: SkeletonSettings | None = None) -> Path:
+def save_skeleton(
+    path: str | Path, result: SkeletonResult, *, settings: SkeletonSettings | None = None
+) -> Path:
     """Write ``skeleton.npz``.
 
     Keys: the ``MotionSkeleton`` fields (``joint_names`` unicode (J,), ``joint_parents`` int64 (J,),
@@ -252,7 +261,8 @@ def save_track(path: str | Path, track: Track) -> Path:
 
 
 def load_track(path: str | Path) -> Track:
-    """Read ``track.npz`` into a ``Track`` (``ArtefactError`` names the file on a missing key or bad shape)."""
+    """Read ``track.npz`` into a ``Track`` (``ArtefactError`` names the file on a missing key or bad
+    shape)."""
     a = load_npz(path, required=TRACK_KEYS)
     try:
         return Track(
@@ -274,10 +284,12 @@ def load_track(path: str | Path) -> Track:
 # ------------------------------------------------------------------------------------------------ metrics
 def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
     """Metrics of the issue (``re_rel``, ``re_m``, ``re_rel_ssdr_only``, and with GT ``p2p_rel``,
-    ``joint_err_rel``, limb coverage), plus ``re_rel_skeletal`` (LBS driven by the motion skeleton itself, i.e.
+    ``joint_err_rel``, limb coverage), plus ``re_rel_skeletal`` (LBS driven by the motion skeleton itself,
+    i.e.
     what transfer consumes), ``joints``, ``bones``, ``seconds`` (stage, without the baseline).
 
-    The diagonal is the GT complete mesh's bounding-box diagonal over the sequence when ``gt`` is given, else the
+    The diagonal is the GT complete mesh's bounding-box diagonal over the sequence when ``gt`` is given, else
+    the
     source mesh's own.
     """
     from transfer4d.kinematics import forward_kinematics, skinning_matrices
@@ -291,8 +303,12 @@ def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
     out: dict = {"diagonal_m": diag, "diagonal_from": "ground_truth" if gt is not None else "source_mesh"}
     out.update(rm.reconstruction_error(Y, AM, diagonal_m=diag))
     ms = result.skeleton
-    world = forward_kinematics(ms.joint_parents, ms.rest_joint_positions, ms.local_rotations, ms.root_translations)
-    skel_am = reconstruct(X, result.motion.joint_skin_weights, skinning_matrices(world, ms.rest_joint_positions))
+    world = forward_kinematics(
+        ms.joint_parents, ms.rest_joint_positions, ms.local_rotations, ms.root_translations
+    )
+    skel_am = reconstruct(
+        X, result.motion.joint_skin_weights, skinning_matrices(world, ms.rest_joint_positions)
+    )
     out["re_rel_skeletal"] = rm.reconstruction_error(Y, skel_am, diagonal_m=diag)["re_rel"]
     del skel_am
     if result.baseline is not None:
@@ -321,5 +337,7 @@ def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
             out["limbs_with_bone"] = cov["covered"]
             out["limbs_missing"] = cov["missing"]
     elif gt is not None:
-        log.warning("ground truth has %d frames, track %d: skipping GT metrics", gt.vertices.shape[0], Y.shape[0])
+        log.warning(
+            "ground truth has %d frames, track %d: skipping GT metrics", gt.vertices.shape[0], Y.shape[0]
+        )
     return out

@@ -1,10 +1,15 @@
 """Motion-based bone splitting.
 
-A curve C_ik runs between two functional nodes (leaves or branch nodes). Its residual cost RC(i, k) is the mean
+A curve C_ik runs between two functional nodes (leaves or branch nodes). Its residual cost RC(i, k) is the
+mean
 over frames of the summed squared residuals of the best rigid motion (Kabsch) taking the rest positions of the
 vertices mapped to nodes i..k to their positions at that frame. The split node r* minimises
-RC(i, r−1) + RC(r, k); the curve is split when ε = 1 − (RC(i, r−1) + RC(r, k)) / RC(i, k) > ε_split, recursively,
-at most ``max_splits`` times per curve.
+RC(i, r−1) + RC(r, k); the curve is split when ε = 1 − (RC(i, r−1) + RC(r, k)) / RC(i, k) > ε_split,
+recursively,
+at most ``max_splits`` times per curve. Greedy splitting can put the first cut between two true joints (for a
+tube with two elbows the best single cut is not at either elbow), so afterwards each cut is moved to its best
+position between its neighbouring cuts, and a cut whose two sides together are rigid or whose ε (against the
+merged segment) is no longer above ε_split is removed; the two steps repeat until nothing changes.
 
 Speed: a Kabsch residual needs only the moments n, Σx, Σy, Σ|x|², Σ|y|², Σ x yᵀ of the point set, and moments
 add over disjoint sets. Per-node moments (per frame) are computed once; prefix sums along a curve give every
@@ -39,7 +44,9 @@ class NodeMoments:
     sxy: np.ndarray
 
 
-def node_moments(rest: np.ndarray, trajectory: np.ndarray, vertex_node: np.ndarray, num_nodes: int) -> NodeMoments:
+def node_moments(
+    rest: np.ndarray, trajectory: np.ndarray, vertex_node: np.ndarray, num_nodes: int
+) -> NodeMoments:
     """Moments per node. rest (V, 3), trajectory (T, V, 3), vertex_node (V,) → ``NodeMoments``.
 
     Positions are centred on the rest centroid first (for numerical accuracy of the moment differences).
@@ -63,7 +70,8 @@ def node_moments(rest: np.ndarray, trajectory: np.ndarray, vertex_node: np.ndarr
 
 
 def _rigid_cost(n, sx, sxx, sy, syy, sxy) -> np.ndarray:
-    """Mean-over-frames Kabsch residual from summed moments. Shapes (...,), (...,3), (...,), (...,T,3), (...,T),
+    """Mean-over-frames Kabsch residual from summed moments. Shapes (...,), (...,3), (...,), (...,T,3),
+    (...,T),
     (...,T,3,3) → (...,)."""
     n_safe = np.maximum(n, 1e-12)[..., None]
     H = sxy - sx[..., None, :, None] * sy[..., :, None, :] / n_safe[..., None, None]
@@ -92,7 +100,8 @@ def _segment(prefix, lo: np.ndarray, hi: np.ndarray):
 
 
 def segment_cost(moments: NodeMoments, nodes: np.ndarray) -> float:
-    """RC of the vertex set mapped to ``nodes`` (mean over frames of the summed squared Kabsch residuals, m²)."""
+    """RC of the vertex set mapped to ``nodes`` (mean over frames of the summed squared Kabsch residuals,
+    m²)."""
     pre = _prefix(moments, np.asarray(nodes, dtype=np.int64))
     return float(_rigid_cost(*_segment(pre, np.array([0]), np.array([len(nodes)])))[0])
 
@@ -104,13 +113,14 @@ def split_curve(
     eps_split: float = 0.2,
     max_splits: int = 3,
     min_vertices: int = 4,
-    rigid_cost_per_vertex_m2: float = 0.0,
+    rigid_cost_per_vertex_m2: float = 1e-10,
 ) -> list[int]:
     """Split positions along one curve.
 
     path                     : (L,) node ids from one functional node to the other
     moments                  : ``NodeMoments``
-    rigid_cost_per_vertex_m2 : a segment whose RC per vertex is below this is rigid and never split
+    rigid_cost_per_vertex_m2 : a segment whose RC per vertex (m²) is below this is rigid and never split
+                               (default: 1e-5 m RMS, i.e. numerically rigid)
     returns                  : sorted indices r into ``path`` (the segment pieces are path[..r−1], path[r..])
     """
     path = np.asarray(path, dtype=np.int64)
@@ -153,7 +163,49 @@ def split_curve(
             b = best(*seg)
             if b is not None:
                 candidates.append((b[0], b[1], seg))
-    return sorted(splits)
+    return _refine(sorted(splits), pre, len(path), eps_split, min_vertices, rigid_cost_per_vertex_m2)
+
+
+def _refine(splits: list[int], pre, L: int, eps_split: float, min_vertices: int, rigid: float) -> list[int]:
+    """Move each cut to its best place between its neighbours; drop cuts that no longer pay (module
+    docstring)."""
+
+    def cost(lo: int, hi: int) -> float:
+        return float(_rigid_cost(*_segment(pre, np.array([lo]), np.array([hi])))[0])
+
+    for _ in range(2 * len(splits) + 2):
+        changed = False
+        for k in range(len(splits)):
+            lo = splits[k - 1] if k > 0 else 0
+            hi = splits[k + 1] if k + 1 < len(splits) else L
+            r = np.arange(lo + 1, hi)
+            left = _segment(pre, np.full(len(r), lo), r)
+            right = _segment(pre, r, np.full(len(r), hi))
+            ok = (left[0] >= min_vertices) & (right[0] >= min_vertices)
+            if not np.any(ok):
+                continue
+            c = np.where(ok, _rigid_cost(*left) + _rigid_cost(*right), np.inf)
+            best_r = int(r[np.argmin(c)])
+            if best_r != splits[k] and c[np.argmin(c)] < c[splits[k] - lo - 1] - 1e-12:
+                splits[k] = best_r
+                changed = True
+        worst, worst_eps = None, np.inf
+        for k in range(len(splits)):
+            lo = splits[k - 1] if k > 0 else 0
+            hi = splits[k + 1] if k + 1 < len(splits) else L
+            merged = cost(lo, hi)
+            n = float(pre[0][hi] - pre[0][lo])
+            eps = (
+                -np.inf if merged <= rigid * n else 1.0 - (cost(lo, splits[k]) + cost(splits[k], hi)) / merged
+            )
+            if eps < worst_eps:
+                worst, worst_eps = k, eps
+        if worst is not None and worst_eps <= eps_split:
+            splits.pop(worst)
+            changed = True
+        if not changed:
+            break
+    return splits
 
 
 def functional_curves(num_nodes: int, edges: np.ndarray) -> list[np.ndarray]:

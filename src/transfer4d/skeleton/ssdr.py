@@ -4,13 +4,18 @@ Model: AM_v^t = Σ_b W(v, b) (R_b^t x_v + T_b^t), W ≥ 0, rows sum to 1, ≤ ``
 Alternates
 - **bone transforms** (Gauss–Seidel over bones): with the other bones fixed, bone b's transform is a weighted
   Kabsch fit of x_v to r_v / W(v, b) with weights W(v, b)², batched over frames;
-- **weights** (independent per vertex): min ‖A_v w − y_v‖² + λ ‖w − w̄_v‖² s.t. w ≥ 0, Σ w = 1 over the vertex's
-  candidate bones, where w̄_v is the mean weight of its mesh neighbours (Laplacian smoothness). The normal matrix
-  A_vᵀA_v needs only per-bone-pair sums Σ_t S_kᵀ S_l (4×4), so it costs O(V·C²) after an O(B²T) precompute; the
+- **weights** (independent per vertex): min ‖A_v w − y_v‖² + λ ‖w − w̄_v‖² s.t. w ≥ 0, Σ w = 1 over the
+vertex's
+  candidate bones, where w̄_v is the mean weight of its mesh neighbours (Laplacian smoothness). The normal
+  matrix
+  A_vᵀA_v needs only per-bone-pair sums Σ_t S_kᵀ S_l (4×4), so it costs O(V·C²) after an O(B²T) precompute;
+  the
   constrained solve is a batched active-set on the small KKT systems.
 
-Why not py-dem-bones (Dem Bones)? Its API works when seeded with one-hot labels (see the test), but at 70k vertices
-× 120 frames × 20 bones ten iterations take ≈ 14 s on 2 cores — the whole stage budget. Here transforms are fitted
+Why not py-dem-bones (Dem Bones)? Its API works when seeded with one-hot labels (see the test), but at 70k
+vertices
+× 120 frames × 20 bones ten iterations take ≈ 14 s on 2 cores — the whole stage budget. Here transforms are
+fitted
 on a stratified vertex sample and the weights solved for every vertex, which keeps bear-scale inputs to a few
 seconds. ``dem_bones_ssdr`` wraps Dem Bones for cross-checks.
 
@@ -52,53 +57,73 @@ def _homogeneous(X: np.ndarray) -> np.ndarray:
 
 
 def _weighted_kabsch(X: np.ndarray, Y: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Rigid 3×4 [R | t] per frame with Y ≈ R X + t. X (n, 3), Y (T, n, 3), w (n,) → (T, 3, 4)."""
+    """Rigid 3×4 [R | t] per frame with Y ≈ R X + t. X (n, 3), Y (n, T, 3) vertex-major, w (n,) → (T, 3,
+    4)."""
+    n, T, _ = Y.shape
     ws = max(float(w.sum()), 1e-300)
     xb = w @ X / ws
-    yb = np.einsum("n,tnc->tc", w, Y) / ws
-    H = np.einsum("na,tnb->tab", (X - xb) * w[:, None], Y)  # Σ w (x − x̄) yᵀ = Σ w (x − x̄)(y − ȳ)ᵀ
+    Yf = Y.reshape(n, T * 3)
+    yb = (w @ Yf).reshape(T, 3) / ws
+    # Σ w (x − x̄) yᵀ = Σ w (x − x̄)(y − ȳ)ᵀ, one GEMM for all frames.
+    H = (((X - xb) * w[:, None]).T @ Yf).reshape(3, T, 3).transpose(1, 0, 2)
     U, _, Vt = np.linalg.svd(H)
     d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
     d = np.where(d == 0, 1.0, d)
     D = np.broadcast_to(np.eye(3), H.shape).copy()
     D[:, 2, 2] = d
     R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
-    t = yb - np.einsum("tab,b->ta", R, xb)
+    t = yb - R @ xb
     return np.concatenate([R, t[:, :, None]], axis=2)
 
 
-def label_transforms(rest: np.ndarray, trajectory: np.ndarray, labels: np.ndarray, num_bones: int) -> np.ndarray:
-    """One Kabsch fit per label and frame. rest (V, 3), trajectory (T, V, 3), labels (V,) → (T, B, 3, 4)."""
-    T = trajectory.shape[0]
+def label_transforms(
+    rest: np.ndarray, trajectory: np.ndarray, labels: np.ndarray, num_bones: int
+) -> np.ndarray:
+    """One Kabsch fit per label and frame. rest (V, 3), trajectory (V, T, 3) vertex-major, labels (V,)
+    → (T, B, 3, 4)."""
+    T = trajectory.shape[1]
     S = np.zeros((T, num_bones, 3, 4))
     S[:, :, :, :3] = np.eye(3)
     for b in range(num_bones):
         vs = np.flatnonzero(labels == b)
         if len(vs) >= 3:
-            S[:, b] = _weighted_kabsch(rest[vs], trajectory[:, vs], np.ones(len(vs)))
+            S[:, b] = _weighted_kabsch(rest[vs], trajectory[vs], np.ones(len(vs)))
         elif len(vs):
-            S[:, b, :, 3] = trajectory[:, vs].mean(axis=1) - rest[vs].mean(axis=0)
+            S[:, b, :, 3] = trajectory[vs].mean(axis=0) - rest[vs].mean(axis=0)
     return S
 
 
 def predict(rest: np.ndarray, idx: np.ndarray, w: np.ndarray, S: np.ndarray) -> np.ndarray:
     """AM for sparse weights. rest (V, 3), idx/w (V, K), S (T, B, 3, 4) → (T, V, 3)."""
-    Xh = _homogeneous(rest)
-    out = np.zeros((S.shape[0], len(rest), 3))
-    for k in range(idx.shape[1]):
-        out += w[None, :, k, None] * np.einsum("tvab,vb->tva", S[:, idx[:, k]], Xh)
-    return out
+    return _predict_dense(rest, dense_weights(idx, w, S.shape[1]), S)
+
+
+def _predict_dense(
+    rest: np.ndarray, W: np.ndarray, S: np.ndarray, *, vertex_major: bool = False
+) -> np.ndarray:
+    """AM (T, V, 3) — or (V, T, 3) with ``vertex_major`` — from dense weights W (V, B) and S (T, B, 3, 4):
+    blend the 3×4 matrices (one GEMM), then apply them."""
+    T, B = S.shape[:2]
+    V = len(rest)
+    blended = (W @ S.transpose(1, 0, 2, 3).reshape(B, T * 12)).reshape(V, T, 3, 4)
+    out = blended[..., 3] + blended[..., 0] * rest[:, None, 0:1]
+    out += blended[..., 1] * rest[:, None, 1:2]
+    out += blended[..., 2] * rest[:, None, 2:3]
+    return out if vertex_major else out.transpose(1, 0, 2)
 
 
 def bone_candidates(
     faces: np.ndarray, labels: np.ndarray, num_bones: int, *, extra_adjacency: np.ndarray | None, count: int
 ) -> np.ndarray:
-    """(B, count) candidate bones per label (itself first, then neighbours by shared mesh edges; −1 padded)."""
+    """(B, count) candidate bones per label (itself first, then neighbours by shared mesh edges; −1
+    padded)."""
     F = np.asarray(faces, dtype=np.int64)
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     la, lb = labels[e[:, 0]], labels[e[:, 1]]
     cross = la != lb
-    A = sp.coo_matrix((np.ones(int(cross.sum())), (la[cross], lb[cross])), shape=(num_bones, num_bones)).toarray()
+    A = sp.coo_matrix(
+        (np.ones(int(cross.sum())), (la[cross], lb[cross])), shape=(num_bones, num_bones)
+    ).toarray()
     A = A + A.T
     if extra_adjacency is not None:
         A = A + np.asarray(extra_adjacency, dtype=np.float64) * (A.max() + 1.0)
@@ -118,28 +143,38 @@ def _neighbour_mean_operator(faces: np.ndarray, num_vertices: int) -> sp.csr_mat
 
 
 # ----------------------------------------------------------------------------------------------- weights
+def _kkt_solve(G: np.ndarray, h: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Equality-constrained (Σw = 1) minimiser over ``free`` entries; others 0. Batched (n, C)."""
+    n, C = h.shape
+    M = np.zeros((n, C + 1, C + 1))
+    f2 = free[:, :, None] & free[:, None, :]
+    M[:, :C, :C] = np.where(f2, G, 0.0) + np.eye(C)[None] * (~free)[:, :, None]
+    M[:, :C, C] = free
+    M[:, C, :C] = free
+    rhs = np.concatenate([np.where(free, h, 0.0), np.ones((n, 1))], axis=1)
+    sol = np.linalg.solve(M, rhs[..., None])[..., 0]
+    return np.where(free, sol[:, :C], 0.0)
+
+
 def _active_set_qp(G: np.ndarray, h: np.ndarray, free: np.ndarray) -> np.ndarray:
-    """Batched min wᵀGw − 2hᵀw, w ≥ 0, Σw = 1 over ``free`` entries. G (n, C, C), h (n, C), free (n, C) bool."""
+    """Batched min wᵀGw − 2hᵀw, w ≥ 0, Σw = 1 over ``free`` entries. G (n, C, C), h (n, C), free (n, C) bool.
+
+    Active set by elimination: solve on the free set, drop each row's most negative weight, repeat (only the
+    rows that still have a negative weight are re-solved).
+    """
     n, C = h.shape
     free = free.copy()
-    eye = np.eye(C)
-    w = np.zeros((n, C))
+    w = _kkt_solve(G, h, free)
+    rows = np.arange(n)
     for _ in range(C):
-        M = np.zeros((n, C + 1, C + 1))
-        f2 = free[:, :, None] & free[:, None, :]
-        M[:, :C, :C] = np.where(f2, G, 0.0) + eye[None] * (~free)[:, :, None]
-        M[:, :C, C] = free
-        M[:, C, :C] = free
-        rhs = np.concatenate([np.where(free, h, 0.0), np.ones((n, 1))], axis=1)
-        sol = np.linalg.solve(M, rhs[..., None])[..., 0]
-        w = np.where(free, sol[:, :C], 0.0)
-        neg = free & (w < -1e-12)
-        if not neg.any():
-            break
-        # Drop the most negative weight of each vertex that has one.
-        worst = np.argmin(np.where(neg, w, np.inf), axis=1)
+        neg = free[rows] & (w[rows] < -1e-12)
         has = neg.any(axis=1)
-        free[np.flatnonzero(has), worst[has]] = False
+        if not has.any():
+            break
+        rows, neg = rows[has], neg[has]
+        worst = np.argmin(np.where(neg, w[rows], np.inf), axis=1)
+        free[rows, worst] = False
+        w[rows] = _kkt_solve(G[rows], h[rows], free[rows])
     w = np.maximum(w, 0.0)
     s = w.sum(axis=1, keepdims=True)
     return np.where(s > 0, w / np.maximum(s, 1e-300), free / np.maximum(free.sum(axis=1, keepdims=True), 1))
@@ -155,7 +190,8 @@ def solve_weights(
     prior: np.ndarray | None = None,
     smoothness: float = 0.0,
     chunk: int = 8192,
-) -> tuple[np.ndarray, np.ndarray]:
+    return_residual: bool = False,
+):
     """Per-vertex constrained weights given bone transforms.
 
     rest       : (V, 3) centred rest positions
@@ -164,9 +200,12 @@ def solve_weights(
     candidates : (V, C) candidate bones per vertex (−1 = none); column 0 must be valid
     prior      : (V, C) smoothness targets w̄ (neighbour means) or None
     smoothness : λ (m² per unit weight², summed over frames)
-    returns    : idx (V, K), w (V, K) with K = max_influences (unused slots: idx = column-0 bone, w = 0)
+    returns    : idx (V, K), w (V, K) with K = max_influences (unused slots: idx = column-0 bone, w = 0);
+                 with ``return_residual`` also the summed squared residual Σ_v Σ_t ‖AM_v^t − y_v^t‖² (m²),
+                 from the normal equations (wᵀGw − 2hᵀw + Σ|y|²), without reconstructing AM
     """
     T, B = S.shape[:2]
+    residual = 0.0
     V, C = candidates.shape
     Q = np.einsum("tbij,tcik->bcjk", S, S)  # (B, B, 4, 4): Σ_t S_bᵀ S_c
     Sflat = S.transpose(0, 2, 1, 3).reshape(T * 3, B * 4)  # rows (t, i), cols (b, j)
@@ -178,15 +217,16 @@ def solve_weights(
         valid = cand >= 0
         c0 = np.where(valid, cand, cand[:, :1])
         Xh = _homogeneous(rest[lo:hi])
-        Qv = Q[c0[:, :, None], c0[:, None, :]]  # (n, C, C, 4, 4)
-        G = np.einsum("nj,nklji,ni->nkl", Xh, Qv, Xh)
+        Qv = Q[c0[:, :, None], c0[:, None, :]].reshape(hi - lo, C * C, 16)  # (n, C·C, 4·4)
+        outer = (Xh[:, :, None] * Xh[:, None, :]).reshape(hi - lo, 16, 1)
+        G = np.matmul(Qv, outer).reshape(hi - lo, C, C)  # x̃ᵀ Q_kl x̃
         Yc = trajectory[:, lo:hi].transpose(1, 0, 2).reshape(hi - lo, T * 3)
         Z = (Yc @ Sflat).reshape(hi - lo, B, 4)
-        h = np.einsum("nkj,nj->nk", np.take_along_axis(Z, c0[:, :, None], axis=1), Xh)
+        h0 = (np.take_along_axis(Z, c0[:, :, None], axis=1) * Xh[:, None, :]).sum(-1)
+        G0 = G
         scale = np.maximum(np.einsum("nkk->n", G) / C, 1e-12)
         G = G + (smoothness + 1e-9 * scale)[:, None, None] * np.eye(C)[None]
-        if prior is not None and smoothness > 0:
-            h = h + smoothness * prior[lo:hi]
+        h = h0 + smoothness * prior[lo:hi] if prior is not None and smoothness > 0 else h0
         w = _active_set_qp(G, h, valid)
         if C > max_influences:
             keep = np.argsort(-w, axis=1)[:, :max_influences]
@@ -199,6 +239,11 @@ def solve_weights(
         idx_out[lo:hi, :k] = np.take_along_axis(c0, order, axis=1)
         idx_out[lo:hi, k:] = c0[:, :1]
         w_out[lo:hi, :k] = np.take_along_axis(w, order, axis=1)
+        if return_residual:
+            quad = np.einsum("nk,nkl,nl->n", w, G0, w) - 2.0 * (h0 * w).sum(axis=1)
+            residual += float(np.maximum(quad + (Yc * Yc).sum(axis=1), 0.0).sum())
+    if return_residual:
+        return idx_out, w_out, residual
     return idx_out, w_out
 
 
@@ -210,24 +255,29 @@ def dense_weights(idx: np.ndarray, w: np.ndarray, num_bones: int) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------- transforms
-def update_transforms(rest: np.ndarray, trajectory: np.ndarray, idx: np.ndarray, w: np.ndarray, S: np.ndarray):
-    """One Gauss–Seidel sweep over bones (see module docstring). Returns new S (T, B, 3, 4)."""
+def update_transforms(
+    rest: np.ndarray, trajectory: np.ndarray, idx: np.ndarray, w: np.ndarray, S: np.ndarray
+):
+    """One Gauss–Seidel sweep over bones (see module docstring).
+
+    rest (V, 3), trajectory (V, T, 3) vertex-major, idx/w (V, K), S (T, B, 3, 4) → new S (T, B, 3, 4).
+    """
     S = S.copy()
     Xh = _homogeneous(rest)
-    AM = predict(rest, idx, w, S)
     B = S.shape[1]
+    W = dense_weights(idx, w, B)
+    AM = _predict_dense(rest, W, S, vertex_major=True)  # (V, T, 3)
     for b in range(B):
-        mask = idx == b
-        wb = (w * mask).sum(axis=1)
-        vs = np.flatnonzero(wb > 1e-3)
+        vs = np.flatnonzero(W[:, b] > 1e-3)
         if len(vs) < 3:
             continue
-        wv = wb[vs]
-        own_old = np.einsum("tab,vb->tva", S[:, b], Xh[vs])
-        resid = trajectory[:, vs] - AM[:, vs] + wv[None, :, None] * own_old
-        new = _weighted_kabsch(rest[vs], resid / wv[None, :, None], wv * wv)
+        wv = W[vs, b][:, None, None]
+        Xv = Xh[vs]
+        own_old = (Xv @ S[:, b].reshape(-1, 4).T).reshape(len(vs), -1, 3)  # (n, T, 3), one GEMM
+        resid = trajectory[vs] - AM[vs] + wv * own_old
+        new = _weighted_kabsch(rest[vs], resid / wv, W[vs, b] ** 2)
         S[:, b] = new
-        AM[:, vs] += wv[None, :, None] * (np.einsum("tab,vb->tva", new, Xh[vs]) - own_old)
+        AM[vs] += wv * ((Xv @ new.reshape(-1, 4).T).reshape(len(vs), -1, 3) - own_old)
     return S
 
 
@@ -257,7 +307,7 @@ def ssdr(
     max_influences: int = 4,
     num_candidates: int = 6,
     smoothness: float = 1e-4,
-    max_sample_vertices: int = 12000,
+    max_sample_vertices: int = 5000,
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
 ) -> SSDRResult:
@@ -289,31 +339,36 @@ def ssdr(
     mean_op = _neighbour_mean_operator(faces, V)
     sample = _stratified_sample(labels, B, max_sample_vertices, seed)
     Xs, Ys = X[sample], Y[:, sample]
-    S = label_transforms(Xs, Ys, labels[sample], B)
+    Ys_vt = np.ascontiguousarray(Ys.transpose(1, 0, 2))
+    S = label_transforms(Xs, Ys_vt, labels[sample], B)
     idx = np.zeros((V, max_influences), dtype=np.int64)
     idx[:, 0] = labels
     w = np.zeros((V, max_influences))
     w[:, 0] = 1.0
     total = iterations + 1
+    sampled = len(sample) < V
     for it in range(iterations):
-        W = dense_weights(idx, w, B)
-        prior = np.take_along_axis(mean_op @ W, np.maximum(candidates, 0), axis=1)
+        prior_s, lam_s = None, 0.0
+        if not sampled:  # Laplacian prior from the neighbours' current weights (stale when sampling: skip)
+            prior_s = np.take_along_axis(
+                mean_op @ dense_weights(idx, w, B), np.maximum(candidates, 0), axis=1
+            )
+            lam_s = lam
         idx_s, w_s = solve_weights(
-            Xs, Ys, S, candidates[sample], max_influences=max_influences, prior=prior[sample], smoothness=lam
+            Xs, Ys, S, candidates[sample], max_influences=max_influences, prior=prior_s, smoothness=lam_s
         )
         idx[sample], w[sample] = idx_s, w_s
-        S = update_transforms(Xs, Ys, idx_s, w_s, S)
+        S = update_transforms(Xs, Ys_vt, idx_s, w_s, S)
         if progress is not None:
             progress(it + 1, total)
-    W = dense_weights(idx, w, B)
-    prior = np.take_along_axis(mean_op @ W, np.maximum(candidates, 0), axis=1)
-    idx, w = solve_weights(X, Y, S, candidates, max_influences=max_influences, prior=prior, smoothness=lam)
+    if sampled:  # every vertex once without the prior, so that the prior below is not stale
+        idx, w = solve_weights(X, Y, S, candidates, max_influences=max_influences)
+    prior = np.take_along_axis(mean_op @ dense_weights(idx, w, B), np.maximum(candidates, 0), axis=1)
+    idx, w, sq = solve_weights(
+        X, Y, S, candidates, max_influences=max_influences, prior=prior, smoothness=lam, return_residual=True
+    )
     if progress is not None:
         progress(total, total)
-    sq = 0.0
-    for lo in range(0, V, 8192):
-        hi = min(V, lo + 8192)
-        sq += float(((predict(X[lo:hi], idx[lo:hi], w[lo:hi], S) - Y[:, lo:hi]) ** 2).sum())
     rmse = float(np.sqrt(sq / (T * V)))
     # Back to the caller's frame: x ↦ R (x − c) + t + c.
     M = np.zeros((T, B, 4, 4))
@@ -324,7 +379,9 @@ def ssdr(
     return SSDRResult(weights=dense_weights(idx, w, B), transforms=M, rmse_m=rmse)
 
 
-def motion_cluster_labels(rest: np.ndarray, trajectory: np.ndarray, num_bones: int, *, seed: int = 0) -> np.ndarray:
+def motion_cluster_labels(
+    rest: np.ndarray, trajectory: np.ndarray, num_bones: int, *, seed: int = 0
+) -> np.ndarray:
     """Skeleton-free initial labels for the plain-SSDR baseline: k-means on rest positions and displacements.
 
     rest (V, 3), trajectory (T, V, 3) → (V,) labels in 0..num_bones−1.
@@ -333,7 +390,9 @@ def motion_cluster_labels(rest: np.ndarray, trajectory: np.ndarray, num_bones: i
 
     T = trajectory.shape[0]
     frames = np.linspace(0, T - 1, min(T, 10)).round().astype(int)
-    feat = np.concatenate([rest, (trajectory[frames] - rest[None]).transpose(1, 0, 2).reshape(len(rest), -1)], axis=1)
+    feat = np.concatenate(
+        [rest, (trajectory[frames] - rest[None]).transpose(1, 0, 2).reshape(len(rest), -1)], axis=1
+    )
     feat = (feat - feat.mean(axis=0)) / max(float(feat.std()), 1e-12)
     rng = np.random.default_rng(seed)
     sub = rng.choice(len(rest), size=min(len(rest), 20000), replace=False)

@@ -1,26 +1,27 @@
 """Procedural motions for the synthetic creatures: walk, nod, jump, turn.
 
 ``make_motion(creature, motion, frames, fps=30, seed=0)`` returns ``local_rotations (T, J, 3, 3)`` and
-``root_translations (T, 3)`` in the creature frame, in the skeleton convention of ``transfer4d.records`` (joint
-frames axis-aligned at rest; rotations are relative to the rest pose; the root translation is the root joint's
-position). Feed them to ``kinematics.forward_kinematics`` with ``creature.joint_parents`` and
+``root_translations (T, 3)`` in the creature frame, in the skeleton convention of ``transfer4d.records``
+(joint frames axis-aligned at rest; rotations are relative to the rest pose; the root translation is the root
+joint's position). Feed them to ``kinematics.forward_kinematics`` with ``creature.joint_parents`` and
 ``creature.rest_joint_positions``.
 
-Joints are addressed by role (``creature_rig``), never by index, so every motion works for every family. Frame 0 is
-the rest pose for every motion; amplitudes ramp in over the first 0.4 s. Ground contact: the root height is set per
-frame so the lowest foot (toe or ankle joint, less its rest height) touches y = 0, which also gives the walk its
-body bob and the jump its crouch; only the jump's flight phase leaves the ground.
+Joints are addressed by role (``creature_rig``), never by index, so every motion works for every family. Frame
+0 is the rest pose for every motion; amplitudes ramp in over the first 0.4 s. Ground contact: the root height
+is set per frame so the lowest foot (toe or ankle joint, less its rest height) touches y = 0, which also gives
+the walk its body bob and the jump its crouch; only the jump's flight phase leaves the ground.
 
-- walk : gait of the family (quadruped lateral-sequence walk, biped alternating legs with counter-swinging arms,
-  hexapod alternating tripod) at a stride frequency ``0.85 · sqrt(0.9 m / leg length)`` Hz (≈ 1 Hz for a bear,
-  0.9 Hz for a human, 1.7 Hz for the bug); forward progress along +x capped at 0.6 m over the sequence (feet slide
-  when the cap is below the gait's natural speed).
+- walk : gait of the family (quadruped lateral-sequence walk, biped alternating legs with counter-swinging
+  arms, hexapod alternating tripod) at a stride frequency ``0.85 · sqrt(0.9 m / leg length)`` Hz (≈ 1 Hz for a
+  bear, 0.9 Hz for a human, 1.7 Hz for the bug); forward progress along +x capped at 0.6 m over the sequence
+  (feet slide when the cap is below the gait's natural speed).
 - nod  : head (and neck) nods down and up at 0.7 Hz, tail / abdomen wags at 1.5 Hz, biped arms sway.
 - jump : cycles of crouch → push-off → flight (root rises ``clip(0.4 · leg + 0.05, 0.2, 0.4)`` m) → landing →
   recovery, one cycle per ~2.4 s of sequence (at least one).
 - turn : root yaw about +y through 75° (seed 0; other seeds: ±60–90°) about the body centre, legs stepping.
 
-``seed = 0`` gives the nominal motion; other seeds jitter amplitudes and speed by ±10 % and pick the turn direction.
+``seed = 0`` gives the nominal motion; other seeds jitter amplitudes and speed by ±10 % and pick the turn
+direction.
 """
 
 from __future__ import annotations
@@ -149,7 +150,8 @@ def make_motion(
     frames   : T ≥ 1
     fps      : frames per second
     seed     : 0 = nominal; other seeds jitter amplitudes / speed ±10 % and pick the turn direction
-    returns  : local_rotations (T, J, 3, 3) float64 (proper rotations), root_translations (T, 3) float64 metres,
+    returns  : local_rotations (T, J, 3, 3) float64 (proper rotations),
+               root_translations (T, 3) float64 metres,
                creature frame
     """
     _validate(creature, motion, frames, fps)
@@ -175,8 +177,12 @@ def make_motion(
     def gait(scale: float) -> None:
         for leg in rig.legs:
             theta = 2 * np.pi * (stride_hz * t - leg.phase)
-            _step(pose, leg, scale * swing_amp * ramp * np.sin(theta),
-                  scale * lift_amp * ramp * np.maximum(0.0, np.cos(theta)) ** 1.5)
+            _step(
+                pose,
+                leg,
+                scale * swing_amp * ramp * np.sin(theta),
+                scale * lift_amp * ramp * np.maximum(0.0, np.cos(theta)) ** 1.5,
+            )
         for arm in rig.arms:
             theta = 2 * np.pi * (stride_hz * t - arm.phase)
             _step(pose, arm, scale * 0.8 * swing_amp * ramp * np.sin(theta), 0.25 * ramp)
@@ -210,8 +216,11 @@ def make_motion(
         cycles = max(1, int(round(duration / 2.4)))
         u = (t / duration * cycles) % 1.0
         # crouch 0.05–0.30, push-off 0.30–0.40, flight 0.40–0.62 (tucked), land 0.62–0.75, recover 0.75–0.95
-        crouch = np.interp(u, [0.0, 0.05, 0.30, 0.40, 0.51, 0.62, 0.75, 0.95, 1.0],
-                           [0.0, 0.0, 1.0, 0.0, 0.3, 0.0, 0.8, 0.0, 0.0])
+        crouch = np.interp(
+            u,
+            [0.0, 0.05, 0.30, 0.40, 0.51, 0.62, 0.75, 0.95, 1.0],
+            [0.0, 0.0, 1.0, 0.0, 0.3, 0.0, 0.8, 0.0, 0.0],
+        )
         amp = {"quadruped": 0.38, "biped": 0.55, "hexapod": 0.40}[family] * jitter()
         for leg in rig.legs + rig.arms:
             _crouch(pose, leg, amp * crouch)
@@ -223,7 +232,9 @@ def make_motion(
         for name in rig.neck:
             pose.turn(name, Z, 0.15 * crouch)
     elif motion == "turn":
-        total = np.deg2rad(75.0) if seed == 0 else rng.choice([-1.0, 1.0]) * np.deg2rad(rng.uniform(60.0, 90.0))
+        total = (
+            np.deg2rad(75.0) if seed == 0 else rng.choice([-1.0, 1.0]) * np.deg2rad(rng.uniform(60.0, 90.0))
+        )
         yaw = total * _smoothstep(t / duration)
         gait(0.6)
         R_yaw = _rot(Y, yaw)

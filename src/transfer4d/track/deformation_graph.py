@@ -30,7 +30,14 @@ from transfer4d.errors import InputError, ShapeError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["DeformationGraph", "build_deformation_graph", "deform_points", "farthest_point_cover"]
+__all__ = [
+    "DeformationGraph",
+    "build_deformation_graph",
+    "deform_normals",
+    "deform_points",
+    "deform_points_and_normals",
+    "farthest_point_cover",
+]
 
 MAX_INFLUENCES = 4
 
@@ -150,14 +157,20 @@ def build_deformation_graph(
     order = np.argsort(comp, kind="stable")
     bounds = np.searchsorted(comp[order], np.arange(n_comp + 1))
     node_vertex = np.concatenate(
-        [order[bounds[k]:bounds[k + 1]][farthest_point_cover(V[order[bounds[k]:bounds[k + 1]]], sigma_m)]
-         for k in range(n_comp)]
+        [
+            order[bounds[k] : bounds[k + 1]][
+                farthest_point_cover(V[order[bounds[k] : bounds[k + 1]]], sigma_m)
+            ]
+            for k in range(n_comp)
+        ]
     ).astype(np.int64)
     node_pos = V[node_vertex].copy()
     N = node_vertex.size
 
     # 2. geodesic Voronoi cells
-    _, _, source = dijkstra(graph, directed=False, indices=node_vertex, min_only=True, return_predecessors=True)
+    _, _, source = dijkstra(
+        graph, directed=False, indices=node_vertex, min_only=True, return_predecessors=True
+    )
     node_of_vertex = np.full(n_vert, -1, dtype=np.int64)
     node_of_vertex[node_vertex] = np.arange(N)
     cell = node_of_vertex[source]  # source is the vertex index of the nearest node
@@ -176,7 +189,7 @@ def build_deformation_graph(
         rank = np.arange(o.size) - start
         ok_end = np.zeros(o.size, dtype=bool)
         ok_end[o] = rank < max_neighbours
-        keep = ok_end[: pairs.shape[0]] & ok_end[pairs.shape[0]:]
+        keep = ok_end[: pairs.shape[0]] & ok_end[pairs.shape[0] :]
         node_edges = pairs[keep].astype(np.int64)
     else:
         node_edges = np.zeros((0, 2), dtype=np.int64)
@@ -204,8 +217,13 @@ def build_deformation_graph(
         pad = MAX_INFLUENCES - k
         vertex_nodes = np.pad(vertex_nodes, ((0, 0), (0, pad)), constant_values=-1)
         w = np.pad(w, ((0, 0), (0, pad)))
-    log.info("deformation graph: %d nodes, %d edges (σ = %.3f m) on %d vertices", N, node_edges.shape[0],
-             sigma_m, n_vert)
+    log.info(
+        "deformation graph: %d nodes, %d edges (σ = %.3f m) on %d vertices",
+        N,
+        node_edges.shape[0],
+        sigma_m,
+        n_vert,
+    )
     return DeformationGraph(
         node_positions=node_pos,
         node_edges=node_edges,
@@ -214,6 +232,53 @@ def build_deformation_graph(
         node_vertex=node_vertex,
         sigma_m=float(sigma_m),
     )
+
+
+@njit(cache=True)
+def _deform(
+    points, normals, point_nodes, point_weights, node_positions, rotations, translations, out_p, out_n
+):
+    n = points.shape[0]
+    k_max = point_nodes.shape[1]
+    for i in range(n):
+        px = 0.0
+        py = 0.0
+        pz = 0.0
+        nx = 0.0
+        ny = 0.0
+        nz = 0.0
+        for k in range(k_max):
+            j = point_nodes[i, k]
+            w = point_weights[i, k]
+            if j < 0 or w == 0.0:
+                continue
+            dx = points[i, 0] - node_positions[j, 0]
+            dy = points[i, 1] - node_positions[j, 1]
+            dz = points[i, 2] - node_positions[j, 2]
+            R = rotations[j]
+            px += w * (R[0, 0] * dx + R[0, 1] * dy + R[0, 2] * dz + node_positions[j, 0] + translations[j, 0])
+            py += w * (R[1, 0] * dx + R[1, 1] * dy + R[1, 2] * dz + node_positions[j, 1] + translations[j, 1])
+            pz += w * (R[2, 0] * dx + R[2, 1] * dy + R[2, 2] * dz + node_positions[j, 2] + translations[j, 2])
+            if normals.shape[0] > 0:
+                a = normals[i, 0]
+                b = normals[i, 1]
+                c = normals[i, 2]
+                nx += w * (R[0, 0] * a + R[0, 1] * b + R[0, 2] * c)
+                ny += w * (R[1, 0] * a + R[1, 1] * b + R[1, 2] * c)
+                nz += w * (R[2, 0] * a + R[2, 1] * b + R[2, 2] * c)
+        out_p[i, 0] = px
+        out_p[i, 1] = py
+        out_p[i, 2] = pz
+        if normals.shape[0] > 0:
+            length = np.sqrt(nx * nx + ny * ny + nz * nz)
+            if length > 0:
+                out_n[i, 0] = nx / length
+                out_n[i, 1] = ny / length
+                out_n[i, 2] = nz / length
+
+
+def _as(a, dtype):
+    return np.ascontiguousarray(a, dtype=dtype)
 
 
 def deform_points(
@@ -234,10 +299,41 @@ def deform_points(
     translations  : (N, 3)
     returns       : (n, 3) float64
     """
-    nodes = np.maximum(point_nodes, 0)
-    g = node_positions[nodes]  # (n, k, 3)
-    local = np.einsum("nkab,nkb->nka", rotations[nodes], points[:, None, :] - g)
-    return np.einsum("nk,nka->na", point_weights, local + g + translations[nodes])
+    P = _as(points, np.float64)
+    out = np.zeros_like(P)
+    _deform(
+        P,
+        np.zeros((0, 3)),
+        _as(point_nodes, np.int64),
+        _as(point_weights, np.float64),
+        _as(node_positions, np.float64),
+        _as(rotations, np.float64),
+        _as(translations, np.float64),
+        out,
+        np.zeros((0, 3)),
+    )
+    return out
+
+
+def deform_points_and_normals(
+    points, normals, point_nodes, point_weights, node_positions, rotations, translations
+) -> tuple[np.ndarray, np.ndarray]:
+    """``deform_points`` plus normals rotated by the blended Σ_j w_j R_j (renormalised); (n, 3) each."""
+    P = _as(points, np.float64)
+    out_p = np.zeros_like(P)
+    out_n = np.zeros_like(P)
+    _deform(
+        P,
+        _as(normals, np.float64),
+        _as(point_nodes, np.int64),
+        _as(point_weights, np.float64),
+        _as(node_positions, np.float64),
+        _as(rotations, np.float64),
+        _as(translations, np.float64),
+        out_p,
+        out_n,
+    )
+    return out_p, out_n
 
 
 def deform_normals(

@@ -55,7 +55,8 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     tri = V[F]
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 × area
     n = np.stack(
-        [np.bincount(F.ravel(), weights=np.repeat(fn[:, d], 3), minlength=V.shape[0]) for d in range(3)], axis=1
+        [np.bincount(F.ravel(), weights=np.repeat(fn[:, d], 3), minlength=V.shape[0]) for d in range(3)],
+        axis=1,
     )
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
@@ -129,6 +130,10 @@ def build_depth_mesh(
     normals[flip] *= -1.0
     vertex_pixel = np.stack(np.divmod(pixel_ids, W), axis=1).astype(np.int64)
     n_dropped = int(used.sum() - pixel_ids.size)
-    log.debug("depth mesh: %d vertices, %d faces (%d vertices in small pieces dropped)",
-              pixel_ids.size, faces.shape[0], n_dropped)
+    log.debug(
+        "depth mesh: %d vertices, %d faces (%d vertices in small pieces dropped)",
+        pixel_ids.size,
+        faces.shape[0],
+        n_dropped,
+    )
     return DepthMesh(vertices=vertices, faces=faces, normals=normals, vertex_pixel=vertex_pixel)

@@ -67,8 +67,10 @@ def depth_continuous_components(depth_m: np.ndarray, valid: np.ndarray, *, max_s
     H, W = depth.shape
     idx = np.arange(H * W).reshape(H, W)
     rows, cols = [], []
-    for a, b in (((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
-                 ((slice(0, -1), slice(None)), (slice(1, None), slice(None)))):
+    for a, b in (
+        ((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
+        ((slice(0, -1), slice(None)), (slice(1, None), slice(None))),
+    ):
         ok = valid[a] & valid[b] & (np.abs(depth[a] - depth[b]) < max_step_m)
         rows.append(idx[a][ok])
         cols.append(idx[b][ok])
@@ -84,7 +86,9 @@ def depth_continuous_components(depth_m: np.ndarray, valid: np.ndarray, *, max_s
     return out
 
 
-def auto_depth_range(depth_m: np.ndarray, *, margin_m: float = 0.05, max_step_m: float = 0.05) -> tuple[float, float]:
+def auto_depth_range(
+    depth_m: np.ndarray, *, margin_m: float = 0.05, max_step_m: float = 0.05
+) -> tuple[float, float]:
     """Depth range of the object in a frame: the largest depth-continuous component, widened by ``margin_m``.
 
     depth_m : (H, W) metres, 0 = no reading

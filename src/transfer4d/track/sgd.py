@@ -1,4 +1,4 @@
-"""Reference optimiser: the published gradient-descent setting, on the same deformation graph and energy terms.
+"""Reference optimiser: the published gradient-descent setting, on the same graph and energy terms.
 
 Per frame: 100 iterations; each samples K = 5000 source vertices and K target points, finds chamfer-style
 closest points in both directions (k-d trees), and minimises
@@ -8,9 +8,10 @@ closest points in both directions (k-d trees), and minimises
 
 with (λ_data, λ_arap) = (1000, 10), learning rate 6e-2 decayed ×0.999 per iteration.
 
-What is implemented: **Adam** (β = (0.9, 0.999), ε = 1e-8), as the published PyTorch code used, with analytic
-gradients in plain numpy. Rotations are updated in the tangent space: the Adam step s_θ of node j is applied as
-R_j ← exp(−[s_θ]×) R_j, which for small steps equals Adam on an axis-angle parameter at the current rotation.
+What is implemented: **Adam** (β = (0.9, 0.999), ε = 1e-8), as the published PyTorch code used, with
+analytic gradients in plain numpy. Rotations are updated in the tangent space: the Adam step s_θ of node j is
+applied as R_j ← exp(−[s_θ]×) R_j, which for small steps equals Adam on an axis-angle parameter at the
+current rotation.
 """
 
 from __future__ import annotations
@@ -60,8 +61,9 @@ class SGDRegistration:
     vertices (V, 3), normals (V, 3) (unused, interface parity), graph, settings, seed.
     """
 
-    def __init__(self, vertices, normals, graph: DeformationGraph, settings: SGDSettings = SGDSettings(), *,
-                 seed=0):
+    def __init__(
+        self, vertices, normals, graph: DeformationGraph, settings: SGDSettings = SGDSettings(), *, seed=0
+    ):
         self.V = np.asarray(vertices, dtype=np.float64)
         self.graph = graph
         self.settings = settings
@@ -111,12 +113,13 @@ class SGDRegistration:
             cb = np.cross(b, gr)
             for d in range(3):
                 g_theta[:, d] += np.bincount(i, weights=cb[:, d], minlength=N)
-                g_t[:, d] += np.bincount(i, weights=gr[:, d], minlength=N) - np.bincount(j, weights=gr[:, d],
-                                                                                          minlength=N)
+                g_t[:, d] += np.bincount(i, weights=gr[:, d], minlength=N) - np.bincount(
+                    j, weights=gr[:, d], minlength=N
+                )
         return float(energy), g_theta, g_t
 
     def register(self, target: TargetFrame, rotations: np.ndarray, translations: np.ndarray):
-        """Fit one frame from the given initial node transforms; returns (R (N,3,3), T (N,3), RegistrationInfo)."""
+        """Fit one frame from initial node transforms; returns (R (N,3,3), T (N,3), RegistrationInfo)."""
         t0 = time.perf_counter()
         s = self.settings
         R = np.array(rotations, dtype=np.float64, copy=True)
@@ -143,5 +146,10 @@ class SGDRegistration:
             R = axis_angle_to_matrix(-step[:, :3]) @ R
             T = T - step[:, 3:]
             lr *= s.decay
-        return R, T, RegistrationInfo(s.iterations, np.asarray(history), int(s.points), float("nan"),
-                                      time.perf_counter() - t0)
+        return (
+            R,
+            T,
+            RegistrationInfo(
+                s.iterations, np.asarray(history), int(s.points), float("nan"), time.perf_counter() - t0
+            ),
+        )

@@ -6,7 +6,8 @@ A source point v bound to nodes k with weights w_k moves to v' = Σ_k w_k (R_k (
 
 Energy (per iteration, with correspondences (v', p, n) held fixed)::
 
-    E = λ_data · mean_c ψ(c) [ (n·(v'−p))² + λ_pt ‖v'−p‖² ]  +  λ_arap · mean_(i,j) ‖R_i(g_j−g_i) + g_i + T_i − g_j − T_j‖²
+    E = λ_data · mean_c ψ(c) [ (n·(v'−p))² + λ_pt ‖v'−p‖² ]
+      + λ_arap · mean_(i,j) ‖R_i(g_j−g_i) + g_i + T_i − g_j − T_j‖²
 
 - correspondences in both directions: sampled source points → nearest target point (k-d tree, or projective
   look-up), and sampled target points → nearest deformed source point, each with the *target* normal n;
@@ -34,7 +35,7 @@ from scipy.spatial import cKDTree
 
 from transfer4d.errors import InputError
 from transfer4d.kinematics import axis_angle_to_matrix
-from transfer4d.track.deformation_graph import DeformationGraph, deform_normals, deform_points
+from transfer4d.track.deformation_graph import DeformationGraph, deform_points, deform_points_and_normals
 from transfer4d.track.target import TargetFrame
 
 log = logging.getLogger(__name__)
@@ -53,6 +54,9 @@ class GNSettings:
     lambda_arap         : weight of the ARAP term
     lambda_point        : relative weight of the point-to-point part of the data term
     backward_weight     : weight of the target → source correspondences relative to source → target
+    backward_point      : point-to-point weight of the backward pairs (0: point-to-plane only; the nearest
+                          *sampled* source point is up to a sampling gap from the true one, and a pull across
+                          that gap biases small motions, but large motions need it)
     max_distance_m      : correspondence rejection distance, metres
     max_normal_angle_deg: correspondence rejection angle between source and target normals
     huber_m             : Huber scale of the point-to-plane residual, metres
@@ -61,23 +65,30 @@ class GNSettings:
     cg_iterations       : most PCG iterations per GN step
     damping             : initial LM damping μ (relative to diag(H))
     tol                 : stop when the largest update is below this (radians / metres)
+    coarse_iterations   : large-motion stage run first (0 = off): chamfer-like, i.e. point-to-point in both
+                          directions with weight 1, rejection only beyond ``coarse_max_distance_m``, no
+                          normal test, no robust kernel, ARAP × 0.1 and strong LM damping (0.1) so that each
+                          step stays small and correspondences are re-estimated often
     """
 
     iterations: int = 8
-    rigid_iterations: int = 5
+    rigid_iterations: int = 3
     points: int = 4000
     lambda_data: float = 1.0
     lambda_arap: float = 1.0
     lambda_point: float = 0.1
     backward_weight: float = 0.5
+    backward_point: float = 0.0
     max_distance_m: float = 0.05
     max_normal_angle_deg: float = 60.0
     huber_m: float = 0.01
     association: str = "nearest"
     linear_solver: str = "cg"
-    cg_iterations: int = 60
+    cg_iterations: int = 30
     damping: float = 1e-4
     tol: float = 1e-5
+    coarse_iterations: int = 0
+    coarse_max_distance_m: float = 1.0
 
     def __post_init__(self):
         if self.association not in ("nearest", "projective"):
@@ -110,10 +121,11 @@ class RegistrationInfo:
 
 
 @njit(cache=True)
-def _accumulate_data(vid, p, n, cw, V, nodes, weights, G, R, T, vert_block, lam_pt, huber, blocks, rhs):
+def _accumulate_data(vid, p, n, cw, pw, V, nodes, weights, G, R, T, vert_block, huber, blocks, rhs):
     """Add the data term of every correspondence to the 6×6 blocks and the right-hand side.
 
-    vid (C,) source vertex, p (C,3) target point, n (C,3) target normal, cw (C,) weight (incl. λ and 1/C).
+    vid (C,) source vertex, p (C,3) target point, n (C,3) target normal, cw (C,) weight (incl. λ and 1/C),
+    pw (C,) relative point-to-point weight.
     Returns (energy, sum of squared point-to-plane residuals, count).
     """
     C = vid.shape[0]
@@ -153,6 +165,7 @@ def _accumulate_data(vid, p, n, cw, V, nodes, weights, G, R, T, vert_block, lam_
         ny = n[c, 1]
         nz = n[c, 2]
         r_pl = nx * ex + ny * ey + nz * ez
+        lam_pt = pw[c]
         ar = abs(r_pl)
         psi = 1.0 if ar <= huber else huber / ar
         s_pl = cw[c] * psi
@@ -160,7 +173,9 @@ def _accumulate_data(vid, p, n, cw, V, nodes, weights, G, R, T, vert_block, lam_
         if ar <= huber:
             energy += cw[c] * (r_pl * r_pl + lam_pt * (ex * ex + ey * ey + ez * ez))
         else:
-            energy += cw[c] * (2.0 * huber * ar - huber * huber + lam_pt * psi * (ex * ex + ey * ey + ez * ez))
+            energy += cw[c] * (
+                2.0 * huber * ar - huber * huber + lam_pt * psi * (ex * ex + ey * ey + ez * ez)
+            )
         sq += r_pl * r_pl
         for k in range(4):
             w = weights[i, k]
@@ -198,18 +213,22 @@ def _accumulate_data(vid, p, n, cw, V, nodes, weights, G, R, T, vert_block, lam_
                 rhs[jk, u] -= s_pl * J[k, 0, u] * r_pl + s_pt * (
                     J[k, 1, u] * res1 + J[k, 2, u] * res2 + J[k, 3, u] * res3
                 )
-            for m in range(4):
+            for m in range(k, 4):  # upper triangle of node pairs; (m, k) gets the transpose
                 jm = nodes[i, m]
                 if jm < 0 or weights[i, m] == 0.0:
                     continue
                 b = vert_block[i, k, m]
+                bt = vert_block[i, m, k]
                 for u in range(6):
                     pu = s_pl * J[k, 0, u]
                     q1 = s_pt * J[k, 1, u]
                     q2 = s_pt * J[k, 2, u]
                     q3 = s_pt * J[k, 3, u]
                     for v in range(6):
-                        blocks[b, u, v] += pu * J[m, 0, v] + q1 * J[m, 1, v] + q2 * J[m, 2, v] + q3 * J[m, 3, v]
+                        h = pu * J[m, 0, v] + q1 * J[m, 1, v] + q2 * J[m, 2, v] + q3 * J[m, 3, v]
+                        blocks[b, u, v] += h
+                        if m != k:
+                            blocks[bt, v, u] += h
     return energy, sq, C
 
 
@@ -274,7 +293,11 @@ def _arap_energy(edges, G, R, T):
         i = edges[e, 0]
         j = edges[e, 1]
         for a in range(3):
-            b = R[i, a, 0] * (G[j, 0] - G[i, 0]) + R[i, a, 1] * (G[j, 1] - G[i, 1]) + R[i, a, 2] * (G[j, 2] - G[i, 2])
+            b = (
+                R[i, a, 0] * (G[j, 0] - G[i, 0])
+                + R[i, a, 1] * (G[j, 1] - G[i, 1])
+                + R[i, a, 2] * (G[j, 2] - G[i, 2])
+            )
             r = b + G[i, a] + T[i, a] - G[j, a] - T[j, a]
             energy += r * r
     return energy
@@ -283,7 +306,9 @@ def _arap_energy(edges, G, R, T):
 # ------------------------------------------------------------------------------------------ the solver
 
 
-def _huber_energy(r_pl: np.ndarray, e2: np.ndarray, cw: np.ndarray, huber: float, lam_pt: float) -> float:
+def _huber_energy(
+    r_pl: np.ndarray, e2: np.ndarray, cw: np.ndarray, huber: float, lam_pt: np.ndarray
+) -> float:
     ar = np.abs(r_pl)
     psi = np.where(ar <= huber, 1.0, huber / np.maximum(ar, 1e-300))
     rho = np.where(ar <= huber, r_pl**2, 2 * huber * ar - huber**2)
@@ -302,7 +327,9 @@ class GraphRegistration:
     seed     : random seed of the point sampling
     """
 
-    def __init__(self, vertices, normals, graph: DeformationGraph, settings: GNSettings = GNSettings(), *, seed=0):
+    def __init__(
+        self, vertices, normals, graph: DeformationGraph, settings: GNSettings = GNSettings(), *, seed=0
+    ):
         self.V = np.ascontiguousarray(vertices, dtype=np.float64)
         self.normals = np.ascontiguousarray(normals, dtype=np.float64)
         self.graph = graph
@@ -327,12 +354,14 @@ class GraphRegistration:
         pairs_v = (k_idx[:, :, None] * N + k_idx[:, None, :]).reshape(-1)
         ok_v = (valid[:, :, None] & valid[:, None, :]).reshape(-1)
         de = self.directed_edges
-        keys = np.concatenate([
-            pairs_v[ok_v],
-            de[:, 0] * N + de[:, 1],
-            de[:, 1] * N + de[:, 0],
-            np.arange(N) * N + np.arange(N),
-        ])
+        keys = np.concatenate(
+            [
+                pairs_v[ok_v],
+                de[:, 0] * N + de[:, 1],
+                de[:, 1] * N + de[:, 0],
+                np.arange(N) * N + np.arange(N),
+            ]
+        )
         keys = np.unique(keys)
         self.block_keys = keys
         nb = keys.size
@@ -341,8 +370,15 @@ class GraphRegistration:
         self.vert_block = np.ascontiguousarray(vb, dtype=np.int64)
         i, j = de[:, 0], de[:, 1]
         self.edge_block = np.ascontiguousarray(
-            np.stack([np.searchsorted(keys, i * N + i), np.searchsorted(keys, i * N + j),
-                      np.searchsorted(keys, j * N + i), np.searchsorted(keys, j * N + j)], axis=1),
+            np.stack(
+                [
+                    np.searchsorted(keys, i * N + i),
+                    np.searchsorted(keys, i * N + j),
+                    np.searchsorted(keys, j * N + i),
+                    np.searchsorted(keys, j * N + j),
+                ],
+                axis=1,
+            ),
             dtype=np.int64,
         )
         self.diag_block = np.searchsorted(keys, np.arange(N) * N + np.arange(N))
@@ -372,8 +408,9 @@ class GraphRegistration:
         cos_max = np.cos(np.deg2rad(s.max_normal_angle_deg))
         # forward: source samples → target
         vid = self._sample(s.points, self.V.shape[0])
-        vs = deform_points(self.V[vid], self.nodes[vid], self.weights[vid], self.G, R, T)
-        ns = deform_normals(self.normals[vid], self.nodes[vid], self.weights[vid], R)
+        vs, ns = deform_points_and_normals(
+            self.V[vid], self.normals[vid], self.nodes[vid], self.weights[vid], self.G, R, T
+        )
         if s.association == "nearest":
             d, ti = target.tree.query(vs, k=1, distance_upper_bound=s.max_distance_m)
             ok = np.isfinite(d)
@@ -394,28 +431,36 @@ class GraphRegistration:
         ok &= np.einsum("ij,ij->i", ns, target.normals[ti]) > cos_max
         f_vid, f_p, f_n = vid[ok], target.points[ti[ok]], target.normals[ti[ok]]
         f_w = np.full(f_vid.size, s.lambda_data / max(vid.size, 1))
+        f_pw = np.full(f_vid.size, s.lambda_point)
         if s.backward_weight <= 0:
-            return f_vid, f_p, f_n, f_w
+            return f_vid, f_p, f_n, f_w, f_pw
         # backward: target samples → nearest deformed source sample
         tid = self._sample(s.points, target.num_points)
         pool = self._sample(2 * s.points, self.V.shape[0])
-        vp = deform_points(self.V[pool], self.nodes[pool], self.weights[pool], self.G, R, T)
-        npool = deform_normals(self.normals[pool], self.nodes[pool], self.weights[pool], R)
+        vp, npool = deform_points_and_normals(
+            self.V[pool], self.normals[pool], self.nodes[pool], self.weights[pool], self.G, R, T
+        )
         d, si = cKDTree(vp).query(target.points[tid], k=1, distance_upper_bound=s.max_distance_m)
         okb = np.isfinite(d)
         si = np.where(okb, si, 0)
         okb &= np.einsum("ij,ij->i", npool[si], target.normals[tid]) > cos_max
         b_vid, b_p, b_n = pool[si[okb]], target.points[tid[okb]], target.normals[tid[okb]]
         b_w = np.full(b_vid.size, s.lambda_data * s.backward_weight / max(tid.size, 1))
-        return (np.concatenate([f_vid, b_vid]), np.concatenate([f_p, b_p]), np.concatenate([f_n, b_n]),
-                np.concatenate([f_w, b_w]))
+        b_pw = np.full(b_vid.size, s.backward_point)
+        return (
+            np.concatenate([f_vid, b_vid]),
+            np.concatenate([f_p, b_p]),
+            np.concatenate([f_n, b_n]),
+            np.concatenate([f_w, b_w]),
+            np.concatenate([f_pw, b_pw]),
+        )
 
-    def _energy(self, vid, p, n, cw, R, T) -> float:
+    def _energy(self, vid, p, n, cw, pw, R, T) -> float:
         s = self.settings
         v = deform_points(self.V[vid], self.nodes[vid], self.weights[vid], self.G, R, T)
         e = v - p
         r_pl = np.einsum("ij,ij->i", e, n)
-        data = _huber_energy(r_pl, np.einsum("ij,ij->i", e, e), cw, s.huber_m, s.lambda_point)
+        data = _huber_energy(r_pl, np.einsum("ij,ij->i", e, e), cw, s.huber_m, pw)
         return data + self._arap_weight() * _arap_energy(self.directed_edges, self.G, R, T)
 
     def _arap_weight(self) -> float:
@@ -423,17 +468,30 @@ class GraphRegistration:
 
     # -------- linear algebra
 
-    def _assemble(self, vid, p, n, cw, R, T):
+    def _assemble(self, vid, p, n, cw, pw, R, T):
         s = self.settings
         blocks = np.zeros((self.num_blocks, 6, 6))
         rhs = np.zeros((self.N, 6))
         e_data, sq, _ = _accumulate_data(
-            np.ascontiguousarray(vid, dtype=np.int64), np.ascontiguousarray(p), np.ascontiguousarray(n),
-            np.ascontiguousarray(cw), self.V, self.nodes, self.weights, self.G, R, T, self.vert_block,
-            float(s.lambda_point), float(s.huber_m), blocks, rhs,
+            np.ascontiguousarray(vid, dtype=np.int64),
+            np.ascontiguousarray(p),
+            np.ascontiguousarray(n),
+            np.ascontiguousarray(cw),
+            np.ascontiguousarray(pw, dtype=np.float64),
+            self.V,
+            self.nodes,
+            self.weights,
+            self.G,
+            R,
+            T,
+            self.vert_block,
+            float(s.huber_m),
+            blocks,
+            rhs,
         )
-        e_arap = _accumulate_arap(self.directed_edges, self.G, R, T, self._arap_weight(), self.edge_block,
-                                  blocks, rhs)
+        e_arap = _accumulate_arap(
+            self.directed_edges, self.G, R, T, self._arap_weight(), self.edge_block, blocks, rhs
+        )
         return blocks, rhs, e_data + e_arap, sq
 
     def _solve(self, blocks: np.ndarray, rhs: np.ndarray, mu: float) -> np.ndarray:
@@ -460,10 +518,10 @@ class GraphRegistration:
         return _pcg(A, b, Minv, s.cg_iterations).reshape(N, 6)
 
     def _rigid_align(self, target: TargetFrame, R, T):
-        """Global rigid ICP on the deformed source (coarse stage): x ↦ Q(x − c) + c + d applied to all nodes."""
+        """Global rigid ICP on the deformed source (coarse stage): x ↦ Q(x − c) + c + d on all nodes."""
         s = self.settings
         for _ in range(s.rigid_iterations):
-            vid, p, n, cw = self._correspondences(target, R, T)
+            vid, p, n, cw, pw = self._correspondences(target, R, T)
             if vid.size < 6:
                 break
             x = deform_points(self.V[vid], self.nodes[vid], self.weights[vid], self.G, R, T)
@@ -477,7 +535,7 @@ class GraphRegistration:
             A = np.einsum("c,ci,cj->ij", psi, Jp, Jp)
             b = -np.einsum("c,ci,c->i", psi, Jp, r_pl)
             # point-to-point: J = [−[xc]×, I]; JᵀJ = [[[xc]×ᵀ[xc]×, [xc]×], [[xc]×ᵀ, I]] summed
-            w = s.lambda_point * psi
+            w = pw * psi
             xx = np.einsum("c,ci,cj->ij", w, xc, xc)
             sx = np.einsum("c,ci->i", w, xc)
             A[:3, :3] += np.trace(xx) * np.eye(3) - xx
@@ -496,6 +554,27 @@ class GraphRegistration:
                 break
         return R, T
 
+    def coarse_settings(self) -> GNSettings:
+        """The settings of the large-motion stage (see ``GNSettings.coarse_iterations``)."""
+        from dataclasses import replace
+
+        s = self.settings
+        return replace(
+            s,
+            iterations=s.coarse_iterations,
+            max_distance_m=s.coarse_max_distance_m,
+            lambda_arap=0.1 * s.lambda_arap,
+            lambda_point=1.0,
+            backward_weight=1.0,
+            backward_point=1.0,
+            max_normal_angle_deg=180.0,
+            huber_m=1e3,
+            damping=0.1,
+            rigid_iterations=0,
+            coarse_iterations=0,
+            tol=0.0,
+        )
+
     # -------- public
 
     def register(self, target: TargetFrame, rotations: np.ndarray, translations: np.ndarray):
@@ -513,18 +592,25 @@ class GraphRegistration:
         if target.num_points == 0:
             log.warning("empty target frame: transforms kept from the previous frame")
             return R, T, RegistrationInfo(0, np.zeros(1), 0, float("nan"), time.perf_counter() - t0)
+        if s.coarse_iterations > 0:
+            fine = self.settings
+            self.settings = self.coarse_settings()
+            try:
+                R, T, _ = self.register(target, R, T)
+            finally:
+                self.settings = fine
         R, T = self._rigid_align(target, R, T)
         history = []
         mu = s.damping
         it = 0
         inliers, sq = 0, 0.0
-        for it in range(1, s.iterations + 1):
-            vid, p, n, cw = self._correspondences(target, R, T)
+        for it in range(1, s.iterations + 1):  # noqa: B007 (reported after the loop)
+            vid, p, n, cw, pw = self._correspondences(target, R, T)
             inliers = vid.size
             if inliers == 0:
                 log.warning("no correspondences survive rejection; frame left at its initial pose")
                 break
-            blocks, rhs, energy, sq = self._assemble(vid, p, n, cw, R, T)
+            blocks, rhs, energy, sq = self._assemble(vid, p, n, cw, pw, R, T)
             if not history:
                 history.append(energy)
             accepted = False
@@ -532,7 +618,7 @@ class GraphRegistration:
                 delta = self._solve(blocks, rhs, mu)
                 R_new = axis_angle_to_matrix(delta[:, :3]) @ R
                 T_new = T + delta[:, 3:]
-                e_new = self._energy(vid, p, n, cw, R_new, T_new)
+                e_new = self._energy(vid, p, n, cw, pw, R_new, T_new)
                 if e_new <= energy:
                     accepted = True
                     mu = max(mu / 3.0, 1e-8)
@@ -550,7 +636,8 @@ class GraphRegistration:
 
 
 def _pcg(A, b: np.ndarray, Minv: np.ndarray, maxiter: int, rtol: float = 1e-6) -> np.ndarray:
-    """Conjugate gradients with a block-diagonal (6×6) preconditioner. A (n, n) csr, b (n,), Minv (n/6, 6, 6)."""
+    """Block-Jacobi (6×6) preconditioned conjugate gradients. A (n, n) csr, b (n,), Minv (n/6, 6, 6)."""
+
     def precond(r):
         return np.einsum("nij,nj->ni", Minv, r.reshape(-1, 6)).reshape(-1)
 

@@ -14,11 +14,10 @@ import logging
 import resource
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from transfer4d.camera import project
 from transfer4d.errors import InputError
 from transfer4d.records import Capture, GroundTruth, Track
 from transfer4d.track.deformation_graph import DeformationGraph, build_deformation_graph, deform_points
@@ -49,6 +48,10 @@ class TrackSettings:
     range_margin_m    : depth margin around the tracked object for frames without a mask
     region_margin_px  : image margin around the tracked object's projection for frames without a mask
     poor_iou          : frames whose silhouette IoU is below this are flagged (metrics and a warning)
+    retry_poor        : (gn) a frame whose quick silhouette check (projected vertices vs mask) falls below
+                        ``poor_iou`` is registered again with a large-motion stage of ``coarse_iterations``
+                        first (see ``GNSettings.coarse_iterations``); the better of the two fits is kept
+    large_motion      : (gn) register every frame with the large-motion settings (for frames far apart)
     metrics           : render the tracked mesh into every frame for IoU/DIC (off: faster, no IoU)
     seed              : random seed of point sampling
     """
@@ -67,6 +70,9 @@ class TrackSettings:
     range_margin_m: float = 0.15
     region_margin_px: int = 12
     poor_iou: float = 0.8
+    retry_poor: bool = True
+    large_motion: bool = False
+    coarse_iterations: int = 40
     metrics: bool = True
     seed: int = 0
 
@@ -101,8 +107,15 @@ def segment_source(capture: Capture, settings: TrackSettings) -> np.ndarray:
     mask = None
     if capture.masks is not None and capture.mask_present[s]:
         mask = capture.masks[s]
-    return segment_frame(capture.depth_m[s], capture.K, mask=mask, near_m=settings.near_m, far_m=settings.far_m,
-                         remove_floor=settings.remove_floor and mask is None, erode_px=settings.erode_px)
+    return segment_frame(
+        capture.depth_m[s],
+        capture.K,
+        mask=mask,
+        near_m=settings.near_m,
+        far_m=settings.far_m,
+        remove_floor=settings.remove_floor and mask is None,
+        erode_px=settings.erode_px,
+    )
 
 
 def _segment_tracked(capture: Capture, t: int, previous_vertices: np.ndarray, settings: TrackSettings):
@@ -117,15 +130,73 @@ def _segment_tracked(capture: Capture, t: int, previous_vertices: np.ndarray, se
     if settings.far_m is not None:
         far = min(far, settings.far_m)
     H, W = capture.image_size
-    uv, _ = project(previous_vertices, capture.K)
+    uv, _ = _project(previous_vertices, capture.K)
     pad = settings.region_margin_px
     c0, r0 = np.floor(uv.min(axis=0)).astype(int) - pad
     c1, r1 = np.ceil(uv.max(axis=0)).astype(int) + pad
     region = np.zeros((H, W), dtype=bool)
-    region[max(r0, 0):max(r1 + 1, 0), max(c0, 0):max(c1 + 1, 0)] = True
-    return segment_frame(capture.depth_m[t], capture.K, near_m=near, far_m=max(far, near + 1e-3),
-                         remove_floor=settings.remove_floor, erode_px=settings.erode_px, region=region,
-                         component_fraction=0.05)
+    region[max(r0, 0) : max(r1 + 1, 0), max(c0, 0) : max(c1 + 1, 0)] = True
+    return segment_frame(
+        capture.depth_m[t],
+        capture.K,
+        near_m=near,
+        far_m=max(far, near + 1e-3),
+        remove_floor=settings.remove_floor,
+        erode_px=settings.erode_px,
+        region=region,
+        component_fraction=0.05,
+    )
+
+
+def large_motion_settings(gn: GNSettings, coarse_iterations: int) -> GNSettings:
+    """GN settings for a frame that moved too far for the default fit.
+
+    A chamfer-like coarse stage (``GNSettings.coarse_iterations``), then a refinement that keeps ARAP soft
+    (× 0.03), point-to-point pulls in both directions, correspondences within 0.1 m and LM damping 0.1 (the
+    default, stiffer refinement pulls a strongly deformed pose back towards the source shape).
+    """
+    return replace(
+        gn,
+        coarse_iterations=coarse_iterations,
+        iterations=max(gn.iterations, 30),
+        max_distance_m=0.1,
+        lambda_arap=0.03 * gn.lambda_arap,
+        backward_weight=2.0,
+        backward_point=1.0,
+        lambda_point=1.0,
+        rigid_iterations=0,
+        damping=0.1,
+        huber_m=1.0,
+    )
+
+
+def _project(points: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pinhole projection of (n, 3) points with z > 0 → uv (n, 2) (column, row), z (n,); no skew handling
+    beyond K[0, 1]. A lean version of ``camera.project`` for the per-frame loop."""
+    z = points[:, 2]
+    inv_z = 1.0 / np.where(z > 0, z, np.inf)
+    x = points[:, 0] * inv_z
+    y = points[:, 1] * inv_z
+    uv = np.empty((points.shape[0], 2))
+    uv[:, 0] = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+    uv[:, 1] = K[1, 1] * y + K[1, 2]
+    return uv, z
+
+
+def quick_iou(vertices: np.ndarray, mask: np.ndarray, K: np.ndarray) -> float:
+    """Silhouette IoU of projected vertices (one pixel each) against a mask: a cheap fit check.
+
+    vertices : (V, 3) camera frame, metres; mask : (H, W) bool; returns float in [0, 1]
+    """
+    H, W = mask.shape
+    uv, z = _project(vertices, K)
+    col = np.rint(uv[:, 0])
+    row = np.rint(uv[:, 1])
+    ok = (z > 0) & (col >= 0) & (col < W) & (row >= 0) & (row < H)
+    splat = np.zeros((H, W), dtype=bool)
+    splat[row[ok].astype(np.int64), col[ok].astype(np.int64)] = True
+    union = np.count_nonzero(splat | mask)
+    return 1.0 if union == 0 else float(np.count_nonzero(splat & mask) / union)
 
 
 def _frame_order(T: int, source: int) -> list[tuple[int, int]]:
@@ -154,12 +225,22 @@ def run_track(
         raise InputError(f"--source-frame {s} is out of range: the capture has {T} frames")
     t_start = time.perf_counter()
     source_mask = segment_source(capture, settings)
-    mesh: DepthMesh = build_depth_mesh(capture.depth_m[s], source_mask, capture.K, max_edge_m=settings.max_edge_m,
-                                       min_component_vertices=settings.min_component_vertices)
+    mesh: DepthMesh = build_depth_mesh(
+        capture.depth_m[s],
+        source_mask,
+        capture.K,
+        max_edge_m=settings.max_edge_m,
+        min_component_vertices=settings.min_component_vertices,
+    )
     graph = build_deformation_graph(mesh.vertices, mesh.faces, sigma_m=settings.sigma_m)
     N = graph.num_nodes
     if settings.solver == "gn":
-        reg = GraphRegistration(mesh.vertices, mesh.normals, graph, settings.gn, seed=settings.seed)
+        gn = (
+            large_motion_settings(settings.gn, settings.coarse_iterations)
+            if settings.large_motion
+            else settings.gn
+        )
+        reg = GraphRegistration(mesh.vertices, mesh.normals, graph, gn, seed=settings.seed)
     else:
         reg = SGDRegistration(mesh.vertices, mesh.normals, graph, settings.sgd, seed=settings.seed)
     rotations = np.tile(np.eye(3), (T, N, 1, 1))
@@ -169,23 +250,57 @@ def run_track(
     masks = np.zeros((T,) + capture.image_size, dtype=bool)
     masks[s] = source_mask
     frame_seconds = np.zeros(T)
+    frame_cpu = np.zeros(T)
     rmse = np.full(T, np.nan)
     inliers = np.zeros(T, dtype=np.int64)
+    retried: list[int] = []
     done = 1
     if progress is not None:
         progress(done, T)
     for t, prev in _frame_order(T, s):
         t0 = time.perf_counter()
+        c0 = time.process_time()
         masks[t] = _segment_tracked(capture, t, trajectory[prev], settings)
-        target = TargetFrame.from_depth(capture.depth_m[t], masks[t], capture.K, max_step_m=settings.max_edge_m)
+        target = TargetFrame.from_depth(
+            capture.depth_m[t], masks[t], capture.K, max_step_m=settings.max_edge_m
+        )
         R, Tr, info = reg.register(target, rotations[prev], translations[prev])
+        moved = deform_points(
+            mesh.vertices, graph.vertex_nodes, graph.vertex_weights, graph.node_positions, R, Tr
+        )
+        retry_ok = not settings.large_motion and settings.coarse_iterations > 0
+        if settings.solver == "gn" and settings.retry_poor and retry_ok:
+            q = quick_iou(moved, masks[t], capture.K)
+            if q < settings.poor_iou:
+                retry = GraphRegistration(
+                    mesh.vertices,
+                    mesh.normals,
+                    graph,
+                    large_motion_settings(settings.gn, settings.coarse_iterations),
+                    seed=settings.seed + t,
+                )
+                R2, Tr2, info2 = retry.register(target, rotations[prev], translations[prev])
+                moved2 = deform_points(
+                    mesh.vertices, graph.vertex_nodes, graph.vertex_weights, graph.node_positions, R2, Tr2
+                )
+                q2 = quick_iou(moved2, masks[t], capture.K)
+                log.info("frame %d: quick IoU %.3f, large-motion retry %.3f", t, q, q2)
+                retried.append(int(t))
+                if q2 > q:
+                    R, Tr, info, moved = R2, Tr2, info2, moved2
         rotations[t], translations[t] = R, Tr
-        trajectory[t] = deform_points(mesh.vertices, graph.vertex_nodes, graph.vertex_weights,
-                                      graph.node_positions, R, Tr)
+        trajectory[t] = moved
         frame_seconds[t] = time.perf_counter() - t0
+        frame_cpu[t] = time.process_time() - c0
         rmse[t], inliers[t] = info.rmse_m, info.inliers
-        log.debug("frame %d: %d iterations, %d inliers, rmse %.4f m, %.3f s", t, info.iterations, info.inliers,
-                  info.rmse_m, frame_seconds[t])
+        log.debug(
+            "frame %d: %d iterations, %d inliers, rmse %.4f m, %.3f s",
+            t,
+            info.iterations,
+            info.inliers,
+            info.rmse_m,
+            frame_seconds[t],
+        )
         done += 1
         if progress is not None:
             progress(done, T)
@@ -214,16 +329,24 @@ def run_track(
         "sigma_m": float(settings.sigma_m),
         "seconds": float(seconds),
         "seconds_per_frame": float(frame_seconds.sum() / max(T - 1, 1)),
+        "cpu_seconds_per_frame": float(frame_cpu.sum() / max(T - 1, 1)),
         "rmse_m_per_frame": [None if not np.isfinite(r) else float(r) for r in rmse],
+        "retried_frames": retried,
     }
     if settings.metrics:
         metrics.update(silhouette_summary(track, capture, masks, poor_iou=settings.poor_iou))
     if gt is not None:
         metrics.update(ground_truth_error(track, gt))
     metrics["peak_rss_mb"] = float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
-    log.info("tracked %d frames (%d vertices, %d nodes) in %.1f s (%.3f s/frame)%s", T, mesh.num_vertices, N,
-             seconds, metrics["seconds_per_frame"],
-             f", IoU {metrics['iou_mean']:.3f}" if "iou_mean" in metrics else "")
+    log.info(
+        "tracked %d frames (%d vertices, %d nodes) in %.1f s (%.3f s/frame)%s",
+        T,
+        mesh.num_vertices,
+        N,
+        seconds,
+        metrics["seconds_per_frame"],
+        f", IoU {metrics['iou_mean']:.3f}" if "iou_mean" in metrics else "",
+    )
     return TrackOutput(track=track, metrics=metrics, graph=graph, masks=masks)
 
 
@@ -236,8 +359,13 @@ def silhouette_summary(track: Track, capture: Capture, masks: np.ndarray, *, poo
     iou, dic = silhouette_metrics(depth_r, mask_r, capture.depth_m, masks)
     poor = [int(t) for t in np.flatnonzero(iou < poor_iou)]
     if poor:
-        log.warning("%d of %d frames fit poorly (silhouette IoU < %.2f): %s", len(poor), len(iou), poor_iou,
-                    ", ".join(str(t) for t in poor[:20]) + (" …" if len(poor) > 20 else ""))
+        log.warning(
+            "%d of %d frames fit poorly (silhouette IoU < %.2f): %s",
+            len(poor),
+            len(iou),
+            poor_iou,
+            ", ".join(str(t) for t in poor[:20]) + (" …" if len(poor) > 20 else ""),
+        )
     return {
         "iou_mean": float(iou.mean()),
         "iou_min": float(iou.min()),
@@ -257,7 +385,9 @@ def ground_truth_error(track: Track, gt: GroundTruth) -> dict:
     if gt.pixel_face is None:
         return {}
     if gt.num_frames != track.trajectory.shape[0]:
-        raise InputError(f"ground truth has {gt.num_frames} frames but the track has {track.trajectory.shape[0]}")
+        raise InputError(
+            f"ground truth has {gt.num_frames} frames but the track has {track.trajectory.shape[0]}"
+        )
     s = track.source_frame
     truth, ok = true_trajectory(track.vertex_pixel, gt.pixel_face[s], gt.pixel_bary[s], gt.faces, gt.vertices)
     Vs = gt.vertices[s]

@@ -1,12 +1,15 @@
 """Bone-heat skin weights (Baran & Popović 2007, "Automatic rigging and animation of 3D characters").
 
 For each bone b solve ``(−Δ + H) w_b = H p_b`` on the target surface, with Δ the cotangent Laplace–Beltrami
-operator ``M⁻¹ L`` (libigl ``cotmatrix`` L, ``massmatrix`` M), ``H_vv = c / d(v)²`` for the distance d(v) to the
-nearest bone *visible* from v (the segment from v to the bone's closest point does not cross the surface; embree
+operator ``M⁻¹ L`` (libigl ``cotmatrix`` L, ``massmatrix`` M), ``H_vv = c / d(v)²`` for the distance
+d(v) to the
+nearest bone *visible* from v (the segment from v to the bone's closest point does not cross the
+surface; embree
 rays), ``p_b(v) = 1`` when b is that bone. Multiplied by M the system is symmetric positive definite:
 ``(−L + M H) W = M H P`` — one sparse Cholesky factorisation (cholespy), one back-substitution for all bones.
 
-Weights belong to joints: bone parent→child moves with the parent joint's transform, so a joint's weight is the
+Weights belong to joints: bone parent→child moves with the parent joint's transform, so a joint's
+weight is the
 sum over its child bones. Leaf joints get no weight.
 """
 
@@ -62,7 +65,9 @@ def _factor_and_solve(A: sp.spmatrix, B: np.ndarray) -> np.ndarray:
         from cholespy import CholeskySolverD, MatrixType
 
         A = sp.coo_matrix(A)
-        solver = CholeskySolverD(A.shape[0], A.row.astype(np.int32), A.col.astype(np.int32), A.data, MatrixType.COO)
+        solver = CholeskySolverD(
+            A.shape[0], A.row.astype(np.int32), A.col.astype(np.int32), A.data, MatrixType.COO
+        )
         X = np.zeros_like(B, order="C")
         solver.solve(np.ascontiguousarray(B), X)
         return X
@@ -162,7 +167,8 @@ def bone_heat_weights(
     if fallback_vertices:
         log.warning(
             "bone heat: %d vertices had no influence (%d components saw no bone); used the nearest bone",
-            fallback_vertices, fallback_components,
+            fallback_vertices,
+            fallback_components,
         )
     nearest_child = np.where(nearest >= 0, children[np.maximum(nearest, 0)], -1)
     return BoneHeatResult(

@@ -1,13 +1,19 @@
 """Skeleton embedding: place every source joint inside the (aligned) target, keeping topology and bone ratios.
 
 Design (instead of Pinocchio's discrete embedding on a medial sphere graph, whose failure cases are pose and
-orientation differences): the orientation and scale come from ``prepare.align_target`` (a search over candidate
+orientation differences): the orientation and scale come from ``prepare.align_target`` (a search
+over candidate
 rotations scored by symmetric ICP against the target's medial samples, so a target turned 90° needs no flag).
-Then an *articulated* symmetric ICP, root outward: for every joint with children, the whole subtree below it is
-rotated (and mildly scaled, which keeps the bone-length ratios within the subtree) about the joint so that its bone
-samples lie on the target's medial samples and the medial samples nearest to the subtree are covered. This moves a
-straight source leg into a spread target leg and a raised head into a lowered one. Joints still outside the volume
-afterwards are pulled to the nearest medial sample; a joint is *embedded* when it ends inside the target with most
+Then an *articulated* symmetric ICP, root outward: for every joint with children, the whole subtree
+below it is
+rotated (and mildly scaled, which keeps the bone-length ratios within the subtree) about the joint
+so that its bone
+samples lie on the target's medial samples and the medial samples nearest to the subtree are
+covered. This moves a
+straight source leg into a spread target leg and a raised head into a lowered one. Joints still
+outside the volume
+afterwards are pulled to the nearest medial sample; a joint is *embedded* when it ends inside the
+target with most
 of its bone inside too. Joints that are not are reported by name (never dropped).
 """
 
@@ -20,7 +26,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from transfer4d.transfer.medial import inside
-from transfer4d.transfer.prepare import AlignedTarget, bone_samples
+from transfer4d.transfer.prepare import AlignedTarget, _umeyama, bone_samples
 
 log = logging.getLogger(__name__)
 
@@ -68,23 +74,61 @@ def _rotation_scale_about(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> tuple[
     return R, k
 
 
-def _bone_inside_fraction(V, F, joints, parents, step) -> np.ndarray:
-    pts, owner, _ = bone_samples(joints, parents, step=step)
-    ins = inside(V, F, pts)
-    J = joints.shape[0]
+def _fraction_by_owner(ins: np.ndarray, owner: np.ndarray, J: int) -> np.ndarray:
+    """Fraction of each bone's samples inside (1 for joints without a bone, i.e. the root)."""
     total = np.bincount(owner, minlength=J).astype(np.float64)
     hits = np.bincount(owner, weights=ins.astype(np.float64), minlength=J)
     return np.where(total > 0, hits / np.maximum(total, 1), 1.0)
 
 
-def _fit_cost(V, F, joints, parents, M, step) -> float:
-    """Symmetric mean distance skeleton samples ↔ medial samples / medial spread + half the outside fraction."""
-    pts, _, _ = bone_samples(joints, parents, step=step)
+def _bone_inside_fraction(V, F, joints, parents, step) -> np.ndarray:
+    pts, owner, _ = bone_samples(joints, parents, step=step)
+    return _fraction_by_owner(inside(V, F, pts), owner, joints.shape[0])
+
+
+def _articulation(initial: np.ndarray, final: np.ndarray, parents: np.ndarray) -> float:
+    """Mean bone-direction change (radians, bone-length weighted) once the best similarity is
+    removed: how much
+    the embedding had to re-pose the skeleton."""
+    s, R, t = _umeyama(initial, final, rotate=True)
+    a = s * initial @ R.T + t
+    kids = np.arange(1, parents.shape[0])
+    da = a[kids] - a[parents[kids]]
+    df = final[kids] - final[parents[kids]]
+    la, lf = np.linalg.norm(da, axis=1), np.linalg.norm(df, axis=1)
+    cos = np.einsum("ij,ij->i", da, df) / np.maximum(la * lf, 1e-300)
+    ang = np.arccos(np.clip(cos, -1.0, 1.0))
+    return float((ang * la).sum() / max(la.sum(), 1e-300))
+
+
+def _fit_cost(pts: np.ndarray, ins: np.ndarray, M: np.ndarray) -> float:
+    """Symmetric mean distance skeleton samples ↔ medial samples / medial spread, plus half the fraction of
+    skeleton samples outside the target."""
     d1, _ = cKDTree(M).query(pts)
     d2, _ = cKDTree(pts).query(M)
     spread = float(np.sqrt(((M - M.mean(0)) ** 2).sum(1).mean()))
-    outside = 1.0 - float(inside(V, F, pts).mean())
-    return float((d1.mean() + d2.mean()) / 2 / max(spread, 1e-12) + 0.5 * outside)
+    return float((d1.mean() + d2.mean()) / 2 / max(spread, 1e-12) + 0.5 * (1.0 - float(ins.mean())))
+
+
+def _assign_anchors(target: AlignedTarget, joints: np.ndarray, parents: np.ndarray, diag: float) -> tuple:
+    """Match leaf joints to the target's most persistent tips (as many as there are leaves;
+    Hungarian on distance;
+    leaves farther than 0.3 × diag from every free tip stay unanchored). returns joint ids (n,),
+    points (n, 3)."""
+    from scipy.optimize import linear_sum_assignment
+
+    from transfer4d.transfer.medial import extremities
+
+    leaves = np.setdiff1d(np.arange(joints.shape[0]), parents[parents >= 0])
+    tips, _ = extremities(target.vertices, target.faces, target.medial, max_tips=leaves.size)
+    if tips.shape[0] == 0 or leaves.size == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    cost = np.linalg.norm(joints[leaves][:, None] - tips[None], axis=-1)
+    limit = 0.3 * diag
+    padded = np.hstack([cost, np.full((leaves.size, leaves.size), limit)])  # dummy columns = "no tip"
+    rows, cols = linear_sum_assignment(padded)
+    real = cols < tips.shape[0]
+    return leaves[rows[real]], tips[cols[real]]
 
 
 def embed_skeleton(
@@ -97,6 +141,8 @@ def embed_skeleton(
     max_step_scale: float = 1.15,
     scale_bounds: tuple[float, float] = (0.6, 1.6),
     inside_threshold: float = 0.75,
+    anchor_weight: float = 2.0,
+    articulation_weight: float = 0.1,
 ) -> Embedding:
     """Embed the source skeleton into the aligned target.
 
@@ -120,17 +166,40 @@ def embed_skeleton(
     if refine is None:
         refine = not target.report.get("orientation", "").startswith("identity")
     cumulative = np.ones(J)
+    anchor_joint, anchor_point = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    # subtree steps: every inner joint (not the root: the whole-skeleton step moves it), root outward. Turning
+    # each chain below the root on its own was tried and fitted worse (more freedom, worse local minima).
+    steps = [j for j in range(1, J) if desc[j].size > 1]
     if refine and M.shape[0] >= 4:
+        anchor_joint, anchor_point = _assign_anchors(target, joints, parents, diag)
+        # only leaves that stick out of the target need pulling to a tip; a leaf already inside keeps to the
+        # medial samples around it (a tip can be a wrong one: an ear rather than the snout)
+        out_leaf = ~inside(V, F, joints[anchor_joint]) if anchor_joint.size else np.zeros(0, dtype=bool)
+        anchor_joint, anchor_point = anchor_joint[out_leaf], anchor_point[out_leaf]
         for _ in range(sweeps):
-            for j in range(1, J):
-                sub = desc[j]
-                if sub.size <= 1:  # leaf: nothing hangs below it
-                    continue
-                pivot = joints[j]
+            # (1) the whole articulated skeleton: one trimmed symmetric similarity step (+ tip anchors)
+            pts, owner, _ = bone_samples(joints, parents, step=step)
+            d1, i1 = tree_m.query(pts)
+            d2, i2 = cKDTree(pts).query(M)
+            d = np.concatenate([d1, d2])
+            keep = d <= 3.0 * max(float(np.median(d)), 1e-9)
+            a = np.vstack([np.vstack([pts, pts[i2]])[keep], joints[anchor_joint]])
+            b = np.vstack([np.vstack([M[i1], M])[keep], anchor_point])
+            w = np.concatenate(
+                [np.ones(int(keep.sum())), np.full(anchor_joint.size, anchor_weight * keep.sum() / max(J, 1))]
+            )
+            g_s, g_R, g_t = _umeyama(a, b, rotate=True, weights=w)
+            g_s = float(np.clip(g_s, 1.0 / max_step_scale, max_step_scale))
+            g_s = float(np.clip(cumulative[0] * g_s, *scale_bounds) / cumulative[0])
+            cumulative *= g_s
+            wn = w / w.sum()
+            joints = wn @ b + g_s * (joints - wn @ a) @ g_R.T
+            # (2) every subtree about its joint
+            for c in steps:
+                sub = desc[c][desc[c] != c]  # joints below c
+                pivot = joints[c]
                 pts, owner, _ = bone_samples(joints, parents, step=step)
-                in_sub = np.isin(owner, sub) & (owner != j)  # bones below joint j
-                if not np.any(in_sub):
-                    continue
+                in_sub = np.isin(owner, sub)
                 Y = pts[in_sub]
                 d1, i1 = tree_m.query(Y)
                 d2, i2 = cKDTree(pts).query(M)
@@ -142,35 +211,69 @@ def embed_skeleton(
                 w = (d <= cutoff).astype(np.float64)
                 if w.sum() < 3:
                     continue
+                anchored = np.isin(anchor_joint, sub)
+                if np.any(anchored):
+                    a = np.vstack([a, joints[anchor_joint[anchored]] - pivot])
+                    b = np.vstack([b, anchor_point[anchored] - pivot])
+                    w = np.concatenate(
+                        [w, np.full(int(anchored.sum()), anchor_weight * w.sum() / max(sub.size, 1))]
+                    )
                 R, k = _rotation_scale_about(a, b, w)
                 k = float(np.clip(k, 1.0 / max_step_scale, max_step_scale))
-                k = float(np.clip(cumulative[j] * k, *scale_bounds) / cumulative[j])
-                cumulative[sub] *= k
-                below = sub[sub != j]
-                joints[below] = pivot + k * (joints[below] - pivot) @ R.T
-    # last resort: joints outside the volume go to the nearest medial sample
-    moved = ~inside(V, F, joints)
-    if np.any(moved):
-        _, idx = tree_m.query(joints[moved])
-        joints[moved] = M[idx]
-    frac = _bone_inside_fraction(V, F, joints, parents, step)
-    ok_joint = inside(V, F, joints)
+                k = float(np.clip(cumulative[c] * k, *scale_bounds) / cumulative[c])
+                cumulative[desc[c]] *= k
+                joints[sub] = pivot + k * (joints[sub] - pivot) @ R.T
+    # last resort: joints outside the volume, or whose bones leave it, go to the nearest medial sample when
+    # that keeps more of their bones inside (trial moves are tested in one batch: one winding-number call)
+    pts, owner, _ = bone_samples(joints, parents, step=step)
+    ins = inside(V, F, pts)
+    moved = ~ins[:J]  # bone_samples lists the joints first
+    frac = _fraction_by_owner(ins, owner, J)
+    children_of = [np.nonzero(parents == j)[0] for j in range(J)]
+    touching = [np.concatenate([[j] if j > 0 else [], children_of[j]]).astype(np.int64) for j in range(J)]
+    bad = [j for j in range(J) if moved[j] or (touching[j].size and frac[touching[j]].min() < 0.9)]
+    if bad:
+        nearest = M[tree_m.query(joints[bad])[1]]
+        trials = []
+        for j, q in zip(bad, nearest, strict=True):
+            trial = joints.copy()
+            trial[j] = q
+            trials.append(bone_samples(trial, parents, step=step))
+        trial_ins = inside(V, F, np.vstack([t[0] for t in trials]))
+        bounds = np.cumsum([0] + [t[0].shape[0] for t in trials])
+        for n, (j, q) in enumerate(zip(bad, nearest, strict=True)):
+            tf = _fraction_by_owner(trial_ins[bounds[n] : bounds[n + 1]], trials[n][1], J)
+            if moved[j] or tf[touching[j]].mean() > frac[touching[j]].mean() + 1e-9:
+                joints[j] = q
+                moved[j] = True
+        pts, owner, _ = bone_samples(joints, parents, step=step)
+        ins = inside(V, F, pts)
+        frac = _fraction_by_owner(ins, owner, J)
+    ok_joint = ins[:J]
     embedded = ok_joint & (frac >= inside_threshold)
-    fit_cost = _fit_cost(V, F, joints, parents, M, step)
+    fit_cost = _fit_cost(pts, ins, M)
+    bend = _articulation(s * (src - root) + root, joints, parents)
     report = {
         "fit_cost": fit_cost,
+        "articulation_rad": bend,
+        "total_cost": fit_cost + articulation_weight * bend,
+        "anchored_leaves": int(anchor_joint.size),
         "refined": bool(refine),
         "moved_to_medial": int(moved.sum()),
         "not_embedded": [int(j) for j in np.nonzero(~embedded)[0]],
         "min_bone_inside_fraction": float(frac.min()),
     }
-    log.info("embedding: %d/%d joints embedded (%d pulled to the medial axis)", int(embedded.sum()), J,
-             int(moved.sum()))
+    log.info(
+        "embedding: %d/%d joints embedded (%d pulled to the medial axis)",
+        int(embedded.sum()),
+        J,
+        int(moved.sum()),
+    )
     return Embedding(
         rest_joint_positions=joints,
         embedded=embedded,
         bone_inside_fraction=frac,
         moved_to_medial=moved,
-        size_ratio=float(s),
+        size_ratio=float(s * cumulative[0]),
         report=report,
     )

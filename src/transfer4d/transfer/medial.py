@@ -35,7 +35,9 @@ def ray_intersector(vertices: np.ndarray, faces: np.ndarray):
     import trimesh
     from trimesh.ray.ray_pyembree import RayMeshIntersector
 
-    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64), process=False)
+    mesh = trimesh.Trimesh(
+        np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64), process=False
+    )
     return RayMeshIntersector(mesh)
 
 
@@ -123,3 +125,98 @@ def medial_samples(
         points, radii = points[sel], radii[sel]
     log.debug("medial samples: %d points", points.shape[0])
     return MedialSamples(points=points, radii=radii)
+
+
+def extremities(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    medial: MedialSamples,
+    *,
+    min_persistence: float = 0.01,
+    max_tips: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Tips of the shape's protrusions (feet, hands, head, tail) with their prominence.
+
+    f = geodesic distance (Dijkstra on the edge graph) from the surface point nearest to the thickest medial
+    sample. Tips are the local maxima of f whose 0-dimensional persistence (height above the saddle
+    where their
+    region joins a higher one) is at least ``min_persistence`` × max f; only the ``max_tips`` most persistent
+    are kept (a skeleton with n leaves asks for n), so small bumps (ears, a hump) drop out. Each tip
+    is replaced by the nearest medial sample, so it lies inside the shape.
+
+    returns : anchor points (n, 3) float64 and their persistence (n,) in metres, most persistent first
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import dijkstra
+    from scipy.spatial import cKDTree
+
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    G = sp.coo_matrix((w, (E[:, 0], E[:, 1])), shape=(V.shape[0], V.shape[0])).tocsr()
+    G = G.maximum(G.T).tocsr()
+    centre = medial.points[np.argmax(medial.radii)]
+    start = int(cKDTree(V).query(centre)[1])
+    f = dijkstra(G, directed=False, indices=start)
+    f = np.where(np.isfinite(f), f, -1.0)
+    fmax = float(f.max())
+    if fmax <= 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    tips, pers = _persistent_maxima(f, G.indptr, G.indices)
+    keep = pers >= min_persistence * fmax
+    tips, pers = tips[keep], pers[keep]
+    order = np.argsort(-pers, kind="stable")
+    tips, pers = tips[order][:max_tips], pers[order][:max_tips]
+    _, idx = cKDTree(medial.points).query(V[tips]) if tips.size else (None, np.zeros(0, dtype=np.int64))
+    return medial.points[idx], pers
+
+
+def _persistent_maxima(
+    f: np.ndarray, indptr: np.ndarray, indices: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """0-dim persistence of the superlevel sets of f on a graph (CSR adjacency): maxima (n,),
+    persistence (n,)."""
+    from numba import njit
+
+    @njit(cache=True)
+    def run(f, indptr, indices):
+        n = f.shape[0]
+        order = np.argsort(-f)
+        parent = -np.ones(n, dtype=np.int64)  # union-find over processed vertices; -1 = not yet processed
+        birth_vertex = np.zeros(n, dtype=np.int64)
+        death = np.full(n, -np.inf)
+
+        def find(x):
+            while parent[x] != x:
+                parent[x] = parent[parent[x]]
+                x = parent[x]
+            return x
+
+        for v in order:
+            parent[v] = v
+            birth_vertex[v] = v
+            for k in range(indptr[v], indptr[v + 1]):
+                u = indices[k]
+                if parent[u] < 0:
+                    continue
+                ru, rv = find(u), find(v)
+                if ru == rv:
+                    continue
+                # the younger component (lower birth) dies at f[v]
+                bu, bv = birth_vertex[ru], birth_vertex[rv]
+                if f[bu] >= f[bv]:
+                    old, young = ru, rv
+                else:
+                    old, young = rv, ru
+                if birth_vertex[young] != v:
+                    death[birth_vertex[young]] = f[v]
+                parent[young] = old
+        return death
+
+    death = run(f, indptr.astype(np.int64), indices.astype(np.int64))
+    births = np.nonzero(np.isfinite(death))[0]
+    top = int(np.argmax(f))
+    tips = np.concatenate([[top], births[births != top]])
+    pers = np.concatenate([[f[top] - f.min()], f[births[births != top]] - death[births[births != top]]])
+    return tips.astype(np.int64), pers

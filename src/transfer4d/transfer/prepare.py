@@ -2,13 +2,19 @@
 
 Two steps, both pure functions:
 
-``prepare_target``  merge duplicate vertices, drop degenerate faces and tiny (or all but the largest) components,
-                    fill holes, orient outward, fix gross unit mismatches; keeps ``prepared_of_original`` so every
+``prepare_target`` merge duplicate vertices, drop degenerate faces and tiny (or all but the largest)
+components,
+                    fill holes, orient outward, fix gross unit mismatches; keeps
+                    ``prepared_of_original`` so every
                     vertex of the file can be found again (metrics compare in the file's vertex order).
-``align_target``    rigid orientation alignment of the target to the source skeleton: candidate rotations (the 24
-                    axis-aligned ones and 24 from principal axes, or only those that respect ``up``, or exactly
-                    ``rotate``), each refined by a similarity ICP of the skeleton's bone samples against the target's
-                    medial samples; the best one wins. The target keeps its size; the skeleton's scale (the size
+``align_target`` rigid orientation alignment of the target to the source skeleton: candidate
+rotations (the 24
+                    axis-aligned ones and 24 from principal axes, or only those that respect ``up``,
+                    or exactly
+                    ``rotate``), each refined by a similarity ICP of the skeleton's bone samples
+                    against the target's
+                    medial samples; the best one wins. The target keeps its size; the skeleton's
+                    scale (the size
                     ratio) is returned with it.
 """
 
@@ -73,7 +79,7 @@ class AlignedTarget:
     report: dict = field(default_factory=dict)
 
 
-# ----------------------------------------------------------------------------------------------------------------
+# ----------------------------------------------------------------------------------------------------
 # cleaning
 
 
@@ -201,7 +207,8 @@ def prepare_target(
     bbox_vol = float(np.prod(np.maximum(V.max(0) - V.min(0), 1e-12)))
     if abs(vol) < 1e-4 * bbox_vol:
         raise InputError(
-            f"{name}: the mesh encloses no volume (open sheet or inconsistent faces); no inside can be defined"
+            f"{name}: the mesh encloses no volume (open sheet or inconsistent faces); "
+            "no inside can be defined"
         )
     if vol < 0:
         F = F[:, ::-1].copy()
@@ -214,21 +221,31 @@ def prepare_target(
             ratio = size / source_size_m
             if ratio > 5.0 or ratio < 0.2:
                 unit_scale = source_size_m / size
-                log.warning("%s: size %.3g is %.3g× the source's; scaled by %.4g", name, size, ratio, unit_scale)
+                log.warning(
+                    "%s: size %.3g is %.3g× the source's; scaled by %.4g", name, size, ratio, unit_scale
+                )
     V = V * unit_scale
     report["unit_scale"] = float(unit_scale)
     report["vertices"] = int(V.shape[0])
     report["faces"] = int(F.shape[0])
     log.info(
         "%s: %d vertices (%d merged), %d components dropped, %d holes filled",
-        name, V.shape[0], report["merged_vertices"], report["dropped_components"], holes,
+        name,
+        V.shape[0],
+        report["merged_vertices"],
+        report["dropped_components"],
+        holes,
     )
     return PreparedTarget(
-        vertices=V, faces=F, prepared_of_original=prepared_of_original, unit_scale=float(unit_scale), report=report
+        vertices=V,
+        faces=F,
+        prepared_of_original=prepared_of_original,
+        unit_scale=float(unit_scale),
+        report=report,
     )
 
 
-# ----------------------------------------------------------------------------------------------------------------
+# ----------------------------------------------------------------------------------------------------
 # orientation
 
 
@@ -246,7 +263,8 @@ def parse_axis(text: str) -> np.ndarray:
 
 
 def parse_rotation(text: str) -> np.ndarray:
-    """'x90', 'y-90', 'x90,z180' (degrees, applied left to right about fixed axes) → (3, 3). Raises InputError."""
+    """'x90', 'y-90', 'x90,z180' (degrees, applied left to right about fixed axes) → (3, 3). Raises
+    InputError."""
     from scipy.spatial.transform import Rotation
 
     parts = re.findall(r"([xyzXYZ])\s*:?\s*([+-]?\d+(?:\.\d*)?)", text or "")
@@ -257,6 +275,11 @@ def parse_rotation(text: str) -> np.ndarray:
     for axis, deg in parts:
         R = Rotation.from_euler(axis.lower(), float(deg), degrees=True).as_matrix() @ R
     return R
+
+
+def _angle_deg(R: np.ndarray) -> float:
+    """Rotation angle of R (3, 3) in degrees."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
 
 
 def _proper_signed_permutations() -> np.ndarray:
@@ -276,7 +299,8 @@ def _proper_signed_permutations() -> np.ndarray:
 def bone_samples(rest_joint_positions: np.ndarray, joint_parents: np.ndarray, *, step: float) -> tuple:
     """Points along every bone (and the joints), about ``step`` apart.
 
-    returns : points (n, 3), owner (n,) int — the child joint of the bone each point is on (joint id for joints),
+    returns : points (n, 3), owner (n,) int — the child joint of the bone each point is on (joint id
+              for joints),
               fraction (n,) — position along the bone from parent (0) to child (1)
     """
     P = np.asarray(rest_joint_positions, dtype=np.float64)
@@ -293,20 +317,24 @@ def bone_samples(rest_joint_positions: np.ndarray, joint_parents: np.ndarray, *,
     return np.vstack(pts), np.concatenate(owner), np.concatenate(frac)
 
 
-def _umeyama(src: np.ndarray, dst: np.ndarray, *, rotate: bool) -> tuple[float, np.ndarray, np.ndarray]:
-    """Similarity dst ≈ s R src + t (R = I when ``rotate`` is False)."""
-    mu_s, mu_d = src.mean(0), dst.mean(0)
+def _umeyama(
+    src: np.ndarray, dst: np.ndarray, *, rotate: bool, weights: np.ndarray | None = None
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """Similarity dst ≈ s R src + t (R = I when ``rotate`` is False), optionally weighted (n,)."""
+    w = np.ones(src.shape[0]) if weights is None else np.asarray(weights, dtype=np.float64)
+    w = w / max(w.sum(), 1e-300)
+    mu_s, mu_d = w @ src, w @ dst
     A, B = src - mu_s, dst - mu_d
-    var = float((A * A).sum())
+    var = float((w * (A * A).sum(1)).sum())
     if rotate:
-        U, S, Vt = np.linalg.svd(B.T @ A)
+        U, S, Vt = np.linalg.svd((w[:, None] * B).T @ A)
         D = np.eye(3)
         D[2, 2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
         R = U @ D @ Vt
         s = float(np.trace(np.diag(S) @ D)) / max(var, 1e-300)
     else:
         R = np.eye(3)
-        s = float((A * B).sum()) / max(var, 1e-300)
+        s = float((w * (A * B).sum(1)).sum()) / max(var, 1e-300)
     t = mu_d - s * R @ mu_s
     return s, R, t
 
@@ -364,8 +392,9 @@ def align_target(
     up                   : (3,) the file's up axis; candidates then map it to the source's up (−y), or None
     raises               : InputError if no inside can be found (no medial samples)
     """
-    return align_target_candidates(prepared, rest_joint_positions, joint_parents, rotate=rotate, up=up, name=name,
-                                   seed=seed, top_k=1)[0]
+    return align_target_candidates(
+        prepared, rest_joint_positions, joint_parents, rotate=rotate, up=up, name=name, seed=seed, top_k=1
+    )[0]
 
 
 def align_target_candidates(
@@ -414,27 +443,47 @@ def align_target_candidates(
             if candidates.shape[0] == 0:
                 candidates = octa[(octa @ u) @ SOURCE_UP > 0.9]
 
-    def score(R, iters):
-        M = (M0 - c_t) @ R.T
+    def score_all(Rs, iters):
+        """Similarity ICP per candidate rotation, then one batched inside test (one winding-number tree)."""
+        fits, tests = [], []
         spread_s = np.sqrt(((S - c_s) ** 2).sum(1).mean())
-        spread_m = np.sqrt((M**2).sum(1).mean())
-        s0 = spread_m / max(spread_s, 1e-12)
-        s, Q, t, cost = fit_similarity(S, M, scale=s0, translation=-s0 * c_s, iterations=iters)
-        Y = s * S @ Q.T + t
-        outside = 1.0 - inside((V - c_t) @ R.T, F, Y).mean()
-        size = np.sqrt((M**2).sum(1).mean())
-        return cost / size + 0.5 * outside, (s, Q, t, outside)
+        for R in Rs:
+            M = (M0 - c_t) @ R.T
+            size = np.sqrt((M**2).sum(1).mean())
+            s0 = size / max(spread_s, 1e-12)
+            s, Q, t, cost = fit_similarity(
+                S, M, scale=s0, translation=-s0 * c_s, iterations=iters, rotate=rotate is None
+            )
+            Y = s * S @ Q.T + t
+            tests.append(Y @ R + c_t)  # back into the target's own frame
+            fits.append((cost / size, s, Q, t))
+        ins = inside(V, F, np.vstack(tests)).reshape(len(Rs), -1)
+        out = []
+        for (cost, s, Q, t), row in zip(fits, ins, strict=True):
+            outside = 1.0 - float(row.mean())
+            out.append((cost + 0.5 * outside, (s, Q, t, outside)))
+        return out
 
     # Identity first: a target already in the source frame (self-transfer) that holds the skeleton as is
     # keeps it exactly (no ICP drift).
     in_place = inside(V, F, S)
     choices = []  # (cost, s, R_final, trans, outside, label)
     if rotate is None and in_place.mean() >= 0.97 and inside(V, F, joints).all():
-        choices.append((0.0, 1.0, np.eye(3), np.zeros(3), 1.0 - in_place.mean(), "identity (skeleton already inside)"))
+        choices.append(
+            (0.0, 1.0, np.eye(3), np.zeros(3), 1.0 - in_place.mean(), "identity (skeleton already inside)")
+        )
     else:
-        quick = [score(R, 4) for R in candidates]
-        order = np.argsort([q[0] for q in quick])[: min(max(top_k, 4), len(quick))]
-        refined = sorted(((score(candidates[k], 20), k) for k in order), key=lambda r: r[0][0])
+        quick = score_all(candidates, 4)
+        # distinct candidates only: the axis-aligned and principal-axes sets often converge to the same pose
+        ranked = np.argsort([q[0] for q in quick])
+        order: list[int] = []
+        for k in ranked:
+            Rk = quick[k][1][1].T @ candidates[k]
+            if all(_angle_deg(Rk @ (quick[o][1][1].T @ candidates[o]).T) > 20.0 for o in order):
+                order.append(int(k))
+            if len(order) >= max(top_k, 4):
+                break
+        refined = sorted(zip(score_all(candidates[order], 20), order, strict=True), key=lambda r: r[0][0])
         for (cost, (s, Q, t, outside)), k in refined[:top_k]:
             # target (file, centred) → R → fitted frame; move so that the skeleton scaled about its root fits:
             # x_src = Qᵀ (R (x − c_t) − t) + (1 − s) root
@@ -453,16 +502,23 @@ def align_target_candidates(
             "skeleton_outside_fraction": float(outside),
             "rotation": R_final.tolist(),
         }
-        results.append(AlignedTarget(
-            vertices=V @ R_final.T + trans,
-            faces=F,
-            source_from_file=source_from_file,
-            size_ratio=float(s),
-            root_position=root.copy(),
-            score=float(cost),
-            medial=MedialSamples(points=medial.points @ R_final.T + trans, radii=medial.radii),
-            report=report,
-        ))
-    log.info("%s: best alignment %s, size ratio %.3f, cost %.4f", name, results[0].report["orientation"],
-             results[0].size_ratio, results[0].score)
+        results.append(
+            AlignedTarget(
+                vertices=V @ R_final.T + trans,
+                faces=F,
+                source_from_file=source_from_file,
+                size_ratio=float(s),
+                root_position=root.copy(),
+                score=float(cost),
+                medial=MedialSamples(points=medial.points @ R_final.T + trans, radii=medial.radii),
+                report=report,
+            )
+        )
+    log.info(
+        "%s: best alignment %s, size ratio %.3f, cost %.4f",
+        name,
+        results[0].report["orientation"],
+        results[0].size_ratio,
+        results[0].score,
+    )
     return results

@@ -1,7 +1,9 @@
 """The transfer stage: source motion skeleton + target mesh → rigged, skinned, animated target (pure, no I/O).
 
-Steps (each timed in ``TransferResult.seconds``): prepare (clean, align), embed (skeleton into the target), weights
-(bone heat), retarget (motion on the embedded skeleton + linear blend skinning). Export is done by the command.
+Steps (each timed in ``TransferResult.seconds``): prepare (clean, align), embed (skeleton into the
+target), weights
+(bone heat), retarget (motion on the embedded skeleton + linear blend skinning). Export is done by
+the command.
 """
 
 from __future__ import annotations
@@ -14,7 +16,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from transfer4d.records import MotionSkeleton
-from transfer4d.transfer.bone_heat import BoneHeatResult, bone_heat_weights, dense_from_influences, limit_influences
+from transfer4d.transfer.bone_heat import (
+    BoneHeatResult,
+    bone_heat_weights,
+    dense_from_influences,
+    limit_influences,
+)
 from transfer4d.transfer.embed import Embedding, embed_skeleton
 from transfer4d.transfer.prepare import AlignedTarget, PreparedTarget, align_target_candidates, prepare_target
 from transfer4d.transfer.retarget import deform, retarget_motion
@@ -30,13 +37,15 @@ class TransferSettings:
 
     keep_largest   : keep only the target's largest connected component
     fill_holes     : close boundary loops of the target
-    rotate         : (3, 3) explicit file→source rotation of the target (skips the orientation search), or None
+    rotate : (3, 3) explicit file→source rotation of the target (skips the orientation search), or
+                     None
     up             : (3,) the target file's up axis (restricts the search), or None
     unit_scale     : multiply the target's coordinates by this (None: automatic for gross unit mismatches)
     refine         : articulated refinement of the embedding (None: automatic)
     heat_constant  : c in the bone-heat H_vv = c / d²
     max_influences : joints per vertex in the exported skin
     orientation_candidates : how many of the best rigid alignments to embed before choosing
+    rigid_weight   : weight of the rigid alignment cost when choosing among embedded candidates
     """
 
     keep_largest: bool = False
@@ -48,6 +57,7 @@ class TransferSettings:
     heat_constant: float = 1.0
     max_influences: int = 4
     orientation_candidates: int = 4
+    rigid_weight: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -93,8 +103,10 @@ class TransferResult:
         return {
             "target": self.prepared.report,
             "alignment": {k: v for k, v in self.aligned.report.items()},
-            "embedding": {**self.embedding.report,
-                          "not_embedded_names": [names[j] for j in self.embedding.report["not_embedded"]]},
+            "embedding": {
+                **self.embedding.report,
+                "not_embedded_names": [names[j] for j in self.embedding.report["not_embedded"]],
+            },
             "weights": {
                 "invisible_vertices": self.heat.invisible_vertices,
                 "fallback_components": self.heat.fallback_components,
@@ -135,26 +147,50 @@ def transfer(
     joints = np.asarray(source.rest_joint_positions, dtype=np.float64)
     source_size = float(np.linalg.norm(joints.max(0) - joints.min(0)))
     prepared = prepare_target(
-        target_vertices, target_faces, name=name, keep_largest=settings.keep_largest, fill_holes=settings.fill_holes,
-        unit_scale=settings.unit_scale, source_size_m=source_size if source_size > 0 else None,
+        target_vertices,
+        target_faces,
+        name=name,
+        keep_largest=settings.keep_largest,
+        fill_holes=settings.fill_holes,
+        unit_scale=settings.unit_scale,
+        source_size_m=source_size if source_size > 0 else None,
     )
-    candidates = align_target_candidates(prepared, joints, source.joint_parents, rotate=settings.rotate,
-                                         up=settings.up, name=name, top_k=settings.orientation_candidates)
+    candidates = align_target_candidates(
+        prepared,
+        joints,
+        source.joint_parents,
+        rotate=settings.rotate,
+        up=settings.up,
+        name=name,
+        top_k=settings.orientation_candidates,
+    )
     tick("prepare", t0)
 
     # A rigid fit cannot rank orientations of a differently posed target reliably: embed the best few and keep
     # the one whose embedded skeleton fits the target best.
     t0 = time.perf_counter()
     tried = [(a, embed_skeleton(a, joints, source.joint_parents, refine=settings.refine)) for a in candidates]
-    aligned, embedding = min(tried, key=lambda ae: ae[1].report["fit_cost"])
+
+    def cost(ae) -> float:  # embedded fit + articulation it needed + a little of the rigid fit
+        return ae[1].report["total_cost"] + settings.rigid_weight * ae[0].score
+
+    aligned, embedding = min(tried, key=cost)
     if len(tried) > 1:
-        log.info("orientation: %s (embedding costs %s)", aligned.report["orientation"],
-                 ", ".join(f"{e.report['fit_cost']:.3f}" for _, e in tried))
+        log.info(
+            "orientation: %s (costs %s)",
+            aligned.report["orientation"],
+            ", ".join(f"{cost(ae):.3f}" for ae in tried),
+        )
     tick("embed", t0)
 
     t0 = time.perf_counter()
-    heat = bone_heat_weights(aligned.vertices, aligned.faces, embedding.rest_joint_positions, source.joint_parents,
-                             heat_constant=settings.heat_constant)
+    heat = bone_heat_weights(
+        aligned.vertices,
+        aligned.faces,
+        embedding.rest_joint_positions,
+        source.joint_parents,
+        heat_constant=settings.heat_constant,
+    )
     skin_joints, skin_weights = limit_influences(heat.weights, settings.max_influences)
     tick("weights", t0)
 
@@ -165,6 +201,13 @@ def transfer(
     tick("retarget", t0)
     log.info("transfer: %s", ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()))
     return TransferResult(
-        prepared=prepared, aligned=aligned, embedding=embedding, heat=heat, skin_joints=skin_joints,
-        skin_weights=skin_weights, motion=motion, vertices=vertices, seconds=seconds,
+        prepared=prepared,
+        aligned=aligned,
+        embedding=embedding,
+        heat=heat,
+        skin_joints=skin_joints,
+        skin_weights=skin_weights,
+        motion=motion,
+        vertices=vertices,
+        seconds=seconds,
     )

@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 
 #: camera frame → glTF / three.js frame (rotation by 180° about x), as in ``transfer4d.io.gltf``.
 VIEW_FROM_CAMERA = np.diag([1.0, -1.0, -1.0])
+_FLIP = np.diag(VIEW_FROM_CAMERA)
 DEFAULT_MAX_POINTS = 30_000
 DEFAULT_MAX_MESH_VERTICES = 30_000
 DEFAULT_FPS = 30.0
@@ -55,16 +56,22 @@ class ViewerData:
 def scene_box(points: Iterable[np.ndarray], *, pad: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
     """Axis-aligned box around several point sets, padded by ``pad`` × its diagonal (at least 1 mm).
 
-    points  : iterable of (..., 3) arrays, metres (empty arrays are ignored)
-    returns : lo (3,), hi (3,) float64 metres; the unit box around 0 if there is no point at all
+    points  : iterable of (..., 3) arrays, metres (empty arrays are ignored; non-finite points are skipped)
+    returns : lo (3,), hi (3,) float64 metres; the box ±1 m around 0 if there is no point at all
     """
     los, his = [], []
     for p in points:
-        p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
-        p = p[np.isfinite(p).all(axis=1)]
-        if len(p):
-            los.append(p.min(axis=0))
-            his.append(p.max(axis=0))
+        p = np.asarray(p).reshape(-1, 3)
+        if not len(p):
+            continue
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+            p = p[np.isfinite(p).all(axis=1)]
+            if not len(p):
+                continue
+            lo, hi = p.min(axis=0), p.max(axis=0)
+        los.append(lo.astype(np.float64))
+        his.append(hi.astype(np.float64))
     if not los:
         return -np.ones(3), np.ones(3)
     lo, hi = np.min(los, axis=0), np.max(his, axis=0)
@@ -72,15 +79,26 @@ def scene_box(points: Iterable[np.ndarray], *, pad: float = 0.02) -> tuple[np.nd
     return lo - margin, hi + margin
 
 
+def to_view(points: np.ndarray) -> np.ndarray:
+    """Camera frame → view (glTF) frame: p' = C p with C = diag(1, −1, −1). (..., 3) → (..., 3) float64."""
+    return np.asarray(points, dtype=np.float64) * _FLIP
+
+
+def _view_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(2, 3) corners in the view frame of a camera-frame box (the flip swaps lo and hi on y and z)."""
+    return to_view(np.stack([lo, hi]))
+
+
 def quantize(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Quantise positions to int16 relative to a box: q = round((p − centre) / half · 32767).
 
-    points : (..., 3) metres; values outside the box are clipped to it
+    points : (..., 3) metres; values outside the box are clipped to it, NaN becomes the centre
     lo, hi : (3,) box corners, metres
     returns: (..., 3) int16; ``dequantize`` inverts it to within half a step (half / 32767 / 2)
     """
     centre, half = _centre_half(lo, hi)
     q = np.rint((np.asarray(points, dtype=np.float64) - centre) / half * 32767.0)
+    q = np.nan_to_num(q, nan=0.0)  # a lost point (NaN) goes to the box centre rather than to garbage
     return np.clip(q, -32767, 32767).astype(np.int16)
 
 
@@ -119,12 +137,13 @@ def sample_point_clouds(
     returns    : points (N, 3) float32 camera-frame metres, all frames concatenated; counts (T,) int64 points
                  kept per frame; candidates (T,) int64 valid (in-crop) pixels per frame before the cap
     """
-    from transfer4d.camera import backproject_pixels
+    from transfer4d.camera import backproject_image
 
     depth = np.asarray(depth_m)
     if depth.ndim != 3:
         raise ShapeError(f"depth_m must be (T, H, W), got {depth.shape}")
     T, H, W = depth.shape
+    rays = backproject_image(np.ones((H, W)), K).reshape(-1, 3).astype(np.float32)  # pixel → point at 1 m
     priority = np.random.default_rng(seed).permutation(H * W).astype(np.int64)
     chunks, counts, candidates = [], np.zeros(T, dtype=np.int64), np.zeros(T, dtype=np.int64)
     for t in range(T):  # frames, not pixels: each frame is vectorised
@@ -133,7 +152,7 @@ def sample_point_clouds(
         if crop is not None:
             valid &= (flat >= crop[0][2]) & (flat <= crop[1][2])
         idx = np.flatnonzero(valid)
-        pts = backproject_pixels(idx // W, idx % W, flat[idx], K)
+        pts = rays[idx] * flat[idx, None]
         if crop is not None and len(idx):
             inside = np.all((pts >= crop[0]) & (pts <= crop[1]), axis=1)
             idx, pts = idx[inside], pts[inside]
@@ -154,7 +173,7 @@ def decimate_grid_mesh(
     """Coarsen a depth-image mesh (one vertex per pixel) to at most ``max_vertices`` vertices.
 
     Keeps the vertices whose pixel row and column are multiples of a stride s and re-triangulates the coarse
-    grid: two triangles per s×s block whose 4 corners exist and whose 5 edges are all shorter than s × the
+    grid: two triangles per s×s block whose 4 corners exist and whose 5 edges are all shorter than 1.5 s × the
     longest edge of the original mesh (so holes and depth jumps stay open).
 
     vertices     : (V, 3) metres (source frame)
@@ -187,7 +206,7 @@ def decimate_grid_mesh(
     ok = (a >= 0) & (b >= 0) & (c >= 0) & (d >= 0)
     a, b, c, d = a[ok], b[ok], c[ok], d[ok]
     p = vertices[keep]
-    limit = s * max_edge
+    limit = 1.5 * s * max_edge  # coarse diagonals are s × the original ones: leave a margin
     short = np.ones(len(a), dtype=bool)
     for i, j in ((a, b), (a, c), (b, d), (c, d), (b, c)):
         short &= np.linalg.norm(p[i] - p[j], axis=1) < limit
@@ -262,7 +281,6 @@ def export_viewer_data(
     out = Path(out_dir)
     if not out.is_dir():
         raise InputError(f"{out}: no such output folder")
-    C = VIEW_FROM_CAMERA
     data = ViewerData()
     meta = data.meta
     meta.update(
@@ -292,14 +310,24 @@ def export_viewer_data(
         capture = read_capture(capture_path, **kwargs)
         meta["capture"] = str(capture_path)
     except (InputError, KeyError, TypeError) as exc:
-        missing.append(f"capture: {_why(exc)} (input depth frames)")
+        if not (out / "capture.json").is_file():
+            missing.append("capture.json: not found (input depth frames; every stage writes it)")
+        else:
+            missing.append(f"capture: {exc} (input depth frames)")
 
     traj = None
     if track is not None:
-        traj = np.asarray(track["trajectory"], dtype=np.float64)
+        traj = np.asarray(track["trajectory"])  # (T, V, 3), float32 on disk: kept as is (it can be large)
         if traj.ndim != 3 or traj.shape[2] != 3 or traj.shape[1] != len(track["vertices"]):
             missing.append(f"track.npz: trajectory has shape {traj.shape}, expected (T, V, 3)")
             track = traj = None
+    keep = faces = None
+    if traj is not None:  # decimate first: the box, the crop and the data then only touch what is shown
+        keep, faces = decimate_grid_mesh(
+            track["vertices"], track["faces"], track.get("vertex_pixel"), max_vertices=max_mesh_vertices
+        )
+        source_vertices = traj.shape[1]
+        traj = traj[:, keep]
     joints = None
     if skel is not None:
         joints = np.asarray(skel["joint_positions"], dtype=np.float64)
@@ -312,8 +340,9 @@ def export_viewer_data(
 
     # ---- the scene box (camera frame) and the crop for the point clouds
     crop = None
+    object_box = None  # camera frame, unpadded
     if traj is not None or joints is not None:
-        lo_c, hi_c = scene_box([a for a in (traj, joints) if a is not None], pad=0.0)
+        object_box = lo_c, hi_c = scene_box([a for a in (traj, joints) if a is not None], pad=0.0)
         margin = max(0.25 * float(np.linalg.norm(hi_c - lo_c)), 0.1)
         crop = (lo_c - margin, hi_c + margin)
 
@@ -334,12 +363,14 @@ def export_viewer_data(
             "max_points": max_points,
         }
 
-    view_sets = [(a.reshape(-1, 3) @ C.T) for a in (traj, joints, points) if a is not None and a.size]
-    lo, hi = scene_box(view_sets)
+    boxes = [scene_box([a], pad=0.0) for a in (traj, joints, points) if a is not None and a.size]
+    lo, hi = scene_box([_view_corners(*b) for b in boxes])
     meta["box"] = {"lo": lo.tolist(), "hi": hi.tolist()}
+    # the grid goes under the object's lowest point over the sequence (its feet; view y = −camera y)
+    meta["floor_y"] = float(-object_box[1][1]) if object_box is not None else float(lo[1])
 
     if points is not None and points.shape[0]:
-        data.blobs["points"] = quantize(points.astype(np.float64) @ C.T, lo, hi).tobytes()
+        data.blobs["points"] = quantize(to_view(points), lo, hi).tobytes()
         offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
         data.blobs["point_offsets"] = offsets.astype(np.uint32).tobytes()
         data.blobs["point_counts"] = counts.astype(np.uint32).tobytes()
@@ -352,29 +383,25 @@ def export_viewer_data(
             "max_per_frame": int(counts.max()),
             "mean_per_frame": float(np.mean(counts)),
             "depth_range_m": [float(z_lo), float(max(z_hi, z_lo + 1e-3))],
-            "point_size_m": float(np.median(z) / capture.K[0, 0] * stride * 1.2),
+            # a bit less than the spacing of the kept points, so the tracked mesh shows between them
+            "point_size_m": float(np.median(z) / capture.K[0, 0] * stride * 0.8),
         }
 
     if traj is not None:
-        pixel = track.get("vertex_pixel")
-        keep, faces = decimate_grid_mesh(
-            track["vertices"], track["faces"], pixel, max_vertices=max_mesh_vertices
-        )
-        sub = traj[:, keep] @ C.T
-        data.blobs["mesh_positions"] = quantize(sub, lo, hi).tobytes()
+        data.blobs["mesh_positions"] = quantize(to_view(traj), lo, hi).tobytes()
         data.blobs["mesh_faces"] = faces.astype(np.uint32).tobytes()
         frame_counts.append(traj.shape[0])
         meta["mesh"] = {
             "frames": traj.shape[0],
             "vertices": len(keep),
             "faces": len(faces),
-            "source_vertices": int(traj.shape[1]),
+            "source_vertices": int(source_vertices),
             "source_faces": len(track["faces"]),
             "source_frame": int(track["source_frame"]) if "source_frame" in track else 0,
         }
 
     if joints is not None:
-        data.blobs["joint_positions"] = (joints @ C.T).astype(np.float32).tobytes()
+        data.blobs["joint_positions"] = to_view(joints).astype(np.float32).tobytes()
         data.blobs["joint_parents"] = parents.astype(np.int32).tobytes()
         frame_counts.append(joints.shape[0])
         meta["skeleton"] = {

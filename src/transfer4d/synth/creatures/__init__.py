@@ -1,10 +1,10 @@
 """Procedural articulated, skinned creatures with ground-truth skeletons.
 
-``make_creature(family, preset=..., seed=..., vertices=...)`` builds a :class:`Creature` in the CREATURE FRAME:
-right-handed, metres, +x forward (towards the head), +y up, +z the creature's right side, feet on y = 0, body
-roughly centred on x = z = 0, neutral standing rest pose (legs straight down; the biped in an A-pose). Joint frames
-are axis-aligned at rest (see ``transfer4d.records``), so ``forward_kinematics`` with identity local rotations and
-``root_translations = rest_joint_positions[0]`` reproduces the rest pose.
+``make_creature(family, preset=..., seed=..., vertices=...)`` builds a :class:`Creature` in the CREATURE
+FRAME: right-handed, metres, +x forward (towards the head), +y up, +z the creature's right side, feet on y =
+0, body roughly centred on x = z = 0, neutral standing rest pose (legs straight down; the biped in an A-pose).
+Joint frames are axis-aligned at rest (see ``transfer4d.records``), so ``forward_kinematics`` with identity
+local rotations and ``root_translations = rest_joint_positions[0]`` reproduces the rest pose.
 
 Families (joint names and topology identical for all presets of a family):
 
@@ -12,13 +12,13 @@ Families (joint names and topology identical for all presets of a family):
 - ``biped`` (23 joints) presets ``human`` (default), ``child``, ``stocky``
 - ``hexapod`` (30 joints, six-legged bug scaled to ~0.5 m) presets ``ant`` (default), ``beetle``
 
-``seed = 0`` gives the preset's nominal proportions; any other seed multiplies every proportion by an independent
-factor in [0.92, 1.08] (deterministic in the seed).
+``seed = 0`` gives the preset's nominal proportions; any other seed multiplies every proportion by an
+independent factor in [0.92, 1.08] (deterministic in the seed).
 
 Surface: smooth union of round cones / ellipsoids around the bones, meshed by marching cubes on a grid whose
-spacing is chosen from the measured surface area so the vertex count lands near ``vertices`` (see
-``surface`` module). Skin weights: soft-min over the primitives each joint owns (``skinning`` module); a primitive
-along a segment belongs to the joint at the segment's start.
+spacing is chosen from the measured surface area so the vertex count lands near ``vertices`` (see ``surface``
+module). Skin weights: soft-min over the primitives each joint owns (``skinning`` module); a primitive along a
+segment belongs to the joint at the segment's start.
 """
 
 from __future__ import annotations
@@ -96,7 +96,9 @@ def creature_rig(creature_or_family: Creature | str) -> Rig:
     return RIGS[family]
 
 
-def make_creature(family: str, *, preset: str | None = None, seed: int = 0, vertices: int = 20000) -> Creature:
+def make_creature(
+    family: str, *, preset: str | None = None, seed: int = 0, vertices: int = 20000
+) -> Creature:
     """Build a skinned creature.
 
     family   : one of ``FAMILIES``
@@ -117,17 +119,16 @@ def make_creature(family: str, *, preset: str | None = None, seed: int = 0, vert
         raise InputError(f"seed must be a non-negative integer, got {seed!r}")
     blueprint = BUILDERS[family](_params(family, preset, int(seed)))
     arrays = blueprint.arrays()
-    # centre the body's extent on x = z = 0 (heads and tails make the raw skeleton lopsided)
-    reach = np.maximum(arrays["ra"], arrays["rb"])[:, None] * arrays["scale"]
-    lo = np.minimum(arrays["a"], arrays["b"]) - reach
-    hi = np.maximum(arrays["a"], arrays["b"]) + reach
-    shift = 0.5 * (lo.min(axis=0) + hi.max(axis=0))
-    shift[1] = 0.0
-    for key in ("positions", "a", "b"):
-        arrays[key] = arrays[key] - shift
     verts, faces, spacing = mesh_with_vertex_count(arrays, int(vertices))
     weights = skin_weights(verts, arrays, len(arrays["names"]))
-    log.info("creature %s/%s: %d vertices, %d faces, grid %.4f m", family, preset, len(verts), len(faces), spacing)
+    # centre the body's extent on x = z = 0 (heads and tails make the raw skeleton lopsided)
+    shift = 0.5 * (verts.min(axis=0) + verts.max(axis=0))
+    shift[1] = 0.0
+    verts = verts - shift
+    arrays["positions"] = arrays["positions"] - shift
+    log.info(
+        "creature %s/%s: %d vertices, %d faces, grid %.4f m", family, preset, len(verts), len(faces), spacing
+    )
     return Creature(
         family=family,
         preset=preset,

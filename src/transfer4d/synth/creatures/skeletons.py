@@ -1,14 +1,15 @@
 """Parametric skeletons and body primitives of the creature families (creature frame, metres).
 
-Creature frame: right-handed, +x forward (towards the head), +y up, +z the creature's right side, ground at y = 0.
-Every family is one builder ``_build_<family>(params)`` returning a :class:`Blueprint`: joints (names, parents, rest
-positions) plus the implicit-surface primitives that clothe the bones, each owned by the joint whose rotation moves
-it (a primitive along the segment hip → knee belongs to the hip). Presets are parameter dictionaries; the joint
-names and topology of a family never depend on the preset.
+Creature frame: right-handed, +x forward (towards the head), +y up, +z the creature's right side, ground at y
+= 0. Every family is one builder ``_build_<family>(params)`` returning a :class:`Blueprint`: joints (names,
+parents, rest positions) plus the implicit-surface primitives that clothe the bones, each owned by the joint
+whose rotation moves it (a primitive along the segment hip → knee belongs to the hip). Presets are parameter
+dictionaries; the joint names and topology of a family never depend on the preset.
 
-Primitive: a scaled round cone — the points within radius ``ra + t (rb − ra)`` of the segment ``a → b`` — measured
-in a space divided per axis by ``scale`` (so ``a = b`` with radii 1 and ``scale = (rx, ry, rz)`` is an ellipsoid).
-``blend_m`` is the smooth-union radius used when the primitive joins the surface built before it.
+Primitive: a scaled round cone — the points within radius ``ra + t (rb − ra)`` of the segment ``a → b`` —
+measured in a space divided per axis by ``scale`` (so ``a = b`` with radii 1 and ``scale = (rx, ry, rz)`` is
+an ellipsoid). ``blend_m`` is the smooth-union radius used when the primitive joins the surface built before
+it.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ RIGHT = 1
 
 @dataclass(frozen=True)
 class LegChain:
-    """One leg (or arm) as four joint names: base (hip/shoulder), middle (knee/elbow), lower (ankle/wrist), end.
+    """One leg (or arm) as four joint names: base (hip/shoulder), middle (knee/elbow), lower (ankle/wrist),
+    end.
 
     kind     : "hind" | "front" | "leg" (biped leg) | "arm" | "insect"
     side     : −1 left (−z) or +1 right (+z)
@@ -83,7 +85,9 @@ class Blueprint:
     def pos(self, name: str) -> np.ndarray:
         return self.positions[self.names.index(name)]
 
-    def prim(self, owner: str, a, b, ra: float, rb: float, *, scale=(1.0, 1.0, 1.0), blend: float | None = None):
+    def prim(
+        self, owner: str, a, b, ra: float, rb: float, *, scale=(1.0, 1.0, 1.0), blend: float | None = None
+    ):
         """Add a round cone a → b (points or joint names) owned by joint ``owner``."""
         a = self.pos(a) if isinstance(a, str) else np.asarray(a, dtype=np.float64)
         b = self.pos(b) if isinstance(b, str) else np.asarray(b, dtype=np.float64)
@@ -116,29 +120,110 @@ def _dir(angle_deg: float) -> np.ndarray:
     return np.array([np.cos(a), np.sin(a), 0.0])
 
 
-# ----------------------------------------------------------------------------------------------------------------
+# ----------------------------------------------------------------------------------------------------
 # Quadruped
-# ----------------------------------------------------------------------------------------------------------------
+# ----------------------------------------------------------------------------------------------------
 
 QUADRUPED_PRESETS: dict[str, dict[str, float]] = {
-    # body_len: pelvis → chest joint; *_height: hip / shoulder joint heights; r_*: radii; *_len: chain lengths;
+    # body_len: pelvis → chest joint; *_height: hip / shoulder joint heights; r_*: radii;
+    # *_len: chain lengths;
     # *_deg: angles above horizontal; width: torso z-scale; paw_fwd: toe ahead of the ankle.
-    "bear": dict(body_len=0.80, hind_height=0.55, front_height=0.57, r_pelvis=0.28, r_belly=0.33, r_chest=0.33,
-                 width=0.95, r_thigh=0.16, r_knee=0.10, r_ankle=0.085, r_toe=0.08, neck_len=0.30, neck_deg=20.0,
-                 r_neck=0.19, head_len=0.34, head_deg=-15.0, r_head=0.18, r_muzzle=0.085, tail_len=0.16,
-                 tail_deg=-20.0, r_tail=0.06, paw_fwd=0.07),
-    "cow": dict(body_len=1.10, hind_height=0.98, front_height=0.95, r_pelvis=0.30, r_belly=0.40, r_chest=0.35,
-                width=0.85, r_thigh=0.15, r_knee=0.08, r_ankle=0.06, r_toe=0.065, neck_len=0.45, neck_deg=25.0,
-                r_neck=0.17, head_len=0.45, head_deg=-40.0, r_head=0.15, r_muzzle=0.10, tail_len=0.80,
-                tail_deg=-80.0, r_tail=0.045, paw_fwd=0.02),
-    "dog": dict(body_len=0.55, hind_height=0.44, front_height=0.45, r_pelvis=0.12, r_belly=0.14, r_chest=0.16,
-                width=0.85, r_thigh=0.075, r_knee=0.045, r_ankle=0.035, r_toe=0.035, neck_len=0.24, neck_deg=45.0,
-                r_neck=0.075, head_len=0.24, head_deg=-10.0, r_head=0.085, r_muzzle=0.04, tail_len=0.36,
-                tail_deg=25.0, r_tail=0.03, paw_fwd=0.03),
-    "horse": dict(body_len=1.00, hind_height=1.12, front_height=1.10, r_pelvis=0.30, r_belly=0.34, r_chest=0.33,
-                  width=0.85, r_thigh=0.15, r_knee=0.075, r_ankle=0.055, r_toe=0.065, neck_len=0.80,
-                  neck_deg=50.0, r_neck=0.15, head_len=0.58, head_deg=-55.0, r_head=0.12, r_muzzle=0.08,
-                  tail_len=0.70, tail_deg=-60.0, r_tail=0.06, paw_fwd=0.02),
+    "bear": dict(
+        body_len=0.80,
+        hind_height=0.55,
+        front_height=0.57,
+        r_pelvis=0.28,
+        r_belly=0.33,
+        r_chest=0.33,
+        width=0.95,
+        r_thigh=0.16,
+        r_knee=0.10,
+        r_ankle=0.085,
+        r_toe=0.08,
+        neck_len=0.30,
+        neck_deg=20.0,
+        r_neck=0.19,
+        head_len=0.34,
+        head_deg=-15.0,
+        r_head=0.18,
+        r_muzzle=0.085,
+        tail_len=0.16,
+        tail_deg=-20.0,
+        r_tail=0.06,
+        paw_fwd=0.07,
+    ),
+    "cow": dict(
+        body_len=1.10,
+        hind_height=0.98,
+        front_height=0.95,
+        r_pelvis=0.30,
+        r_belly=0.40,
+        r_chest=0.35,
+        width=0.85,
+        r_thigh=0.15,
+        r_knee=0.08,
+        r_ankle=0.06,
+        r_toe=0.065,
+        neck_len=0.45,
+        neck_deg=25.0,
+        r_neck=0.17,
+        head_len=0.45,
+        head_deg=-40.0,
+        r_head=0.15,
+        r_muzzle=0.10,
+        tail_len=0.80,
+        tail_deg=-80.0,
+        r_tail=0.045,
+        paw_fwd=0.02,
+    ),
+    "dog": dict(
+        body_len=0.55,
+        hind_height=0.44,
+        front_height=0.45,
+        r_pelvis=0.12,
+        r_belly=0.14,
+        r_chest=0.16,
+        width=0.85,
+        r_thigh=0.075,
+        r_knee=0.045,
+        r_ankle=0.035,
+        r_toe=0.035,
+        neck_len=0.24,
+        neck_deg=45.0,
+        r_neck=0.075,
+        head_len=0.24,
+        head_deg=-10.0,
+        r_head=0.085,
+        r_muzzle=0.04,
+        tail_len=0.36,
+        tail_deg=25.0,
+        r_tail=0.03,
+        paw_fwd=0.03,
+    ),
+    "horse": dict(
+        body_len=1.00,
+        hind_height=1.12,
+        front_height=1.10,
+        r_pelvis=0.30,
+        r_belly=0.34,
+        r_chest=0.33,
+        width=0.85,
+        r_thigh=0.15,
+        r_knee=0.075,
+        r_ankle=0.055,
+        r_toe=0.065,
+        neck_len=0.80,
+        neck_deg=50.0,
+        r_neck=0.15,
+        head_len=0.58,
+        head_deg=-55.0,
+        r_head=0.12,
+        r_muzzle=0.08,
+        tail_len=0.70,
+        tail_deg=-60.0,
+        r_tail=0.06,
+        paw_fwd=0.02,
+    ),
 }
 
 
@@ -155,7 +240,9 @@ def _quad_leg(bp: Blueprint, prefix: str, parent: str, top, p: dict, blend_body:
     bp.joint(f"{prefix}_{mid}", f"{prefix}_{kind}", [top[0], y_knee, top[2]])
     bp.joint(f"{prefix}_{low}", f"{prefix}_{mid}", [top[0], y_ankle, top[2]])
     bp.joint(f"{prefix}_toe", f"{prefix}_{low}", [top[0] + p["paw_fwd"], p["r_toe"], top[2]])
-    bp.prim(f"{prefix}_{kind}", f"{prefix}_{kind}", f"{prefix}_{mid}", p["r_thigh"], p["r_knee"], blend=blend_body)
+    bp.prim(
+        f"{prefix}_{kind}", f"{prefix}_{kind}", f"{prefix}_{mid}", p["r_thigh"], p["r_knee"], blend=blend_body
+    )
     bp.prim(f"{prefix}_{mid}", f"{prefix}_{mid}", f"{prefix}_{low}", p["r_knee"], p["r_ankle"])
     bp.prim(f"{prefix}_{low}", f"{prefix}_{low}", f"{prefix}_toe", p["r_ankle"], p["r_toe"])
 
@@ -204,7 +291,9 @@ def _build_quadruped(p: dict) -> Blueprint:
     z_f = 0.55 * p["r_chest"] * p["width"]
     blend_leg = 0.8 * p["r_thigh"]
     for side, name in ((LEFT, "left"), (RIGHT, "right")):
-        _quad_leg(bp, f"front_{name}", "spine3", [x_c - 0.05 * L, p["front_height"], side * z_f], p, blend_leg)
+        _quad_leg(
+            bp, f"front_{name}", "spine3", [x_c - 0.05 * L, p["front_height"], side * z_f], p, blend_leg
+        )
     for side, name in ((LEFT, "left"), (RIGHT, "right")):
         _quad_leg(bp, f"hind_{name}", "pelvis", [x_p + 0.05 * L, p["hind_height"], side * z_h], p, blend_leg)
     return bp
@@ -218,37 +307,113 @@ QUADRUPED_RIG = Rig(
     tail=("tail1", "tail2", "tail3"),
     legs=(
         # lateral-sequence walk: LH → LF → RH → RF
-        LegChain(("front_left_shoulder", "front_left_elbow", "front_left_wrist", "front_left_toe"), "front", LEFT,
-                 0.25),
-        LegChain(("front_right_shoulder", "front_right_elbow", "front_right_wrist", "front_right_toe"), "front",
-                 RIGHT, 0.75),
+        LegChain(
+            ("front_left_shoulder", "front_left_elbow", "front_left_wrist", "front_left_toe"),
+            "front",
+            LEFT,
+            0.25,
+        ),
+        LegChain(
+            ("front_right_shoulder", "front_right_elbow", "front_right_wrist", "front_right_toe"),
+            "front",
+            RIGHT,
+            0.75,
+        ),
         LegChain(("hind_left_hip", "hind_left_knee", "hind_left_ankle", "hind_left_toe"), "hind", LEFT, 0.0),
-        LegChain(("hind_right_hip", "hind_right_knee", "hind_right_ankle", "hind_right_toe"), "hind", RIGHT, 0.5),
+        LegChain(
+            ("hind_right_hip", "hind_right_knee", "hind_right_ankle", "hind_right_toe"), "hind", RIGHT, 0.5
+        ),
     ),
 )
 
-# ----------------------------------------------------------------------------------------------------------------
+# ----------------------------------------------------------------------------------------------------
 # Biped
-# ----------------------------------------------------------------------------------------------------------------
+# ----------------------------------------------------------------------------------------------------
 
 BIPED_PRESETS: dict[str, dict[str, float]] = {
     # height: top of head; hip_height: hip joint; shoulder_half: half shoulder width; arm_deg: arm angle from
     # vertical (A-pose); r_*: radii; torso_depth: x/z ratio of the torso cross-section.
-    "human": dict(height=1.75, hip_height=0.92, shoulder_height=1.44, shoulder_half=0.19, hip_half=0.09,
-                  arm_deg=40.0, upper_arm=0.29, forearm=0.26, hand=0.18, r_pelvis=0.15, r_waist=0.13,
-                  r_chest=0.16, torso_depth=0.65, r_neck=0.055, r_head=0.105, r_thigh=0.085, r_knee=0.055,
-                  r_calf=0.055, r_ankle=0.04, r_toe=0.03, foot_len=0.16, r_shoulder=0.055, r_elbow=0.042,
-                  r_wrist=0.032, r_hand=0.035),
-    "child": dict(height=1.15, hip_height=0.55, shoulder_height=0.90, shoulder_half=0.13, hip_half=0.065,
-                  arm_deg=40.0, upper_arm=0.18, forearm=0.16, hand=0.12, r_pelvis=0.105, r_waist=0.10,
-                  r_chest=0.11, torso_depth=0.75, r_neck=0.042, r_head=0.095, r_thigh=0.06, r_knee=0.042,
-                  r_calf=0.042, r_ankle=0.032, r_toe=0.025, foot_len=0.11, r_shoulder=0.04, r_elbow=0.032,
-                  r_wrist=0.026, r_hand=0.028),
-    "stocky": dict(height=1.70, hip_height=0.84, shoulder_height=1.40, shoulder_half=0.23, hip_half=0.11,
-                   arm_deg=42.0, upper_arm=0.28, forearm=0.25, hand=0.18, r_pelvis=0.19, r_waist=0.19,
-                   r_chest=0.20, torso_depth=0.75, r_neck=0.07, r_head=0.11, r_thigh=0.11, r_knee=0.07,
-                   r_calf=0.07, r_ankle=0.048, r_toe=0.035, foot_len=0.17, r_shoulder=0.07, r_elbow=0.055,
-                   r_wrist=0.04, r_hand=0.042),
+    "human": dict(
+        height=1.75,
+        hip_height=0.92,
+        shoulder_height=1.44,
+        shoulder_half=0.19,
+        hip_half=0.09,
+        arm_deg=40.0,
+        upper_arm=0.29,
+        forearm=0.26,
+        hand=0.18,
+        r_pelvis=0.15,
+        r_waist=0.13,
+        r_chest=0.16,
+        torso_depth=0.65,
+        r_neck=0.055,
+        r_head=0.105,
+        r_thigh=0.085,
+        r_knee=0.055,
+        r_calf=0.055,
+        r_ankle=0.04,
+        r_toe=0.03,
+        foot_len=0.16,
+        r_shoulder=0.055,
+        r_elbow=0.042,
+        r_wrist=0.032,
+        r_hand=0.035,
+    ),
+    "child": dict(
+        height=1.15,
+        hip_height=0.55,
+        shoulder_height=0.90,
+        shoulder_half=0.13,
+        hip_half=0.065,
+        arm_deg=40.0,
+        upper_arm=0.18,
+        forearm=0.16,
+        hand=0.12,
+        r_pelvis=0.105,
+        r_waist=0.10,
+        r_chest=0.11,
+        torso_depth=0.75,
+        r_neck=0.042,
+        r_head=0.095,
+        r_thigh=0.06,
+        r_knee=0.042,
+        r_calf=0.042,
+        r_ankle=0.032,
+        r_toe=0.025,
+        foot_len=0.11,
+        r_shoulder=0.04,
+        r_elbow=0.032,
+        r_wrist=0.026,
+        r_hand=0.028,
+    ),
+    "stocky": dict(
+        height=1.70,
+        hip_height=0.84,
+        shoulder_height=1.40,
+        shoulder_half=0.23,
+        hip_half=0.11,
+        arm_deg=42.0,
+        upper_arm=0.28,
+        forearm=0.25,
+        hand=0.18,
+        r_pelvis=0.19,
+        r_waist=0.19,
+        r_chest=0.20,
+        torso_depth=0.75,
+        r_neck=0.07,
+        r_head=0.11,
+        r_thigh=0.11,
+        r_knee=0.07,
+        r_calf=0.07,
+        r_ankle=0.048,
+        r_toe=0.035,
+        foot_len=0.17,
+        r_shoulder=0.07,
+        r_elbow=0.055,
+        r_wrist=0.04,
+        r_hand=0.042,
+    ),
 }
 
 
@@ -269,16 +434,44 @@ def _build_biped(p: dict) -> Blueprint:
     bp.joint("head_end", "head", [0.0, p["height"], 0.0])
     # torso: pelvis → waist → chest, widest across (z) — round cones in a space squashed along x
     bp.prim("pelvis", "pelvis", "spine1", p["r_pelvis"], p["r_waist"], scale=torso, blend=0.04 * p["height"])
-    bp.prim("spine1", "spine1", "spine2", p["r_waist"], 0.5 * (p["r_waist"] + p["r_chest"]), scale=torso,
-            blend=0.04 * p["height"])
-    bp.prim("spine2", "spine2", "spine3", 0.5 * (p["r_waist"] + p["r_chest"]), p["r_chest"], scale=torso,
-            blend=0.04 * p["height"])
-    bp.prim("spine3", "spine3", [0.0, y_sh - 0.3 * p["r_chest"], 0.0], p["r_chest"], 0.8 * p["r_chest"],
-            scale=torso, blend=0.04 * p["height"])
+    bp.prim(
+        "spine1",
+        "spine1",
+        "spine2",
+        p["r_waist"],
+        0.5 * (p["r_waist"] + p["r_chest"]),
+        scale=torso,
+        blend=0.04 * p["height"],
+    )
+    bp.prim(
+        "spine2",
+        "spine2",
+        "spine3",
+        0.5 * (p["r_waist"] + p["r_chest"]),
+        p["r_chest"],
+        scale=torso,
+        blend=0.04 * p["height"],
+    )
+    bp.prim(
+        "spine3",
+        "spine3",
+        [0.0, y_sh - 0.3 * p["r_chest"], 0.0],
+        p["r_chest"],
+        0.8 * p["r_chest"],
+        scale=torso,
+        blend=0.04 * p["height"],
+    )
     bp.prim("neck", "neck", "head", p["r_neck"], p["r_neck"], blend=0.6 * p["r_neck"])
     head_c = np.array([0.01 * p["height"], p["height"] - p["r_head"] * 1.12, 0.0])
-    bp.prim("head", head_c, head_c, 1.0, 1.0, scale=(p["r_head"] * 1.05, p["r_head"] * 1.12, p["r_head"] * 0.9),
-            blend=0.6 * p["r_neck"])
+    bp.prim(
+        "head",
+        head_c,
+        head_c,
+        1.0,
+        1.0,
+        scale=(p["r_head"] * 1.05, p["r_head"] * 1.12, p["r_head"] * 0.9),
+        blend=0.6 * p["r_neck"],
+    )
     arm = np.deg2rad(p["arm_deg"])
     for side, name in ((LEFT, "left"), (RIGHT, "right")):
         sh = np.array([0.0, y_sh, side * p["shoulder_half"]])
@@ -287,13 +480,26 @@ def _build_biped(p: dict) -> Blueprint:
         bp.joint(f"{name}_elbow", f"{name}_shoulder", sh + p["upper_arm"] * d)
         bp.joint(f"{name}_wrist", f"{name}_elbow", sh + (p["upper_arm"] + p["forearm"]) * d)
         bp.joint(f"{name}_hand", f"{name}_wrist", sh + (p["upper_arm"] + p["forearm"] + p["hand"]) * d)
-        bp.prim("spine3", [0.0, y_sh - 0.02, 0.0], sh, 0.9 * p["r_chest"] * p["torso_depth"], p["r_shoulder"],
-                blend=0.5 * p["r_shoulder"])
-        bp.prim(f"{name}_shoulder", f"{name}_shoulder", f"{name}_elbow", p["r_shoulder"], p["r_elbow"],
-                blend=0.5 * p["r_shoulder"])
+        bp.prim(
+            "spine3",
+            [0.0, y_sh - 0.02, 0.0],
+            sh,
+            0.9 * p["r_chest"] * p["torso_depth"],
+            p["r_shoulder"],
+            blend=0.5 * p["r_shoulder"],
+        )
+        bp.prim(
+            f"{name}_shoulder",
+            f"{name}_shoulder",
+            f"{name}_elbow",
+            p["r_shoulder"],
+            p["r_elbow"],
+            blend=0.5 * p["r_shoulder"],
+        )
         bp.prim(f"{name}_elbow", f"{name}_elbow", f"{name}_wrist", p["r_elbow"], p["r_wrist"])
-        bp.prim(f"{name}_wrist", f"{name}_wrist", f"{name}_hand", p["r_wrist"], p["r_hand"],
-                scale=(0.7, 1.0, 1.0))
+        bp.prim(
+            f"{name}_wrist", f"{name}_wrist", f"{name}_hand", p["r_wrist"], p["r_hand"], scale=(0.7, 1.0, 1.0)
+        )
     for side, name in ((LEFT, "left"), (RIGHT, "right")):
         hip = np.array([0.0, y_hip, side * p["hip_half"]])
         ankle_y = p["r_ankle"] + 0.4 * p["r_toe"]
@@ -302,12 +508,19 @@ def _build_biped(p: dict) -> Blueprint:
         bp.joint(f"{name}_knee", f"{name}_hip", [0.0, knee_y, hip[2]])
         bp.joint(f"{name}_ankle", f"{name}_knee", [0.0, ankle_y, hip[2]])
         bp.joint(f"{name}_toe", f"{name}_ankle", [p["foot_len"], p["r_toe"], hip[2]])
-        bp.prim(f"{name}_hip", f"{name}_hip", f"{name}_knee", p["r_thigh"], p["r_knee"],
-                blend=0.5 * p["r_thigh"])
+        bp.prim(
+            f"{name}_hip", f"{name}_hip", f"{name}_knee", p["r_thigh"], p["r_knee"], blend=0.5 * p["r_thigh"]
+        )
         bp.prim(f"{name}_knee", f"{name}_knee", f"{name}_ankle", p["r_calf"], p["r_ankle"])
         # foot: heel behind the ankle to the toe, flat on the ground
-        bp.prim(f"{name}_ankle", [-0.25 * p["foot_len"], p["r_ankle"], hip[2]], f"{name}_toe", p["r_ankle"],
-                p["r_toe"], scale=(1.0, 1.0, 1.0))
+        bp.prim(
+            f"{name}_ankle",
+            [-0.25 * p["foot_len"], p["r_ankle"], hip[2]],
+            f"{name}_toe",
+            p["r_ankle"],
+            p["r_toe"],
+            scale=(1.0, 1.0, 1.0),
+        )
     return bp
 
 
@@ -327,19 +540,46 @@ BIPED_RIG = Rig(
     ),
 )
 
-# ----------------------------------------------------------------------------------------------------------------
+# ----------------------------------------------------------------------------------------------------
 # Hexapod (six-legged bug, scaled up to toy/robot size so a depth camera resolves it)
-# ----------------------------------------------------------------------------------------------------------------
+# ----------------------------------------------------------------------------------------------------
 
 HEXAPOD_PRESETS: dict[str, dict[str, float]] = {
-    # thorax_len: thorax length; body_height: thorax joint height; abdomen_len / r_abdomen; femur/tibia/tarsus:
-    # leg segment lengths; spread: hip fore-aft spacing; waist: radius of the petiole joining abdomen and thorax.
-    "ant": dict(thorax_len=0.20, body_height=0.20, r_thorax=0.055, abdomen_len=0.26, r_abdomen=0.10, waist=0.025,
-                head_len=0.12, r_head=0.07, femur=0.17, tibia=0.20, tarsus=0.08, r_leg=0.024, spread=0.075,
-                femur_deg=35.0),
-    "beetle": dict(thorax_len=0.22, body_height=0.14, r_thorax=0.10, abdomen_len=0.30, r_abdomen=0.16,
-                   waist=0.10, head_len=0.08, r_head=0.065, femur=0.12, tibia=0.13, tarsus=0.06, r_leg=0.026,
-                   spread=0.09, femur_deg=20.0),
+    # thorax_len: thorax length; body_height: thorax joint height; abdomen_len / r_abdomen;
+    # femur/tibia/tarsus: leg segment lengths; spread: hip fore-aft spacing;
+    # waist: radius of the petiole joining abdomen and thorax.
+    "ant": dict(
+        thorax_len=0.20,
+        body_height=0.20,
+        r_thorax=0.055,
+        abdomen_len=0.26,
+        r_abdomen=0.10,
+        waist=0.025,
+        head_len=0.12,
+        r_head=0.07,
+        femur=0.17,
+        tibia=0.20,
+        tarsus=0.08,
+        r_leg=0.024,
+        spread=0.075,
+        femur_deg=35.0,
+    ),
+    "beetle": dict(
+        thorax_len=0.22,
+        body_height=0.14,
+        r_thorax=0.10,
+        abdomen_len=0.30,
+        r_abdomen=0.16,
+        waist=0.10,
+        head_len=0.08,
+        r_head=0.065,
+        femur=0.12,
+        tibia=0.13,
+        tarsus=0.06,
+        r_leg=0.026,
+        spread=0.09,
+        femur_deg=20.0,
+    ),
 }
 
 
@@ -354,19 +594,41 @@ def _build_hexapod(p: dict) -> Blueprint:
     bp.joint("abdomen1", "thorax", a1)
     bp.joint("abdomen2", "abdomen1", a1 + 0.45 * p["abdomen_len"] * _dir(180 - 8.0))
     bp.joint("abdomen_end", "abdomen2", bp.pos("abdomen2") + 0.55 * p["abdomen_len"] * _dir(180 - 15.0))
-    bp.prim("thorax", [-half, y, 0.0], [half, y, 0.0], p["r_thorax"], 0.85 * p["r_thorax"],
-            scale=(1.0, 0.85, 1.0), blend=0.3 * p["r_thorax"])
+    bp.prim(
+        "thorax",
+        [-half, y, 0.0],
+        [half, y, 0.0],
+        p["r_thorax"],
+        0.85 * p["r_thorax"],
+        scale=(1.0, 0.85, 1.0),
+        blend=0.3 * p["r_thorax"],
+    )
     bp.prim("head", "head", "head_end", p["r_head"], 0.6 * p["r_head"], blend=0.5 * p["waist"])
     bp.prim("thorax", [-half, y, 0.0], "abdomen1", p["waist"], p["waist"], blend=0.5 * p["waist"])
     ac = 0.5 * (bp.pos("abdomen2") + a1)
-    bp.prim("abdomen1", "abdomen1", ac + 0.2 * (bp.pos("abdomen2") - a1), 0.6 * p["r_abdomen"], p["r_abdomen"],
-            scale=(1.0, 0.85, 1.0), blend=0.5 * p["waist"])
-    bp.prim("abdomen2", ac + 0.2 * (bp.pos("abdomen2") - a1), "abdomen_end", p["r_abdomen"], 0.45 * p["r_abdomen"],
-            scale=(1.0, 0.85, 1.0), blend=0.5 * p["r_abdomen"])
+    bp.prim(
+        "abdomen1",
+        "abdomen1",
+        ac + 0.2 * (bp.pos("abdomen2") - a1),
+        0.6 * p["r_abdomen"],
+        p["r_abdomen"],
+        scale=(1.0, 0.85, 1.0),
+        blend=0.5 * p["waist"],
+    )
+    bp.prim(
+        "abdomen2",
+        ac + 0.2 * (bp.pos("abdomen2") - a1),
+        "abdomen_end",
+        p["r_abdomen"],
+        0.45 * p["r_abdomen"],
+        scale=(1.0, 0.85, 1.0),
+        blend=0.5 * p["r_abdomen"],
+    )
     femur = np.deg2rad(p["femur_deg"])
     r = p["r_leg"]
-    for pair, (dx, yaw_deg) in zip(("front", "middle", "hind"), ((1.0, 40.0), (0.0, 0.0), (-1.0, -40.0)),
-                                   strict=True):
+    for pair, (dx, yaw_deg) in zip(
+        ("front", "middle", "hind"), ((1.0, 40.0), (0.0, 0.0), (-1.0, -40.0)), strict=True
+    ):
         for side, name in ((LEFT, "left"), (RIGHT, "right")):
             pre = f"{pair}_{name}"
             yaw = np.deg2rad(yaw_deg)
@@ -399,9 +661,12 @@ HEXAPOD_RIG = Rig(
     head_end="head_end",
     tail=("abdomen1", "abdomen2"),
     legs=(  # alternating tripod gait: (front-left, middle-right, hind-left) against the other three
-        _hex_leg("front", LEFT, 0.0), _hex_leg("front", RIGHT, 0.5),
-        _hex_leg("middle", LEFT, 0.5), _hex_leg("middle", RIGHT, 0.0),
-        _hex_leg("hind", LEFT, 0.0), _hex_leg("hind", RIGHT, 0.5),
+        _hex_leg("front", LEFT, 0.0),
+        _hex_leg("front", RIGHT, 0.5),
+        _hex_leg("middle", LEFT, 0.5),
+        _hex_leg("middle", RIGHT, 0.0),
+        _hex_leg("hind", LEFT, 0.0),
+        _hex_leg("hind", RIGHT, 0.5),
     ),
 )
 

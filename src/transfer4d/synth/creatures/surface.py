@@ -1,19 +1,20 @@
 """Implicit creature surface: smooth union of scaled round cones, meshed by marching cubes.
 
 Field: ``f(p) = smin_k(... smin_k(d_0(p), d_1(p)) ..., d_P(p))`` with the polynomial smooth minimum
-``smin_k(a, b) = min(a, b) − k/4 · max(k − |a − b|, 0)² / k²`` (exactly ``min`` once ``|a − b| ≥ k``), negative
-inside. Every ``d_i`` is 1-Lipschitz up to its taper (``1 + |rb − ra| / |b − a|``) and so is the fold.
+``smin_k(a, b) = min(a, b) − k/4 · max(k − |a − b|, 0)² / k²`` (exactly ``min`` once ``|a − b| ≥ k``),
+negative inside. Every ``d_i`` is 1-Lipschitz up to its taper (``1 + |rb − ra| / |b − a|``) and so is the
+fold.
 
 Evaluation only near the surface: the grid is cut into blocks of ``BLOCK³`` points; ``f`` at the block centres
-decides, by the Lipschitz bound, which blocks can hold the surface; those blocks are evaluated point by point, and
-only with the primitives that come within ``clamp`` of the block (the others are clamped to ``clamp``, which leaves
-the zero set unchanged because ``clamp`` exceeds every blend radius several times). Blocks that cannot hold the
-surface are filled with ``±clamp``.
+decides, by the Lipschitz bound, which blocks can hold the surface; those blocks are evaluated point by point,
+and only with the primitives that come within ``clamp`` of the block (the others are clamped to ``clamp``,
+which leaves the zero set unchanged because ``clamp`` exceeds every blend radius several times). Blocks that
+cannot hold the surface are filled with ``±clamp``.
 
-Vertex count: marching cubes puts about one vertex per grid edge crossing the surface, i.e.
-``V ≈ 1.5 · area / h²`` for grid spacing ``h`` (1.5 = mean of ``|n_x| + |n_y| + |n_z|`` over directions). A coarse
-pass measures the area, ``h = sqrt(1.5 · area / target)``, and one correction pass runs when the count misses the
-target by more than 8 %.
+Vertex count: marching cubes puts about one vertex per grid edge crossing the surface, i.e. ``V ≈ 1.5 · area /
+h²`` for grid spacing ``h`` (1.5 = mean of ``|n_x| + |n_y| + |n_z|`` over directions). A coarse pass measures
+the area, ``h = sqrt(1.5 · area / target)``, and one correction pass runs when the count misses the target by
+more than 8 %.
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ def smin(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
 
 
 def primitive_distance(points: np.ndarray, prims: dict, i: int, *, with_radius: bool = False):
-    """Approximate signed distance (metres) from ``points`` (..., 3) to primitive ``i``; optionally the local radius.
+    """Approximate signed distance (metres) from ``points`` (..., 3) to primitive ``i``; optionally the local
+    radius.
 
     prims : dict of arrays from ``Blueprint.arrays()`` (a, b (P, 3); ra, rb (P,); scale (P, 3))
     returns d (...,) [and the primitive's radius at the closest axis point, metres, (...,)]
@@ -165,7 +167,9 @@ def surface_area(vertices: np.ndarray, faces: np.ndarray) -> float:
 
 
 def mesh_at_spacing(prims: dict, spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """Marching-cubes mesh of the field at grid spacing ``spacing`` (metres): largest component, outward faces.
+    """Marching-cubes mesh of the field at grid spacing ``spacing`` (metres).
+
+    Keeps the largest component and orients faces outward.
 
     returns vertices (V, 3) float64 metres, faces (F, 3) int64
     """
@@ -180,7 +184,10 @@ def mesh_at_spacing(prims: dict, spacing: float) -> tuple[np.ndarray, np.ndarray
 
 
 def mesh_with_vertex_count(prims: dict, target: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """Mesh with about ``target`` vertices (see module docstring); returns vertices, faces, spacing (metres)."""
+    """Mesh with about ``target`` vertices (see module docstring).
+
+    returns vertices (V, 3), faces (F, 3), grid spacing (metres)
+    """
     lo, hi = _bounds(prims, pad=0.0)
     coarse = float(np.linalg.norm(hi - lo)) / 100.0
     v0, f0 = mesh_at_spacing(prims, coarse)

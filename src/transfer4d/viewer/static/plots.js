@@ -3,12 +3,12 @@
 
 const W = 240;
 const H = 64;
-const PAD = { l: 34, r: 6, t: 4, b: 12 };
+const PAD = { l: 40, r: 6, t: 4, b: 12 };
 
 function fmt(v) {
   if (v === null || v === undefined || !Number.isFinite(v)) return '–';
   const a = Math.abs(v);
-  if (a !== 0 && (a < 1e-3 || a >= 1e4)) return v.toExponential(2);
+  if (a !== 0 && (a < 1e-3 || a >= 1e4)) return v.toExponential(1);
   return v.toPrecision(3);
 }
 

@@ -1,0 +1,189 @@
+"""``t4d track CAPTURE -o OUT``: non-rigid tracking of the source mesh through the depth video."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import replace
+from pathlib import Path
+
+import click
+import numpy as np
+
+from transfer4d.artefacts import record_capture_path, save_npz, write_json
+from transfer4d.commands._common import capture_options
+from transfer4d.progress import progress_bar
+
+log = logging.getLogger(__name__)
+
+
+def track_arrays(out) -> dict[str, np.ndarray]:
+    """The ``track.npz`` payload of a ``TrackOutput`` (bulk arrays as float32)."""
+    tr = out.track
+    return {
+        "vertices": tr.vertices.astype(np.float64),
+        "faces": tr.faces.astype(np.int64),
+        "normals": tr.normals.astype(np.float64),
+        "source_frame": np.int64(tr.source_frame),
+        "vertex_pixel": tr.vertex_pixel.astype(np.int32),
+        "node_positions": tr.node_positions.astype(np.float64),
+        "node_edges": tr.node_edges.astype(np.int64),
+        "node_rotations": tr.node_rotations.astype(np.float32),
+        "node_translations": tr.node_translations.astype(np.float32),
+        "trajectory": tr.trajectory.astype(np.float32),
+        "vertex_nodes": out.graph.vertex_nodes.astype(np.int32),
+        "vertex_weights": out.graph.vertex_weights.astype(np.float32),
+        "sigma_m": np.float64(out.graph.sigma_m),
+    }
+
+
+@click.command("track")
+@click.argument("capture_path", metavar="CAPTURE", type=click.Path(exists=True, path_type=Path))
+@click.option(
+    "-o",
+    "--out",
+    "out",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Output folder (track.npz, track_metrics.json, capture.json).",
+)
+@capture_options
+@click.option(
+    "--solver",
+    type=click.Choice(["gn", "sgd"]),
+    default="gn",
+    show_default=True,
+    help="gn: Gauss–Newton/LM (fast); sgd: the published gradient-descent setting (reference).",
+)
+@click.option(
+    "--source-frame", type=int, default=0, show_default=True, help="Frame that becomes the source mesh."
+)
+@click.option(
+    "--near", "near_m", type=float, default=None, help="Near depth limit (m) where there is no mask."
+)
+@click.option("--far", "far_m", type=float, default=None, help="Far depth limit (m) where there is no mask.")
+@click.option(
+    "--sigma",
+    "sigma_m",
+    type=float,
+    default=0.05,
+    show_default=True,
+    help="Deformation graph node spacing (m).",
+)
+@click.option(
+    "--max-edge",
+    "max_edge_m",
+    type=float,
+    default=0.05,
+    show_default=True,
+    help="Longest triangle edge of the source mesh (m).",
+)
+@click.option("--remove-floor", is_flag=True, help="Remove a dominant plane (floor) from depth-range masks.")
+@click.option("--erode", "erode_px", type=int, default=1, show_default=True, help="Mask border erosion (px).")
+@click.option(
+    "--iterations", type=int, default=None, help="Solver iterations per frame (default: per solver)."
+)
+@click.option("--points", type=int, default=None, help="Points sampled per iteration (default: per solver).")
+@click.option("--frames", "max_frames", type=int, default=None, help="Track only the first N frames.")
+@click.option(
+    "--large-motion",
+    is_flag=True,
+    help="Frames far apart (e.g. a pair): register every frame with a chamfer-like coarse stage first.",
+)
+@click.option(
+    "--no-retry", is_flag=True, help="Do not re-register poorly fitting frames with the large-motion stage."
+)
+@click.option("--no-metrics", is_flag=True, help="Skip rendering the track for IoU/DIC.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Point sampling seed.")
+def command(
+    capture_path,
+    out,
+    intrinsics,
+    depth_scale,
+    solver,
+    source_frame,
+    near_m,
+    far_m,
+    sigma_m,
+    max_edge_m,
+    remove_floor,
+    erode_px,
+    iterations,
+    points,
+    max_frames,
+    large_motion,
+    no_retry,
+    no_metrics,
+    seed,
+) -> None:
+    """Track the incomplete source mesh through every frame of CAPTURE."""
+    from transfer4d.io.capture import read_capture
+    from transfer4d.io.ground_truth import find_ground_truth
+    from transfer4d.track.track import TrackSettings, run_track
+
+    capture = read_capture(capture_path, intrinsics=intrinsics, depth_scale=depth_scale)
+    gt = find_ground_truth(capture_path)
+    if max_frames is not None:
+        capture, gt = _first_frames(capture, gt, max_frames)
+    settings = TrackSettings(
+        source_frame=source_frame,
+        near_m=near_m,
+        far_m=far_m,
+        sigma_m=sigma_m,
+        max_edge_m=max_edge_m,
+        remove_floor=remove_floor,
+        erode_px=erode_px,
+        solver=solver,
+        metrics=not no_metrics,
+        large_motion=large_motion,
+        retry_poor=not no_retry,
+        seed=seed,
+    )
+    overrides = {k: v for k, v in (("iterations", iterations), ("points", points)) if v is not None}
+    if overrides:
+        settings = replace(settings, **{solver: replace(getattr(settings, solver), **overrides)})
+    with progress_bar("track") as progress:
+        result = run_track(capture, settings=settings, progress=progress, gt=gt)
+    out.mkdir(parents=True, exist_ok=True)
+    save_npz(out / "track.npz", track_arrays(result))
+    write_json(out / "track_metrics.json", result.metrics)
+    record_capture_path(out, capture_path)
+    m = result.metrics
+    line = (
+        f"tracked {m['frames']} frames: {m['vertices']} vertices, {m['nodes']} nodes, "
+        f"{m['seconds']:.1f} s ({m['seconds_per_frame']:.3f} s/frame, {solver})"
+    )
+    if "iou_mean" in m:
+        line += f", IoU {m['iou_mean']:.3f}"
+    if "track_err_rel" in m:
+        line += f", track error {1000 * m['track_err_mean_m']:.1f} mm ({m['track_err_rel']:.4f} of bbox)"
+    click.echo(line)
+    click.echo(f"wrote {out / 'track.npz'} and {out / 'track_metrics.json'}")
+
+
+def _first_frames(capture, gt, n: int):
+    from transfer4d.errors import InputError
+    from transfer4d.records import Capture
+
+    if n < 1:
+        raise InputError(f"--frames must be ≥ 1, got {n}")
+    n = min(n, capture.num_frames)
+    cap = Capture(
+        depth_m=capture.depth_m[:n],
+        K=capture.K,
+        frame_names=capture.frame_names[:n],
+        masks=None if capture.masks is None else capture.masks[:n],
+        mask_present=None if capture.mask_present is None else capture.mask_present[:n],
+        source=capture.source,
+    )
+    if gt is not None:
+        gt = replace(
+            gt,
+            vertices=gt.vertices[:n],
+            pixel_face=None if gt.pixel_face is None else gt.pixel_face[:n],
+            pixel_bary=None if gt.pixel_bary is None else gt.pixel_bary[:n],
+            joint_positions=None if gt.joint_positions is None else gt.joint_positions[:n],
+            joint_transforms=None if gt.joint_transforms is None else gt.joint_transforms[:n],
+            local_rotations=None if gt.local_rotations is None else gt.local_rotations[:n],
+            root_translations=None if gt.root_translations is None else gt.root_translations[:n],
+        )
+    return cap, gt

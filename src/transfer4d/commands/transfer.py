@@ -1,0 +1,260 @@
+"""``t4d transfer OUT --target MESH -o RESULT.glb``: the captured motion on any mesh.
+
+Source: ``OUT/skeleton.npz`` (from ``t4d skeleton``), or with ``--from-gt CAPTURE`` the synthetic capture's
+ground-truth skeleton and motion (re-based to ``--source-frame``). Target: a mesh file (OBJ, PLY, OFF, STL,
+GLB/GLTF), or ``gt`` = the capture's own complete ground-truth mesh at the source frame (self-transfer).
+A ``gt.npz`` beside a target mesh file (``t4d synth --target-of``) is its ground-truth animation: metrics
+compare against it. Writes RESULT.glb, RESULT.bvh (unless ``--no-bvh``), ``--mesh-sequence DIR`` (one mesh per
+frame) and ``OUT/transfer_metrics.json``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import click
+import numpy as np
+
+from transfer4d.artefacts import load_npz, record_capture_path, recorded_capture_path, write_json
+from transfer4d.errors import ArtefactError, InputError
+
+log = logging.getLogger(__name__)
+
+
+def _source_skeleton(out: Path, from_gt: Path | None, source_frame: int | None):
+    """(MotionSkeleton, source frame index, capture path or None, GroundTruth of the capture or None)."""
+    from transfer4d.io.ground_truth import find_ground_truth, motion_skeleton_from_gt
+
+    if from_gt is not None:
+        gt = find_ground_truth(from_gt)
+        if gt is None:
+            raise InputError(
+                f"{from_gt}: no gt.npz beside the capture; --from-gt needs a `t4d synth` capture"
+            )
+        frame = 0 if source_frame is None else source_frame
+        if not 0 <= frame < gt.num_frames:
+            raise InputError(f"--source-frame {frame} outside 0..{gt.num_frames - 1}")
+        return motion_skeleton_from_gt(gt, rest_frame=frame), frame, Path(from_gt), gt
+    path = out / "skeleton.npz"
+    if not path.is_file():
+        raise InputError(f"{path}: not found; run `t4d skeleton` first or pass --from-gt CAPTURE")
+    from transfer4d.skeleton.skeleton import load_motion_skeleton
+
+    skeleton = load_motion_skeleton(path)
+    frame = source_frame
+    if frame is None:
+        frame = 0
+        track = out / "track.npz"
+        if track.is_file():
+            frame = int(load_npz(track).get("source_frame", 0))
+    try:
+        capture = recorded_capture_path(out)
+    except ArtefactError:
+        capture = None
+    gt = find_ground_truth(capture) if capture is not None and capture.exists() else None
+    return skeleton, frame, capture, gt
+
+
+def _target(spec: str, capture_gt, source_frame: int):
+    """(vertices, faces, name, ground-truth vertices (T, V, 3) in file order or None, protocol)."""
+    from transfer4d.io.ground_truth import load_ground_truth
+    from transfer4d.io.mesh_io import read_mesh
+
+    if spec == "gt":
+        if capture_gt is None:
+            raise InputError(
+                "--target gt needs the capture's gt.npz (pass --from-gt CAPTURE, or run on an OUT "
+                "folder made from a `t4d synth` capture)"
+            )
+        return (
+            capture_gt.vertices[source_frame],
+            capture_gt.faces,
+            "gt (source frame)",
+            capture_gt.vertices,
+            "self",
+        )
+    path = Path(spec)
+    vertices, faces = read_mesh(path)
+    beside = path.parent / "gt.npz"
+    if beside.is_file():
+        gt = load_ground_truth(beside)
+        if gt.vertices.shape[1] != vertices.shape[0]:
+            log.warning(
+                "%s: %d vertices but %s has %d; no ground-truth metrics",
+                path,
+                vertices.shape[0],
+                beside,
+                gt.vertices.shape[1],
+            )
+            return vertices, faces, str(path), None, None
+        return vertices, faces, str(path), gt.vertices, "cross"
+    return vertices, faces, str(path), None, None
+
+
+@click.command("transfer")
+@click.argument("out", type=click.Path(file_okay=False, path_type=Path))
+@click.option(
+    "--target",
+    "target",
+    required=True,
+    help="Target mesh file (OBJ, PLY, OFF, STL, GLB, GLTF), or 'gt' for the capture's own GT mesh.",
+)
+@click.option(
+    "-o",
+    "--output",
+    "output",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Result .glb (skinned mesh + animation).",
+)
+@click.option(
+    "--from-gt",
+    "from_gt",
+    type=click.Path(exists=True, path_type=Path),
+    default=None,
+    help="Use this synthetic capture's ground-truth skeleton and motion instead of OUT/skeleton.npz.",
+)
+@click.option(
+    "--source-frame",
+    type=int,
+    default=None,
+    help="Frame that is the rest pose (default: the track's source frame, or 0 with --from-gt).",
+)
+@click.option("--bvh/--no-bvh", default=True, show_default=True, help="Also write RESULT.bvh.")
+@click.option(
+    "--mesh-sequence",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Also write one mesh per frame into this folder.",
+)
+@click.option("--sequence-format", type=click.Choice(["obj", "ply"]), default="obj", show_default=True)
+@click.option("--keep-largest", is_flag=True, help="Keep only the target's largest connected component.")
+@click.option("--no-fill-holes", is_flag=True, help="Do not close holes in the target.")
+@click.option(
+    "--rotate",
+    default=None,
+    help="Rotation of the target into the source frame, e.g. 'x-90' or 'x90,y180' (degrees). "
+    "Default: found automatically.",
+)
+@click.option(
+    "--up", default=None, help="The target file's up axis (e.g. +y, +z); narrows the automatic search."
+)
+@click.option(
+    "--scale",
+    "unit_scale",
+    type=float,
+    default=None,
+    help="Multiply the target's coordinates by this (default: 1, or automatic if wildly off in size).",
+)
+@click.option(
+    "--fps", type=float, default=None, help="Frame rate of the animation (default: the capture's, or 30)."
+)
+def command(
+    out: Path,
+    target: str,
+    output: Path,
+    from_gt: Path | None,
+    source_frame: int | None,
+    bvh: bool,
+    mesh_sequence: Path | None,
+    sequence_format: str,
+    keep_largest: bool,
+    no_fill_holes: bool,
+    rotate: str | None,
+    up: str | None,
+    unit_scale: float | None,
+    fps: float | None,
+) -> None:
+    """Embed the captured skeleton into a target mesh, skin it, retarget the motion, export glTF + BVH."""
+    from transfer4d.io.bvh import write_bvh
+    from transfer4d.io.gltf import write_glb
+    from transfer4d.io.mesh_io import write_mesh_sequence
+    from transfer4d.metrics.transfer import transfer_metrics
+    from transfer4d.progress import progress_bar
+    from transfer4d.transfer.prepare import parse_axis, parse_rotation
+    from transfer4d.transfer.transfer import TransferSettings, transfer
+
+    if output.suffix.lower() != ".glb":
+        raise InputError(f"{output}: -o must name a .glb file")
+    if unit_scale is not None and not unit_scale > 0:
+        raise InputError(f"--scale must be > 0, got {unit_scale}")
+    settings = TransferSettings(
+        keep_largest=keep_largest,
+        fill_holes=not no_fill_holes,
+        rotate=parse_rotation(rotate) if rotate else None,
+        up=parse_axis(up) if up else None,
+        unit_scale=unit_scale,
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    skeleton, frame, capture, capture_gt = _source_skeleton(out, from_gt, source_frame)
+    if from_gt is not None and not (out / "capture.json").is_file():
+        record_capture_path(out, from_gt)
+    vertices, faces, name, gt_vertices, protocol = _target(target, capture_gt, frame)
+    if fps is None:
+        fps = float(capture_gt.metadata.get("fps", 30.0)) if capture_gt is not None else 30.0
+
+    with progress_bar("transfer") as bar:
+        result = transfer(skeleton, vertices, faces, settings=settings, name=name, progress=bar)
+
+    t0 = time.perf_counter()
+    write_glb(
+        output,
+        rest_vertices=result.rest_vertices,
+        faces=result.faces,
+        joint_names=result.motion.joint_names,
+        joint_parents=result.motion.joint_parents,
+        rest_joint_positions=result.motion.rest_joint_positions,
+        local_rotations=result.motion.local_rotations,
+        root_translations=result.motion.root_translations,
+        skin_joints=result.skin_joints,
+        skin_weights=result.skin_weights,
+        fps=fps,
+    )
+    written = [output]
+    if bvh:
+        written.append(write_bvh(output.with_suffix(".bvh"), result.motion, fps=fps))
+    if mesh_sequence is not None:
+        write_mesh_sequence(mesh_sequence, result.vertices, result.faces, fmt=sequence_format)
+        written.append(mesh_sequence)
+    seconds = {**result.seconds, "export": time.perf_counter() - t0}
+
+    pred = gt = None
+    if gt_vertices is not None:
+        pred, kept = result.vertices_in_file_order()
+        T = min(pred.shape[0], gt_vertices.shape[0])
+        if pred.shape[0] != gt_vertices.shape[0]:
+            log.warning(
+                "motion has %d frames, ground truth %d: comparing the first %d",
+                pred.shape[0],
+                gt_vertices.shape[0],
+                T,
+            )
+        pred, gt = pred[:T], np.asarray(gt_vertices)[:T, kept]
+    metrics = transfer_metrics(
+        embedded=result.embedding.embedded, seconds=seconds, pred=pred, gt=gt, protocol=protocol
+    )
+    metrics.update(
+        {
+            "target": name,
+            "result": str(output),
+            "fps": fps,
+            "source_frame": frame,
+            "joints": len(skeleton.joint_names),
+            "frames": int(result.vertices.shape[0]),
+            "report": result.report(),
+        }
+    )
+    write_json(out / "transfer_metrics.json", metrics)
+    line = f"transfer: {metrics['joints_embedded_pct']:.1f}% joints embedded"
+    if "lpe_rel" in metrics:
+        line += f", re_rel {metrics['re_rel']:.4f}, lpe_rel {metrics['lpe_rel']:.4f} ({protocol})"
+    missing = result.report()["embedding"]["not_embedded_names"]
+    if missing:
+        line += f"; not embedded: {', '.join(missing)}"
+    fallback = result.heat.fallback_vertices
+    if fallback:
+        line += f"; {fallback} vertices used the nearest-bone fallback"
+    total = sum(seconds.values())
+    click.echo(f"{line}; {total:.1f} s → {', '.join(str(p) for p in written)}, {out}/transfer_metrics.json")

@@ -1,0 +1,149 @@
+"""`t4d transfer`: from-GT self-transfer, a cross-creature mesh with gt.npz beside it, and user errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from transfer4d.cli import main
+
+
+@pytest.fixture(scope="module")
+def capture_dir(tmp_path_factory):
+    """A capture folder with only gt.npz (all that --from-gt needs) and a cow target folder beside it."""
+    import trimesh
+
+    from transfer4d.io.ground_truth import save_ground_truth
+    from transfer4d.synth.capture import make_synthetic_capture
+    from transfer4d.synth.target import target_ground_truth
+
+    root = tmp_path_factory.mktemp("cli")
+    _, gt = make_synthetic_capture(
+        family="quadruped", motion="nod", frames=6, vertices=2500, image_size=(72, 80)
+    )
+    (root / "cap").mkdir()
+    save_ground_truth(root / "cap" / "gt.npz", gt)
+    cow, cow_gt = target_ground_truth(gt, preset="cow", vertices=2500)
+    (root / "cow").mkdir()
+    trimesh.Trimesh(cow.rest_vertices, cow.faces, process=False).export(root / "cow" / "mesh.obj")
+    save_ground_truth(root / "cow" / "gt.npz", cow_gt)
+    return root
+
+
+def test_self_transfer_cli(capture_dir, capsys):
+    out = capture_dir / "out"
+    rc = main(
+        [
+            "transfer",
+            str(out),
+            "--from-gt",
+            str(capture_dir / "cap"),
+            "--target",
+            "gt",
+            "-o",
+            str(capture_dir / "self.glb"),
+            "--mesh-sequence",
+            str(capture_dir / "seq"),
+        ]
+    )
+    assert rc == 0
+    line = capsys.readouterr().out
+    assert "100.0% joints embedded" in line and "(self)" in line
+    m = json.loads((out / "transfer_metrics.json").read_text())
+    assert m["protocol"] == "self" and m["lpe_rel"] < 0.01 and m["joints_embedded_pct"] == 100.0
+    assert set(m["seconds"]) == {"prepare", "embed", "weights", "retarget", "export"}
+    assert m["peak_rss_mb"] > 0 and m["frames"] == 6
+    assert (capture_dir / "self.glb").stat().st_size > 1000 and (capture_dir / "self.bvh").is_file()
+    assert len(list((capture_dir / "seq").glob("frame_*.obj"))) == 6
+    assert (out / "capture.json").is_file()
+    # second run: OUT remembers the capture, so --target gt needs no --from-gt only with a skeleton.npz;
+    # without one the error says what to do
+    rc = main(["transfer", str(out), "--target", "gt", "-o", str(capture_dir / "again.glb")])
+    assert rc == 2
+    assert "skeleton.npz" in capsys.readouterr().err
+
+
+def test_cross_creature_cli_reads_gt_beside_mesh(capture_dir, capsys):
+    out = capture_dir / "out_cow"
+    rc = main(
+        [
+            "transfer",
+            str(out),
+            "--from-gt",
+            str(capture_dir / "cap"),
+            "--target",
+            str(capture_dir / "cow" / "mesh.obj"),
+            "-o",
+            str(capture_dir / "cow.glb"),
+            "--no-bvh",
+        ]
+    )
+    assert rc == 0
+    assert "(cross)" in capsys.readouterr().out
+    m = json.loads((out / "transfer_metrics.json").read_text())
+    assert m["protocol"] == "cross" and m["lpe_rel"] < 0.04
+    assert not (capture_dir / "cow.bvh").exists()
+    from transfer4d.io.gltf import read_glb_summary
+
+    s = read_glb_summary(capture_dir / "cow.glb")
+    assert s["joint_count"] == 28 and s["frame_count"] == 6
+    assert np.allclose(s["weights"].sum(1), 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--target", "missing.obj"], "missing.obj: mesh file not found"),
+        (["--target", "gt", "--rotate", "spin"], "--rotate"),
+        (["--target", "gt", "--up", "sideways"], "--up"),
+        (["--target", "gt", "--scale", "-1"], "--scale"),
+    ],
+)
+def test_user_errors_are_one_line(capture_dir, capsys, args, message):
+    rc = main(
+        [
+            "transfer",
+            str(capture_dir / "out_err"),
+            "--from-gt",
+            str(capture_dir / "cap"),
+            "-o",
+            str(capture_dir / "x.glb"),
+            *args,
+        ]
+    )
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err and len(err.strip().splitlines()) == 1
+
+
+def test_bad_output_suffix_and_broken_mesh(capture_dir, capsys):
+    rc = main(
+        [
+            "transfer",
+            str(capture_dir / "o"),
+            "--from-gt",
+            str(capture_dir / "cap"),
+            "--target",
+            "gt",
+            "-o",
+            str(capture_dir / "x.fbx"),
+        ]
+    )
+    assert rc == 2 and ".glb" in capsys.readouterr().err
+    bad = capture_dir / "sheet.obj"
+    bad.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n")
+    rc = main(
+        [
+            "transfer",
+            str(capture_dir / "o"),
+            "--from-gt",
+            str(capture_dir / "cap"),
+            "--target",
+            str(bad),
+            "-o",
+            str(capture_dir / "x.glb"),
+        ]
+    )
+    err = capsys.readouterr().err
+    assert rc == 2 and "sheet.obj" in err and "no inside" in err

@@ -1,0 +1,95 @@
+"""Curve skeleton (MSLS via pygel3d) and its clean-up into one tree."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from transfer4d.errors import InputError, ShapeError
+from transfer4d.skeleton.cleanup import clean_skeleton, connect_components, merge_cycles, prune_leaf_branches
+from transfer4d.skeleton.curve_skeleton import CurveSkeleton, canonical_edges, curve_skeleton
+from transfer4d.skeleton.fixtures import star_mesh
+
+
+@pytest.fixture(scope="module")
+def star():
+    V, F, tips = star_mesh()
+    return V, F, tips
+
+
+def test_star_has_one_branch_per_arm(star):
+    V, F, tips = star
+    skel = clean_skeleton(curve_skeleton(V, F))
+    deg = skel.degrees()
+    leaves = np.flatnonzero(deg == 1)
+    assert len(leaves) == 4
+    assert len(skel.edges) == skel.num_nodes - 1  # a tree
+    # Each arm tip has its own leaf close to it.
+    d = np.linalg.norm(skel.node_positions[leaves][:, None] - tips[None], axis=-1)
+    nearest_tip = np.argmin(d, axis=1)
+    assert sorted(nearest_tip) == [0, 1, 2, 3]
+    assert d.min(axis=1).max() < 0.35
+    # One central branch node of degree 4 (or two of degree 3 very close together).
+    assert deg.max() >= 3
+
+
+def test_vertex_map_is_complete_and_local(star):
+    V, F, _ = star
+    skel = curve_skeleton(V, F)
+    assert skel.vertex_node.shape == (len(V),)
+    dist = np.linalg.norm(V - skel.node_positions[skel.vertex_node], axis=1)
+    assert np.median(dist) < 0.25  # vertices map to a nearby node (arm radius 0.08, body 0.25)
+
+
+def test_simplified_mesh_keeps_map_for_all_vertices(star):
+    V, F, _ = star
+    skel = curve_skeleton(V, F, max_vertices=len(V) // 3)
+    assert skel.vertex_node.shape == (len(V),)
+    assert skel.vertex_node.min() >= 0 and skel.vertex_node.max() < skel.num_nodes
+    cleaned = clean_skeleton(skel)
+    assert np.sum(cleaned.degrees() == 1) == 4
+
+
+def test_tiny_mesh_is_an_input_error():
+    with pytest.raises(InputError):
+        curve_skeleton(np.zeros((3, 3)), np.array([[0, 1, 2]]))
+    with pytest.raises(ShapeError):
+        curve_skeleton(np.zeros((10, 2)), np.zeros((4, 3), dtype=np.int64))
+
+
+def _skel(positions, edges, vertex_node):
+    return CurveSkeleton(
+        np.asarray(positions, float), canonical_edges(np.asarray(edges)), np.asarray(vertex_node)
+    )
+
+
+def test_merge_cycles_contracts_a_loop():
+    # Path 0-1-2 with a triangle 2-3-4 and a tail 4-5.
+    P = np.arange(6)[:, None] * np.array([1.0, 0, 0])
+    s = _skel(P, [[0, 1], [1, 2], [2, 3], [3, 4], [4, 2], [4, 5]], np.arange(6))
+    m = merge_cycles(s)
+    assert m.num_nodes == 4 and len(m.edges) == 3
+    # Vertices of the loop nodes all map to the same merged node.
+    assert len(np.unique(m.vertex_node[[2, 3, 4]])) == 1
+
+
+def test_connect_components_joins_nearest_nodes():
+    P = np.array([[0.0, 0, 0], [1, 0, 0], [5, 0, 0], [6, 0, 0]])
+    s = _skel(P, [[0, 1], [2, 3]], np.arange(4))
+    c = connect_components(s)
+    assert len(c.edges) == 3
+    assert [1, 2] in c.edges.tolist()
+
+
+def test_prune_short_leaf_branches():
+    # Spine 0..11, a 2-node twig at node 5 (12, 13), a 5-node branch at node 6 (14..18).
+    P = np.zeros((19, 3))
+    edges = (
+        [[i, i + 1] for i in range(11)] + [[5, 12], [12, 13], [6, 14]] + [[i, i + 1] for i in range(14, 18)]
+    )
+    s = _skel(P, edges, np.arange(19))
+    p = prune_leaf_branches(s, max_prune_nodes=3)
+    assert p.num_nodes == 17
+    assert np.sum(p.degrees() == 1) == 3
+    assert p.vertex_node[12] == p.vertex_node[5] and p.vertex_node[13] == p.vertex_node[5]
+    assert prune_leaf_branches(s, max_prune_nodes=1).num_nodes == 19

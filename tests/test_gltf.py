@@ -1,0 +1,142 @@
+"""glTF export: Khronos validator (node), pure-Python re-import, and the node hierarchy reproducing our FK."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from transfer4d.errors import InputError, ShapeError
+from transfer4d.io.gltf import GLTF_FROM_CAMERA, build_gltf, read_glb_summary, write_glb
+from transfer4d.kinematics import axis_angle_to_matrix, forward_kinematics
+from transfer4d.transfer.bone_heat import bone_heat_weights, limit_influences
+from transfer4d.transfer.fixtures import bend_motion, chain_skeleton, tube_mesh
+
+ROOT = Path(__file__).resolve().parents[1]
+VALIDATOR = ROOT / "node_modules" / "gltf-validator"
+SCRIPT = ROOT / "tests" / "gltf_validate.mjs"
+T = 12
+
+
+@pytest.fixture(scope="module")
+def rig():
+    V, F = tube_mesh(length=2.0, radius=0.2, max_edge=0.15)
+    P, parents = chain_skeleton(2.0, 3)
+    P = P + np.array([0.1, -0.2, 2.5])  # somewhere in front of the camera
+    V = V + np.array([0.1, -0.2, 2.5])
+    W = bone_heat_weights(V, F, P, parents).weights
+    joints, weights = limit_influences(W, 4)
+    L = bend_motion(T, 3, joint=1, max_angle=1.2)
+    L[:, 0] = axis_angle_to_matrix(np.linspace(0, 0.5, T)[:, None] * np.array([0.0, 1.0, 0.0]))
+    root = P[0] + np.linspace(0, 1, T)[:, None] * np.array([0.3, 0.0, 0.1])
+    return dict(
+        rest_vertices=V,
+        faces=F,
+        joint_names=("hip", "knee", "foot"),
+        joint_parents=parents,
+        rest_joint_positions=P,
+        local_rotations=L,
+        root_translations=root,
+        skin_joints=joints,
+        skin_weights=weights,
+    )
+
+
+@pytest.fixture(scope="module")
+def glb(rig, tmp_path_factory):
+    return write_glb(tmp_path_factory.mktemp("glb") / "rig.glb", fps=30.0, **rig)
+
+
+def test_khronos_validator_reports_no_errors(glb):
+    if not VALIDATOR.is_dir():
+        pytest.skip("node_modules/gltf-validator absent: run `npm ci` at the repository root")
+    node = shutil.which("node")
+    if node is None:
+        pytest.fail("node_modules is installed but `node` is not on PATH")
+    run = subprocess.run([node, str(SCRIPT), str(glb)], capture_output=True, text=True, timeout=120)
+    assert run.returncode in (0, 1), run.stderr
+    report = json.loads(run.stdout)
+    assert report["issues"]["numErrors"] == 0, report["issues"]["messages"]
+    assert report["issues"]["numWarnings"] == 0, report["issues"]["messages"]
+    info = report["info"]
+    assert info["animationCount"] == 1 and info["hasSkins"] and info["drawCallCount"] == 1
+    assert info["maxInfluences"] == 4
+
+
+def test_reimport_joints_weights_frames(glb, rig):
+    s = read_glb_summary(glb)
+    assert s["joint_count"] == 3 and s["joint_names"] == ["hip", "knee", "foot"]
+    assert s["vertex_count"] == rig["rest_vertices"].shape[0]
+    assert np.allclose(s["weights"].sum(1), 1.0, atol=1e-6)
+    assert np.array_equal(s["joints"], rig["skin_joints"])
+    assert s["frame_count"] == T and np.allclose(s["keyframe_times"], np.arange(T) / 30.0)
+    assert s["channel_count"] == 2 * 3
+    rest_g = rig["rest_joint_positions"] @ GLTF_FROM_CAMERA.T
+    assert np.allclose(s["inverse_bind_matrices"][:, :3, 3], -rest_g, atol=1e-6)
+    assert np.allclose(s["inverse_bind_matrices"][:, :3, :3], np.eye(3))
+
+
+def test_node_hierarchy_reproduces_forward_kinematics(glb, rig):
+    """Evaluate the glTF nodes (T·R per node, parent chain) at every keyframe; compare with our FK."""
+    from pygltflib import GLTF2
+    from scipy.spatial.transform import Rotation
+
+    gltf = GLTF2().load_binary(str(glb))
+    blob = gltf.binary_blob()
+    from transfer4d.io.gltf import _accessor_array
+
+    anim = gltf.animations[0]
+    joint_nodes = gltf.skins[0].joints
+    rot = {}
+    tra = {}
+    for ch in anim.channels:
+        out = _accessor_array(gltf, blob, anim.samplers[ch.sampler].output)
+        (rot if ch.target.path == "rotation" else tra)[ch.target.node] = np.asarray(out, dtype=np.float64)
+    parent_of = {c: n for n, node in enumerate(gltf.nodes) for c in (node.children or [])}
+    world_ref = forward_kinematics(
+        rig["joint_parents"], rig["rest_joint_positions"], rig["local_rotations"], rig["root_translations"]
+    )
+    C = GLTF_FROM_CAMERA
+    for t in range(T):
+        world = {}
+        for node in joint_nodes:  # parents first (skeleton order)
+            M = np.eye(4)
+            M[:3, :3] = Rotation.from_quat(rot[node][t]).as_matrix()
+            M[:3, 3] = tra[node][t]
+            p = parent_of.get(node)
+            world[node] = world[p] @ M if p in world else M
+        for j, node in enumerate(joint_nodes):
+            ref = np.eye(4)
+            ref[:3, :3] = C @ world_ref[t, j, :3, :3] @ C
+            ref[:3, 3] = C @ world_ref[t, j, :3, 3]
+            assert np.allclose(world[node], ref, atol=1e-5)
+
+
+def test_quaternions_continuous_and_unit(glb):
+    from pygltflib import GLTF2
+
+    from transfer4d.io.gltf import _accessor_array
+
+    gltf = GLTF2().load_binary(str(glb))
+    blob = gltf.binary_blob()
+    anim = gltf.animations[0]
+    for ch in anim.channels:
+        if ch.target.path != "rotation":
+            continue
+        q = np.asarray(_accessor_array(gltf, blob, anim.samplers[ch.sampler].output), dtype=np.float64)
+        assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-6)
+        assert np.all((q[1:] * q[:-1]).sum(1) >= 0)
+
+
+def test_errors(rig, tmp_path):
+    with pytest.raises(InputError, match=r"\.glb"):
+        write_glb(tmp_path / "x.gltf", **rig)
+    bad = dict(rig, skin_weights=rig["skin_weights"][:, :3])
+    with pytest.raises(ShapeError):
+        build_gltf(**bad)
+    with pytest.raises(ShapeError):
+        build_gltf(**dict(rig, joint_names=("a", "b")))

@@ -1,0 +1,111 @@
+"""Retargeting: rest alignment, bone directions follow the source, root scaling, LBS deform."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from transfer4d.errors import ShapeError
+from transfer4d.kinematics import axis_angle_to_matrix, forward_kinematics
+from transfer4d.records import MotionSkeleton
+from transfer4d.transfer.retarget import deform, rest_alignment, retarget_motion, rotation_between
+
+# a small Y-shaped skeleton: root → spine → (left arm → hand, right arm → hand)
+PARENTS = np.array([-1, 0, 1, 2, 1, 4])
+REST = np.array([[0.0, 0, 0], [0, -0.5, 0], [-0.3, -0.6, 0], [-0.6, -0.6, 0], [0.3, -0.6, 0], [0.6, -0.6, 0]])
+
+
+def _motion(T=6, seed=0):
+    rng = np.random.default_rng(seed)
+    aa = rng.normal(scale=0.4, size=(T, len(PARENTS), 3))
+    L = axis_angle_to_matrix(aa)
+    root = REST[0] + rng.normal(scale=0.1, size=(T, 3))
+    world = forward_kinematics(PARENTS, REST, L, root)
+    return MotionSkeleton(
+        joint_names=tuple(f"j{i}" for i in range(6)),
+        joint_parents=PARENTS,
+        rest_joint_positions=REST,
+        local_rotations=L,
+        root_translations=root,
+        joint_positions=world[..., :3, 3],
+    )
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_rotation_between(seed):
+    rng = np.random.default_rng(seed)
+    a, b = rng.normal(size=3), rng.normal(size=3)
+    for bb in (b, -a, a):  # generic, antiparallel, identical
+        R = rotation_between(a, bb)
+        assert np.allclose(R @ R.T, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
+        assert np.allclose(R @ (a / np.linalg.norm(a)), bb / np.linalg.norm(bb))
+
+
+def test_same_rest_reproduces_the_source():
+    src = _motion()
+    assert np.allclose(rest_alignment(PARENTS, REST, REST), np.eye(3))
+    out = retarget_motion(src, REST, size_ratio=1.0)
+    assert np.allclose(out.joint_positions, src.joint_positions)
+    assert np.allclose(out.local_rotations, src.local_rotations)
+
+
+def test_differently_posed_longer_target_follows_bone_directions():
+    src = _motion()
+    # target: arms bent down at rest, spine 1.5× longer; the motion must still point every bone where the
+    # source's bone points at every frame
+    tgt = REST.copy()
+    tgt[1] = [0.0, -0.75, 0.0]
+    tgt[2] = tgt[1] + [-0.2, 0.2, 0.1]
+    tgt[3] = tgt[2] + [-0.25, 0.3, 0.0]
+    tgt[4] = tgt[1] + [0.2, 0.2, -0.1]
+    tgt[5] = tgt[4] + [0.3, 0.25, 0.0]
+    out = retarget_motion(src, tgt, size_ratio=1.3)
+    kids = np.arange(1, 6)
+    d_src = src.joint_positions[:, kids] - src.joint_positions[:, PARENTS[kids]]
+    d_out = out.joint_positions[:, kids] - out.joint_positions[:, PARENTS[kids]]
+    cos = (d_src * d_out).sum(-1) / np.linalg.norm(d_src, axis=-1) / np.linalg.norm(d_out, axis=-1)
+    single = np.array([np.sum(PARENTS == PARENTS[k]) == 1 for k in kids])
+    assert np.all(cos[:, single] > 1 - 1e-9)  # one child: exact direction
+    # several children (the spine's two arms): one rotation cannot match both; the best fit at rest is kept
+    # rigidly through the motion (same misfit at every frame)
+    assert np.allclose(cos[:, ~single], cos[:1, ~single]) and np.all(cos[:, ~single] > 0.8)
+    # bone lengths are the target's
+    assert np.allclose(
+        np.linalg.norm(d_out, axis=-1), np.linalg.norm(tgt[kids] - tgt[PARENTS[kids]], axis=-1)
+    )
+    # root displacement scaled by the size ratio
+    assert np.allclose(out.root_translations - tgt[0], 1.3 * (src.root_translations - REST[0]))
+    # rotations stay proper
+    assert np.allclose(np.linalg.det(out.local_rotations), 1.0)
+
+
+def test_deform_rigid_when_one_bone():
+    src = _motion()
+    V = np.random.default_rng(1).normal(size=(20, 3))
+    W = np.zeros((20, 6))
+    W[:, 0] = 1.0
+    out = deform(src, V, W)
+    world = forward_kinematics(PARENTS, REST, src.local_rotations, src.root_translations)
+    expect = np.einsum("tab,vb->tva", world[:, 0, :3, :3], V - REST[0]) + world[:, 0, None, :3, 3]
+    assert np.allclose(out, expect)
+
+
+def test_shape_error():
+    with pytest.raises(ShapeError):
+        retarget_motion(_motion(), REST[:4])
+
+
+def test_deform_matches_kinematics_lbs():
+    from transfer4d.kinematics import linear_blend_skinning, skinning_matrices
+
+    src = _motion()
+    rng = np.random.default_rng(2)
+    V = rng.normal(size=(30, 3))
+    W = rng.random((30, 6)) * (rng.random((30, 6)) < 0.5)
+    W[:, 0] += 1e-3
+    W /= W.sum(1, keepdims=True)
+    world = forward_kinematics(PARENTS, REST, src.local_rotations, src.root_translations)
+    expect = linear_blend_skinning(V, W, skinning_matrices(world, REST))
+    assert np.allclose(deform(src, V, W), expect)
+    with pytest.raises(ShapeError):
+        deform(src, V, W[:, :5])

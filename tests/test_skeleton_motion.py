@@ -1,0 +1,103 @@
+"""Joint tree (root, orientation, labels) and skeletal motion (local rotations, helper joints, FK
+consistency)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from transfer4d.kinematics import axis_angle_to_matrix, forward_kinematics
+from transfer4d.skeleton.fixtures import bending_tube
+from transfer4d.skeleton.motion import skeletal_motion
+from transfer4d.skeleton.ssdr import ssdr
+from transfer4d.skeleton.tree import JointTree, build_joint_tree
+
+
+def _angle(R):
+    return np.arccos(np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1, 1))
+
+
+@pytest.fixture(scope="module")
+def tube_case():
+    V, F, N, traj, W, elbow = bending_tube(frames=12, blend_m=0.1)
+    n_nodes = 20
+    node = np.minimum((V[:, 0] / V[:, 0].max() * n_nodes).astype(np.int64), n_nodes - 1)
+    positions = np.stack([[V[node == i, 0].mean(), 0.0, 0.0] for i in range(n_nodes)])
+    positions[10] = elbow  # the split node placed at the true elbow
+    tree = build_joint_tree(positions, [np.arange(n_nodes)], [[10]], node, V)
+    return V, F, traj, elbow, tree
+
+
+def test_tree_of_a_split_tube(tube_case):
+    V, F, traj, elbow, tree = tube_case
+    assert len(tree.joint_parents) == 3 and tree.num_bones == 2
+    assert tree.joint_parents[0] == -1
+    assert np.all(tree.joint_parents[1:] < np.arange(1, 3))
+    # The most central joint is the elbow (middle of the chain).
+    assert np.isclose(tree.joint_positions[0, 0], 1.0, atol=0.06)
+    # Labels follow the two halves.
+    assert set(np.unique(tree.vertex_bone)) == {0, 1}
+    left = tree.vertex_bone[V[:, 0] < 0.8]
+    right = tree.vertex_bone[V[:, 0] > 1.2]
+    assert len(np.unique(left)) == 1 and len(np.unique(right)) == 1 and left[0] != right[0]
+
+
+def test_skeletal_motion_of_a_bending_tube(tube_case):
+    V, F, traj, elbow, tree = tube_case
+    fit = ssdr(V, traj, F, tree.vertex_bone, iterations=6)
+    sm = skeletal_motion(tree, fit.weights, fit.transforms, V, traj, source_frame=0)
+    ms = sm.skeleton
+    assert np.allclose(ms.local_rotations[0], np.eye(3))
+    assert np.allclose(ms.root_translations[0], ms.rest_joint_positions[0])
+    # Forward kinematics reproduces the stored joint positions.
+    world = forward_kinematics(
+        ms.joint_parents, ms.rest_joint_positions, ms.local_rotations, ms.root_translations
+    )
+    assert np.allclose(world[:, :, :3, 3], ms.joint_positions)
+    # The root (elbow) has two child bones: one carried by it, one by a zero-offset helper joint.
+    assert sm.is_helper.sum() == 1
+    h = int(np.flatnonzero(sm.is_helper)[0])
+    assert np.allclose(ms.rest_joint_positions[h], ms.rest_joint_positions[ms.joint_parents[h]])
+    # Relative rotation of the two bones at the last frame is the bend (1.2 rad).
+    G = world[-1, :, :3, :3]
+    a, b = sm.bone_joint
+    assert np.isclose(_angle(G[a].T @ G[b]), 1.2, atol=0.02)
+    # The elbow follows the drift of the fixture.
+    drift = np.array([1.0, 0.5, 0.0]) * 0.1
+    assert np.allclose(ms.root_translations[-1] - ms.root_translations[0], drift, atol=0.01)
+    # Skin weights over motion-skeleton joints are the bone weights moved to the carrying joints.
+    assert np.allclose(sm.joint_skin_weights[:, sm.bone_joint], fit.weights)
+
+
+def test_star_tree_helper_joints_and_exact_motion():
+    # Root at the origin with three straight arms; each arm rotates rigidly about the root.
+    dirs = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
+    T = 5
+    ang = np.linspace(0, 0.6, T)
+    axes = np.array([[0, 0, 1.0], [1.0, 0, 0], [0, 1.0, 0]])
+    R = np.stack([axis_angle_to_matrix(ang[:, None] * ax) for ax in axes], axis=1)  # (T, 3, 3, 3)
+    counts = [300, 200, 100]
+    X = np.concatenate([np.linspace(0.05, 1.0, n)[:, None] * d for n, d in zip(counts, dirs, strict=True)])
+    X = X + 0.01 * np.random.default_rng(0).normal(size=X.shape)
+    labels = np.repeat(np.arange(3), counts)
+    traj = np.einsum("tvab,vb->tva", R[:, labels], X)
+    M = np.zeros((T, 3, 4, 4))
+    M[..., :3, :3] = R
+    M[..., 3, 3] = 1.0
+    tree = JointTree(
+        joint_node=np.arange(4), joint_positions=np.concatenate([np.zeros((1, 3)), dirs]),
+        joint_parents=np.array([-1, 0, 0, 0]), bone_joints=np.array([[0, 1], [0, 2], [0, 3]]),
+        bone_nodes=(np.array([1]), np.array([2]), np.array([3])), vertex_bone=labels,
+    )  # fmt: skip
+    W = np.eye(3)[labels]
+    sm = skeletal_motion(tree, W, M, X, traj, source_frame=0)
+    ms = sm.skeleton
+    assert len(ms.joint_names) == 6 and sm.is_helper.sum() == 2
+    assert sm.bone_joint[0] == 0  # the heaviest bone is carried by the root itself
+    world = forward_kinematics(
+        ms.joint_parents, ms.rest_joint_positions, ms.local_rotations, ms.root_translations
+    )
+    tips = np.einsum("tkab,kb->tka", R, dirs)
+    leaf_of_bone = [ms.joint_names.index(f"joint_{b + 1:02d}") for b in range(3)]
+    assert np.allclose(world[:, leaf_of_bone][:, :, :3, 3], tips, atol=1e-3)
+    assert len(set(ms.joint_names)) == len(ms.joint_names)

@@ -1,0 +1,152 @@
+"""The track stage on tiny synthetic captures, and the ground-truth track."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from transfer4d.errors import InputError
+from transfer4d.records import Capture
+from transfer4d.track.ground_truth import ground_truth_track
+from transfer4d.track.solver import GNSettings
+from transfer4d.track.track import TrackSettings, run_track, track
+
+
+def every_nth_frame(capture, gt, step):
+    """Keep frames 0, step, 2·step, … of a capture and its ground truth (larger motion per frame)."""
+    idx = np.arange(0, capture.num_frames, step)
+    cap = Capture(
+        depth_m=capture.depth_m[idx], K=capture.K, frame_names=tuple(capture.frame_names[i] for i in idx)
+    )
+    gt = replace(
+        gt,
+        vertices=gt.vertices[idx],
+        pixel_face=gt.pixel_face[idx],
+        pixel_bary=gt.pixel_bary[idx],
+        joint_positions=gt.joint_positions[idx],
+        joint_transforms=gt.joint_transforms[idx],
+        local_rotations=gt.local_rotations[idx],
+        root_translations=gt.root_translations[idx],
+    )
+    return cap, gt
+
+
+@pytest.fixture(scope="module")
+def walk():
+    """5 frames (every 3rd of 13) of a quadruped walk, 144×160 px, noise off."""
+    from transfer4d.synth.capture import make_synthetic_capture
+
+    capture, gt = make_synthetic_capture(
+        family="quadruped", motion="walk", frames=13, vertices=5000, image_size=(144, 160), noise="none"
+    )
+    return every_nth_frame(capture, gt, 3)
+
+
+def test_track_follows_synthetic_walk(walk):
+    capture, gt = walk
+    tr, metrics = track(capture, settings=TrackSettings(), gt=gt)
+    T, V = capture.num_frames, tr.vertices.shape[0]
+    assert tr.trajectory.shape == (T, V, 3) and tr.node_rotations.shape[:2] == (T, tr.node_positions.shape[0])
+    np.testing.assert_array_equal(tr.trajectory[0], tr.vertices)
+    np.testing.assert_allclose(tr.node_rotations[0], np.tile(np.eye(3), (tr.node_positions.shape[0], 1, 1)))
+    R = tr.node_rotations
+    np.testing.assert_allclose(R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
+    for key in (
+        "iou_mean",
+        "dic_mean",
+        "track_err_mean_m",
+        "track_err_median_m",
+        "track_err_rel",
+        "bbox_diag_m",
+        "frames",
+        "vertices",
+        "nodes",
+        "seconds",
+        "seconds_per_frame",
+        "peak_rss_mb",
+        "solver",
+    ):
+        assert key in metrics, key
+    assert metrics["frames"] == T and metrics["vertices"] == V and metrics["solver"] == "gn"
+    assert metrics["iou_mean"] > 0.88, metrics["iou_per_frame"]
+    assert metrics["track_err_rel"] < 0.01
+    # tracking beats standing still
+    frozen = replace(tr, trajectory=np.broadcast_to(tr.vertices, tr.trajectory.shape).copy())
+    from transfer4d.track.track import ground_truth_error
+
+    assert ground_truth_error(frozen, gt)["track_err_mean_m"] > 1.6 * metrics["track_err_mean_m"]
+
+
+def test_source_frame_in_the_middle_and_masks(walk):
+    capture, gt = walk
+    masks = gt.pixel_face >= 0
+    present = np.zeros(capture.num_frames, bool)
+    present[2] = True  # a mask only for the source frame: the rest are segmented around the tracked object
+    cap = Capture(
+        depth_m=capture.depth_m,
+        K=capture.K,
+        frame_names=capture.frame_names,
+        masks=masks,
+        mask_present=present,
+    )
+    out = run_track(cap, settings=TrackSettings(source_frame=2, gn=GNSettings(iterations=4)), gt=gt)
+    assert out.track.source_frame == 2
+    np.testing.assert_array_equal(out.track.trajectory[2], out.track.vertices)
+    assert out.masks.shape == capture.depth_m.shape and out.masks.any(axis=(1, 2)).all()
+    assert out.metrics["iou_mean"] > 0.85 and out.metrics["track_err_rel"] < 0.015
+
+
+def test_poor_frames_are_flagged_and_retried(walk, caplog):
+    capture, gt = walk
+    depth = capture.depth_m.copy()
+    depth[3:] = np.roll(depth[3:], 25, axis=2)  # the object jumps 25 px sideways at frame 3
+    cap = Capture(depth_m=depth, K=capture.K, frame_names=capture.frame_names)
+    with caplog.at_level("WARNING"):
+        _, metrics = track(cap, settings=TrackSettings(gn=GNSettings(iterations=3), retry_poor=False))
+    assert 3 in metrics["poor_frames"] and metrics["retried_frames"] == []
+    assert any("fit poorly" in r.message for r in caplog.records)
+    # the large-motion retry recovers (most of) the jump
+    _, retried = track(cap, settings=TrackSettings(gn=GNSettings(iterations=3)))
+    assert 3 in retried["retried_frames"]
+    assert retried["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2)
+
+
+def test_sgd_solver_runs(walk):
+    capture, gt = walk
+    cap = Capture(depth_m=capture.depth_m[:2], K=capture.K, frame_names=capture.frame_names[:2])
+    from transfer4d.track.sgd import SGDSettings
+
+    settings = TrackSettings(solver="sgd", sgd=SGDSettings(iterations=20, points=1000), metrics=False)
+    tr, metrics = track(cap, settings=settings)
+    assert metrics["solver"] == "sgd" and tr.trajectory.shape[0] == 2 and "iou_mean" not in metrics
+
+
+def test_ground_truth_track(walk):
+    capture, gt = walk
+    tr = ground_truth_track(capture, gt)
+    assert tr.node_positions.shape == (0, 3) and tr.node_edges.shape == (0, 2)
+    assert tr.node_rotations.shape == (capture.num_frames, 0, 3, 3)
+    assert tr.node_translations.shape == (capture.num_frames, 0, 3)
+    assert np.isfinite(tr.trajectory).all()
+    # noise off: the source-frame depth mesh lies on the GT surface, so trajectory[0] ≈ vertices
+    assert np.abs(tr.trajectory[0] - tr.vertices).max() < 1e-4
+    # every vertex's pixel has a GT face
+    px = tr.vertex_pixel
+    assert (gt.pixel_face[0][px[:, 0], px[:, 1]] >= 0).all()
+    assert tr.faces.max() < tr.vertices.shape[0]
+    with pytest.raises(InputError):
+        ground_truth_track(capture, gt, source_frame=9)
+    with pytest.raises(InputError):
+        ground_truth_track(capture, replace(gt, pixel_face=None, pixel_bary=None))
+
+
+def test_errors(walk):
+    capture, _ = walk
+    with pytest.raises(InputError):
+        track(capture, settings=TrackSettings(source_frame=5))
+    with pytest.raises(InputError):
+        TrackSettings(solver="adam")
+    with pytest.raises(InputError):
+        TrackSettings(near_m=2.0, far_m=1.0)
+    with pytest.raises(InputError):
+        TrackSettings(sigma_m=0)

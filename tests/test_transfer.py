@@ -1,0 +1,97 @@
+"""The transfer stage on synthetic captures (self-transfer and cross-creature) and the transfer metrics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from transfer4d.errors import InputError, ShapeError
+from transfer4d.kinematics import axis_angle_to_matrix
+from transfer4d.metrics.transfer import (
+    bbox_diagonal,
+    joints_embedded_pct,
+    local_pose_error,
+    peak_rss_mb,
+    relative_vertex_error,
+    transfer_metrics,
+)
+from transfer4d.transfer.transfer import STEPS, TransferSettings, transfer
+
+
+@pytest.fixture(scope="module")
+def capture():
+    from transfer4d.io.ground_truth import motion_skeleton_from_gt
+    from transfer4d.synth.capture import make_synthetic_capture
+
+    _, gt = make_synthetic_capture(
+        family="quadruped", motion="walk", frames=8, vertices=3000, image_size=(72, 80)
+    )
+    return gt, motion_skeleton_from_gt(gt, rest_frame=0)
+
+
+def _metrics(result, gt_vertices):
+    pred, kept = result.vertices_in_file_order()
+    return transfer_metrics(
+        embedded=result.embedding.embedded, seconds=result.seconds, pred=pred, gt=gt_vertices[:, kept]
+    )
+
+
+def test_self_transfer_reproduces_the_ground_truth(capture):
+    gt, src = capture
+    calls = []
+    result = transfer(src, gt.vertices[0], gt.faces, progress=lambda d, t: calls.append((d, t)))
+    assert calls[-1] == (len(STEPS), len(STEPS)) and set(result.seconds) == set(STEPS)
+    m = _metrics(result, gt.vertices)
+    assert m["joints_embedded_pct"] == 100.0
+    assert m["lpe_rel"] < 0.01 and m["re_rel"] < 0.01
+    assert result.vertices.shape == (8, result.rest_vertices.shape[0], 3)
+    assert np.allclose(result.skin_weights.sum(1), 1.0) and result.skin_joints.shape[1] == 4
+    report = result.report()
+    assert report["embedding"]["not_embedded_names"] == [] and report["weights"]["fallback_vertices"] == 0
+
+
+def test_cross_creature_turned_target(capture):
+    """Bear motion onto a cow mesh given in its own frame (+y up) and turned 90° about the vertical."""
+    from transfer4d.synth.target import target_ground_truth
+
+    gt, src = capture
+    cow, cow_gt = target_ground_truth(gt, preset="cow", vertices=3000)
+    Ry = axis_angle_to_matrix(np.array([0.0, np.pi / 2, 0.0]))
+    V = cow.rest_vertices @ Ry.T
+    result = transfer(src, V, cow.faces)
+    m = _metrics(result, cow_gt.vertices)
+    assert m["joints_embedded_pct"] >= 95.0
+    assert m["lpe_rel"] < 0.04
+    # the animated target is where the capture was: in front of the camera
+    assert result.vertices[..., 2].min() > 0.5
+
+
+def test_settings_and_errors(capture):
+    gt, src = capture
+    Rx = axis_angle_to_matrix(np.array([np.pi, 0.0, 0.0]))
+    # an explicit rotation is used as given: the camera-frame GT turned upside down and turned back
+    result = transfer(src, gt.vertices[0] @ Rx.T, gt.faces, settings=TransferSettings(rotate=Rx.T))
+    R = result.aligned.source_from_file[:3, :3]
+    assert np.allclose(R, Rx.T)
+    with pytest.raises(InputError, match="flat.obj"):
+        V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]])
+        transfer(src, V, np.array([[0, 1, 2], [1, 3, 2]]), name="flat.obj")
+
+
+def test_metrics_hand_computed():
+    rng = np.random.default_rng(0)
+    gt = rng.normal(size=(3, 50, 3))
+    diag = bbox_diagonal(gt[0])
+    shifted = gt + np.array([0.3, 0.0, 0.4])
+    assert np.allclose(relative_vertex_error(shifted, gt), 0.5 / diag)
+    R = axis_angle_to_matrix(np.array([0.2, -0.4, 0.9]))
+    moved = gt @ R.T + 2.0
+    assert np.allclose(local_pose_error(moved, gt), 0.0, atol=1e-12)  # rigid motion: no local pose error
+    assert np.all(relative_vertex_error(moved, gt) > 0.1)
+    assert joints_embedded_pct(np.array([True, True, False, True])) == 75.0
+    m = transfer_metrics(embedded=np.ones(4, bool), seconds={"embed": 1.0}, pred=shifted, gt=gt)
+    assert np.isclose(m["re_rel"], 0.5 / diag) and m["lpe_rel"] < 1e-12 and m["frames"] == 3
+    assert peak_rss_mb() > 10.0
+    assert "re_rel" not in transfer_metrics(embedded=np.ones(2, bool), seconds={})
+    with pytest.raises(ShapeError):
+        relative_vertex_error(gt[:, :10], gt)
