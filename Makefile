@@ -7,6 +7,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 NODE_STAMP := node_modules/.installed
 CHROMIUM := /usr/bin/chromium
+VIEWER_STATIC := src/transfer4d/viewer/static
+VIEWER_BUNDLE := $(VIEWER_STATIC)/t4d-viewer.bundle.js
 
 .PHONY: demo test lint setup browser clean
 
@@ -20,6 +22,11 @@ $(NODE_STAMP): package.json package-lock.json
 	npm ci --no-audit --no-fund --loglevel=error
 	touch $(NODE_STAMP)
 
+# three.js + the viewer's code as one classic script, so the page also works when opened from disk.
+$(VIEWER_BUNDLE): $(NODE_STAMP) $(VIEWER_STATIC)/main.js $(VIEWER_STATIC)/plots.js
+	node_modules/.bin/esbuild $(VIEWER_STATIC)/main.js --bundle --format=iife --minify --target=es2020 \
+	  --legal-comments=none --log-level=warning --outfile=$@
+
 browser:
 	@if [ ! -x $(CHROMIUM) ]; then \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
@@ -28,7 +35,7 @@ browser:
 	  else echo "warning: $(CHROMIUM) missing and not root: the browser test will be skipped"; fi; \
 	fi
 
-setup: $(STAMP) $(NODE_STAMP)
+setup: $(STAMP) $(NODE_STAMP) $(VIEWER_BUNDLE)
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

@@ -3,9 +3,10 @@
 Run: ``.venv/bin/python benchmarks/bench_creatures.py [--vertices 20000 100000] [--repeats 3]``
 (add ``--all-presets`` for every preset)
 
-Prints one row per (family, preset, target): median wall time of ``--repeats`` calls, vertex and face counts,
-the count's deviation from the target, and whether the mesh is watertight with one component (trimesh). Also
-times ``make_motion`` + linear blend skinning of a 90-frame walk at the largest target.
+Prints one row per (family, preset, target): median wall time (and process CPU time) of ``--repeats`` calls,
+vertex and face counts, the count's deviation from the target, and whether the mesh is watertight with one
+component (trimesh). Also times ``make_motion`` + linear blend skinning of a 90-frame walk
+at the largest target.
 """
 
 from __future__ import annotations
@@ -33,16 +34,18 @@ def main() -> None:
     for family, presets in FAMILIES.items():
         for preset in presets if args.all_presets else presets[:1]:
             for target in args.vertices:
-                times = []
+                times, cpu = [], []
                 for _ in range(args.repeats):
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     c = make_creature(family, preset=preset, vertices=target)
                     times.append(time.perf_counter() - t0)
+                    cpu.append(time.process_time() - c0)
                 mesh = trimesh.Trimesh(c.rest_vertices, c.faces, process=False)
                 ok = mesh.is_watertight and len(mesh.split(only_watertight=False)) == 1 and mesh.volume > 0
                 nv = len(c.rest_vertices)
                 print(
-                    f"| {family} | {preset} | {target} | {np.median(times):.2f} | {nv} | "
+                    f"| {family} | {preset} | {target} | {np.median(times):.2f} "
+                    f"({np.median(cpu):.2f} CPU) | {nv} | "
                     f"{100 * (nv / target - 1):+.1f} % | {len(c.faces)} | {ok} |"
                 )
             t0 = time.perf_counter()

@@ -2,12 +2,12 @@
 
     .venv/bin/python benchmarks/bench_skeleton.py                      # every family × motion (30 frames)
     .venv/bin/python benchmarks/bench_skeleton.py --families quadruped --motions walk
-    .venv/bin/python benchmarks/bench_skeleton.py --bear               # bear-scale timing (≈70k vertices × 120 frames)
+    .venv/bin/python benchmarks/bench_skeleton.py --bear     # bear-scale timing (≈55k vertices × 120 frames)
 
 Quality cases: ``make_synthetic_capture`` (no sensor noise) → ``ground_truth_track`` (the source-frame pixels'
 true positions) → ``skeletonize`` → ``skeleton_metrics``. Prints one row per case and the medians; ``--json``
-writes all numbers. The bear-scale run times the stage alone in a fresh subprocess (so peak RSS is the stage's,
-not the renderer's).
+writes all numbers. The bear-scale run times the stage alone in a fresh subprocess (so peak RSS is the
+stage's, not the renderer's).
 """
 
 from __future__ import annotations
@@ -66,9 +66,11 @@ def bear_scale(args) -> dict:
             "import json, resource, time, sys\n"
             "from transfer4d.skeleton.skeleton import load_track, skeletonize, SkeletonSettings\n"
             f"tr = load_track({str(path)!r})\n"
-            "t = time.perf_counter(); r = skeletonize(tr, settings=SkeletonSettings(baseline=False))\n"
-            "s = time.perf_counter() - t\n"
-            "print(json.dumps({'seconds': s, 'steps': r.seconds, 'bones': r.tree.num_bones,\n"
+            "t = time.perf_counter(); c = time.process_time()\n"
+            "r = skeletonize(tr, settings=SkeletonSettings(baseline=False))\n"
+            "s = time.perf_counter() - t; cpu = time.process_time() - c\n"
+            "print(json.dumps({'seconds': s, 'cpu_seconds': cpu, 'steps': r.seconds,\n"
+            "  'bones': r.tree.num_bones,\n"
             "  'joints': len(r.skeleton.joint_names), 're_m': r.ssdr.rmse_m,\n"
             "  'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))\n"
         )
@@ -114,7 +116,8 @@ def main() -> None:
             rows.append(m)
             print(
                 f"{fam + '/' + str(m['preset']) + ' ' + mot:28s} {m['vertices']:6d} {m['re_rel']:8.5f} "
-                f"{m.get('re_rel_ssdr_only', float('nan')):9.5f} {m['re_rel_skeletal']:8.5f} {m['p2p_rel']:8.5f} "
+                f"{m.get('re_rel_ssdr_only', float('nan')):9.5f} {m['re_rel_skeletal']:8.5f} "
+                f"{m['p2p_rel']:8.5f} "
                 f"{m['joint_err_rel']:8.4f} {m['joints']:3d} {m['bones']:3d} {m['seconds']:5.1f}  "
                 f"{','.join(m['limbs_missing']) or '-'}  (visible {len(m['limbs_visible'])})",
                 flush=True,
@@ -125,9 +128,8 @@ def main() -> None:
     visible = sum(len(r["limbs_visible"]) for r in rows)
     print("median " + "  ".join(f"{k} {v:.5f}" for k, v in med.items()))
     print(f"limbs with a bone: {visible - missing}/{visible} visible limbs")
-    print(
-        f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB (whole benchmark process)"
-    )
+    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak RSS {rss_mb:.0f} MB (whole benchmark process)")
     if args.json:
         args.json.write_text(json.dumps({"cases": rows, "median": med}, indent=2, default=str))
 

@@ -1,7 +1,7 @@
-"""Transfer benchmarks: self-transfer on every family × motion, cross-creature (incl. re-posed / turned targets)
-and the timing case (≈21k-vertex target, 120 frames).
+"""Transfer benchmarks: self-transfer on every family × motion, cross-creature (incl. re-posed and turned
+targets) and the timing case (≈21k-vertex target, 120 frames).
 
-    .venv/bin/python benchmarks/bench_transfer.py [--quick] [--json OUT.json] [--render docs/transfer_frame.png]
+    .venv/bin/python benchmarks/bench_transfer.py [--quick] [--json OUT.json] [--render PNG]
 
 Prints Markdown tables. Cases reuse the test builders (``transfer4d.transfer.fixtures``,
 ``make_synthetic_capture``, ``target_ground_truth``). ``--render`` draws one frame of a bear→cow transfer (the

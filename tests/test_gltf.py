@@ -140,3 +140,39 @@ def test_errors(rig, tmp_path):
         build_gltf(**bad)
     with pytest.raises(ShapeError):
         build_gltf(**dict(rig, joint_names=("a", "b")))
+
+
+_BLENDER_CHECK = """
+import sys, bpy
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.import_scene.gltf(filepath=sys.argv[1])
+arm = [o for o in bpy.data.objects if o.type == "ARMATURE"][0]
+mesh = max((o for o in bpy.data.objects if o.type == "MESH"), key=lambda o: len(o.data.vertices))
+sums = [sum(g.weight for g in v.groups) for v in mesh.data.vertices]
+act = bpy.data.actions[0]
+fps = bpy.context.scene.render.fps
+print("RESULT", len(arm.data.bones), len(mesh.data.vertices), min(sums), max(sums),
+      (act.frame_range[1] - act.frame_range[0]) / fps)
+"""
+
+
+@pytest.mark.slow
+def test_blender_imports_armature_weights_and_action(glb, rig, tmp_path):
+    """Import into Blender (``bpy``, 374 MB wheel, not a project dependency): set T4D_BPY_PYTHON to a Python
+    that has it, or install bpy into the environment running the tests."""
+    import importlib.util
+    import os
+    import sys
+
+    python = sys.executable if importlib.util.find_spec("bpy") else os.environ.get("T4D_BPY_PYTHON")
+    if not python:
+        pytest.skip("bpy not installed here and T4D_BPY_PYTHON not set")
+    script = tmp_path / "check.py"
+    script.write_text(_BLENDER_CHECK)
+    run = subprocess.run([python, str(script), str(glb)], capture_output=True, text=True, timeout=300)
+    line = [x for x in run.stdout.splitlines() if x.startswith("RESULT")]
+    assert line, run.stdout + run.stderr
+    bones, verts, wmin, wmax, seconds = line[0].split()[1:]
+    assert int(bones) == 3 and int(verts) == rig["rest_vertices"].shape[0]
+    assert abs(float(wmin) - 1) < 1e-5 and abs(float(wmax) - 1) < 1e-5
+    assert abs(float(seconds) - (T - 1) / 30.0) < 1e-3

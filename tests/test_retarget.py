@@ -59,7 +59,7 @@ def test_differently_posed_longer_target_follows_bone_directions():
     tgt[3] = tgt[2] + [-0.25, 0.3, 0.0]
     tgt[4] = tgt[1] + [0.2, 0.2, -0.1]
     tgt[5] = tgt[4] + [0.3, 0.25, 0.0]
-    out = retarget_motion(src, tgt, size_ratio=1.3)
+    out = retarget_motion(src, tgt, size_ratio=1.3, max_correction_deg=None)
     kids = np.arange(1, 6)
     d_src = src.joint_positions[:, kids] - src.joint_positions[:, PARENTS[kids]]
     d_out = out.joint_positions[:, kids] - out.joint_positions[:, PARENTS[kids]]
@@ -109,3 +109,18 @@ def test_deform_matches_kinematics_lbs():
     assert np.allclose(deform(src, V, W), expect)
     with pytest.raises(ShapeError):
         deform(src, V, W[:, :5])
+
+
+def test_large_rest_difference_is_copied_not_corrected():
+    """A bone bent 90° away from the source's at rest is anatomy: it keeps its offset from the parent."""
+    src = _motion()
+    tgt = REST.copy()
+    tgt[3] = tgt[2] + [0.0, -0.3, 0.0]  # left hand bone: 90° off the source's (which points along −x)
+    A = rest_alignment(PARENTS, REST, tgt, max_correction_deg=50.0)
+    assert np.allclose(A[2], A[1])  # joint 2 keeps its parent's alignment (here: identity)
+    out = retarget_motion(src, tgt, max_correction_deg=50.0)
+    assert np.allclose(out.local_rotations[:, 2], src.local_rotations[:, 2])  # copied
+    bent = retarget_motion(src, tgt, max_correction_deg=None)
+    d = bent.joint_positions[:, 3] - bent.joint_positions[:, 2]
+    d_src = src.joint_positions[:, 3] - src.joint_positions[:, 2]
+    assert np.allclose(np.cross(d, d_src), 0.0, atol=1e-9)  # with no limit it is straightened to the source

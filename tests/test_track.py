@@ -150,3 +150,25 @@ def test_errors(walk):
         TrackSettings(near_m=2.0, far_m=1.0)
     with pytest.raises(InputError):
         TrackSettings(sigma_m=0)
+
+
+def test_constant_velocity_prediction_is_exact_for_constant_motion():
+    from transfer4d.kinematics import axis_angle_to_matrix
+    from transfer4d.track.track import predict_constant_velocity
+
+    rng = np.random.default_rng(0)
+    g = rng.normal(size=(5, 3))
+    step = axis_angle_to_matrix(np.array([0.1, -0.05, 0.2]))
+    d = np.array([0.03, 0.0, -0.01])
+
+    def node_maps(k):  # the rigid map x ↦ step^k x + k d, written as per-node (R, T)
+        Rk = np.linalg.matrix_power(step, k)
+        offset = sum((np.linalg.matrix_power(step, i) @ d for i in range(k)), np.zeros(3))
+        return np.tile(Rk, (5, 1, 1)), g @ Rk.T + offset - g
+
+    R2, T2 = node_maps(1)
+    R1, T1 = node_maps(2)
+    R_pred, T_pred = predict_constant_velocity(R2, T2, R1, T1)
+    R3, T3 = node_maps(3)
+    np.testing.assert_allclose(R_pred, R3, atol=1e-12)
+    np.testing.assert_allclose(T_pred, T3, atol=1e-12)

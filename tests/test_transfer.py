@@ -55,13 +55,14 @@ def test_cross_creature_turned_target(capture):
     from transfer4d.synth.target import target_ground_truth
 
     gt, src = capture
-    cow, cow_gt = target_ground_truth(gt, preset="cow", vertices=3000)
+    # the cow's thin tail needs ~4k vertices to be resolved well enough to hold its joints
+    cow, cow_gt = target_ground_truth(gt, preset="cow", vertices=4500)
     Ry = axis_angle_to_matrix(np.array([0.0, np.pi / 2, 0.0]))
     V = cow.rest_vertices @ Ry.T
     result = transfer(src, V, cow.faces)
     m = _metrics(result, cow_gt.vertices)
     assert m["joints_embedded_pct"] >= 95.0
-    assert m["lpe_rel"] < 0.04
+    assert m["lpe_rel"] < 0.03
     # the animated target is where the capture was: in front of the camera
     assert result.vertices[..., 2].min() > 0.5
 

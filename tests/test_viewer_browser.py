@@ -159,3 +159,15 @@ def test_partial_run_shows_what_exists_and_says_what_is_missing(browser, runs):
     assert _content_fraction(shot) > 0.01  # the tracked mesh is there
     assert errors == []
     page.close()
+
+
+def test_take_screenshot_writes_the_page_png(browser, runs, tmp_path):
+    from PIL import Image
+
+    from transfer4d.viewer.screenshot import take_screenshot
+
+    png = take_screenshot(
+        runs["full"], tmp_path / "shot.png", frame=3, width=900, height=600, context=browser
+    )
+    image = np.asarray(Image.open(png).convert("RGB"), dtype=np.int16)
+    assert image.shape == (600, 900, 3) and _content_fraction(image) > 0.05

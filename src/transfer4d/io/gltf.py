@@ -4,11 +4,10 @@ Frames: our data is in the camera frame (x right, y down, z forward); glTF is +Y
 position and rotation is converted with ``C = diag(1, −1, −1)`` (a rotation by 180° about x): ``p' = C p``,
 ``R' = C R C``. Seen from the glTF origin looking down −Z, the scene then looks as the camera saw it.
 
-Skin: one node per joint, parented as the skeleton; rest node transform = (rest offset, identity
-rotation) as in
-``transfer4d.records``; inverse bind matrix of joint j = translate(−rest_j). The animation has one
-rotation and
-one translation channel per joint (LINEAR, keyframes at ``t / fps``).
+Skin: one node per joint, parented as the skeleton; rest node transform = (rest offset, identity rotation) as
+in ``transfer4d.records``; inverse bind matrix of joint j = translate(−rest_j). The animation has one rotation
+and one translation channel per joint (LINEAR, keyframes at ``t / fps``). Checked by the Khronos validator and
+by Blender's importer in tests.
 """
 
 from __future__ import annotations

@@ -151,13 +151,20 @@ def render_sequence_masks(
     faces      : (F, 3)
     returns    : depth (T, H, W) float32 metres (0 = none) and mask (T, H, W) bool
     """
-    from transfer4d.render.rasterize import rasterize_sequence
+    from transfer4d.render.rasterize import rasterize
 
     traj = np.asarray(trajectory, dtype=np.float64)
-    depth, face_id, _ = rasterize_sequence(traj, faces, K, height, width, progress=progress)
-    mask = face_id >= 0
+    T = traj.shape[0]
+    depth = np.zeros((T, height, width), dtype=np.float32)
+    mask = np.zeros((T, height, width), dtype=bool)
+    for t in range(T):  # frame by frame: no (T, H, W, 3) barycentric buffer
+        raster = rasterize(traj[t], faces, K, height, width)
+        depth[t] = raster.depth_m
+        mask[t] = raster.face_id >= 0
+        if progress is not None:
+            progress(t + 1, T)
     if splat_vertices:
-        for t in range(traj.shape[0]):
+        for t in range(T):
             uv, z = project(traj[t], K)
             col = np.rint(uv[:, 0]).astype(np.int64, copy=False)
             row = np.rint(uv[:, 1]).astype(np.int64, copy=False)

@@ -1,9 +1,8 @@
 """Transfer metrics — pure functions on arrays (plus ``peak_rss_mb``, a process measurement).
 
 - ``joints_embedded_pct``: percentage of source joints embedded in the target (the published PJE).
-- ``re_rel``: RMS vertex error of the retargeted motion against the target's ground-truth motion,
-divided by the
-  ground truth's bounding-box diagonal (at its first frame).
+- ``re_rel``: RMS vertex error of the retargeted motion against the target's ground-truth motion, divided by
+  the ground truth's bounding-box diagonal (at its first frame).
 - ``lpe_rel``: the same after a per-frame rigid (rotation + translation, no scale) Procrustes alignment of the
   prediction onto the ground truth — the local pose error.
 """

@@ -16,7 +16,10 @@ motion estimate further than half the shortest incident bone from the placed joi
 SSDR transforms are free rigid motions, so joints computed from two adjacent bones disagree slightly. To get a
 motion that is exactly consistent with the tree, rotations are refitted top-down with the joint as pivot: with
 the joint's position p_t fixed by forward kinematics of its parent, R_t = argmin Σ_v W(v, b) ‖R (x_v − p) −
-(y_v^t − p_t)‖² (orthogonal Procrustes about the pivot, batched over frames). The root position per frame is
+(y_v^t − p_t)‖² (orthogonal Procrustes about the pivot, batched over frames). The bone's end joint enters the
+fit as one more point, aimed at its SSDR-predicted position and weighted like all the bone's vertices together:
+without it, small rotation errors of thin bones add up along long chains (measured on an ant: 2 cm at the
+legs' tips). The root position per frame is
 the
 SSDR-predicted position of the rest root, averaged over the bones incident to it. The source frame is the rest
 pose: rotations identity and root at rest there, exactly.
@@ -119,6 +122,7 @@ def skeletal_motion(
     source_frame: int = 0,
     min_weight: float = 0.2,
     refine_joints: bool = True,
+    anchor_weight: float = 5.0,
 ) -> SkeletalMotion:
     """Motion skeleton consistent with the tree (see module docstring).
 
@@ -129,6 +133,7 @@ def skeletal_motion(
     trajectory      : (T, V, 3)
     min_weight      : vertices with W(v, b) below this do not take part in bone b's pivot fit
     refine_joints   : move joint rest positions to the bones' relative rotation centres (module docstring)
+    anchor_weight   : weight of a bone's end-joint anchor in its pivot fit, relative to all its vertices
     """
     W = np.asarray(weights, dtype=np.float64)
     M = np.asarray(bone_transforms, dtype=np.float64)
@@ -180,7 +185,21 @@ def skeletal_motion(
     wt = mass[touching] / max(mass[touching].sum(), 1e-12)
     root_pos = np.einsum("b,tbij,j->ti", wt, M[:, touching, :3, :], np.r_[root_rest, 1.0])
     root_pos[source_frame] = root_rest
-    # Top-down pivot refit of world rotations.
+    # SSDR-predicted position of every tree joint (mass-weighted over the trusted bones meeting there): the
+    # anchors that keep forward kinematics from drifting down long chains.
+    incident = [[] for _ in range(Jt)]
+    for b, (pj, cj) in enumerate(tree.bone_joints):
+        incident[pj].append(b)
+        incident[cj].append(b)
+    anchor = np.zeros((Jt, T, 3))
+    for tj in range(Jt):
+        bones = [b for b in incident[tj] if mass[b] >= 20.0] or incident[tj]
+        wb = np.maximum(mass[bones], 1e-9)
+        wb = wb / wb.sum()
+        anchor[tj] = np.einsum("b,tbij,j->ti", wb, M[:, bones, :3, :], np.r_[joint_rest[tj], 1.0])
+    # Top-down pivot refit of world rotations: the bone's vertices plus its end joint's anchor (weighted like all
+    # its vertices together) plus, lightly, three axis points turned by the SSDR rotation (fixes the twist when
+    # a bone has few vertices).
     G = np.broadcast_to(np.eye(3), (T, J, 3, 3)).copy()
     pos = np.zeros((T, J, 3))
     for j in range(J):
@@ -194,10 +213,18 @@ def skeletal_motion(
             G[:, j] = G[:, p] if p >= 0 else G[:, j]
             continue
         vs = np.flatnonzero(W[:, b] >= min_weight)
-        if len(vs) < 3:
-            G[:, j] = M[:, b, :3, :3]
-            continue
-        G[:, j] = _procrustes_about_pivot(X[vs] - rest[j], Y[:, vs] - pos[:, j][:, None, :], W[vs, b])
+        end = int(tree.bone_joints[b, 1])
+        offset = joint_rest[end] - rest[j]
+        length = max(float(np.linalg.norm(offset)), 1e-6)
+        wsum = max(float(W[vs, b].sum()), 1.0)
+        src = [X[vs] - rest[j], offset[None], length * np.eye(3)]
+        dst = [
+            Y[:, vs] - pos[:, j][:, None, :],
+            (anchor[end] - pos[:, j])[:, None, :],
+            length * np.swapaxes(M[:, b, :3, :3], -1, -2),  # rows: R e_k
+        ]
+        wts = [W[vs, b], np.array([anchor_weight * wsum]), np.full(3, 0.01 * wsum)]
+        G[:, j] = _procrustes_about_pivot(np.concatenate(src), np.concatenate(dst, axis=1), np.concatenate(wts))
     G[source_frame] = np.eye(3)
     local = local_from_world_rotations(parents, G)
     local[source_frame] = np.eye(3)

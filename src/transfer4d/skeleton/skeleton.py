@@ -59,7 +59,7 @@ class SkeletonSettings:
     lambda_smooth: float = 200.0
     eps_split: float = 0.2
     max_splits: int = 3  # per curve
-    rigid_rms_rel: float = 0.002  # curves whose rigid-fit RMS is below this × diagonal are never split
+    rigid_rms_rel: float = 0.0005  # curves whose rigid-fit RMS is below this × diagonal are never split
     split_sample_vertices: int = 15000  # residual costs are computed on at most this many random vertices
     ssdr_iterations: int = 10
     max_influences: int = 4
@@ -115,6 +115,7 @@ def skeletonize(
 
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
     raw = curve_skeleton(X, track.faces, grow_thresh=s.grow_thresh, max_vertices=s.max_skeleton_vertices)
     seconds["curve_skeleton"] = time.perf_counter() - t0
     tick()
@@ -166,6 +167,7 @@ def skeletonize(
     seconds["motion"] = time.perf_counter() - t
     tick()
     seconds["total"] = time.perf_counter() - t0
+    seconds["total_cpu"] = time.process_time() - cpu0  # CPU seconds of this process (all threads)
     baseline = None
     if s.baseline:
         t = time.perf_counter()
@@ -319,6 +321,7 @@ def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
     out["vertices"] = int(X.shape[0])
     out["frames"] = int(Y.shape[0])
     out["seconds"] = result.seconds.get("total", float("nan"))
+    out["cpu_seconds"] = result.seconds.get("total_cpu", float("nan"))
     out["seconds_by_step"] = result.seconds
     if gt is not None and gt.vertices.shape[0] == Y.shape[0]:
         out["p2p_m"] = rm.point_to_plane_error(AM, gt.vertices, gt.faces)

@@ -169,7 +169,7 @@ def make_motion(
     root = np.broadcast_to(rest_root, (T, 3)).copy()
     family = creature.family
     swing_amp = {"quadruped": 0.26, "biped": 0.38, "hexapod": 0.35}[family] * jitter()
-    lift_amp = {"quadruped": 0.42, "biped": 0.80, "hexapod": 0.45}[family] * jitter()
+    lift_amp = {"quadruped": 0.42, "biped": 0.70, "hexapod": 0.45}[family] * jitter()
     tail_amp = {"quadruped": 0.12, "biped": 0.0, "hexapod": 0.04}[family]
     flight = np.zeros(T, dtype=bool)
     lift_m = np.zeros(T)

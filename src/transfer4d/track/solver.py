@@ -13,6 +13,10 @@ Energy (per iteration, with correspondences (v', p, n) held fixed)::
   look-up), and sampled target points → nearest deformed source point, each with the *target* normal n;
   pairs farther than ``max_distance_m`` or whose normals differ by more than ``max_normal_angle_deg`` are
   rejected; ψ is the Huber IRLS weight of the point-to-plane residual (scale ``huber_m``);
+- backward pairs are point-to-plane only by default (``backward_point``); the point-to-point part is the
+  forward pairs' ``λ_pt``;
+- coarse to fine: optional global rigid point-to-plane ICP first (``rigid_iterations``), and an optional
+  chamfer-like large-motion stage before that (``coarse_iterations``);
 - E_arap runs over both directions of every graph edge;
 - the 6N×6N normal equations JᵀJ δ = −Jᵀr are accumulated by a numba kernel straight into 6×6 blocks of a
   *fixed* block-sparsity pattern (all node pairs that share a vertex, graph edges, the diagonal), built once

@@ -3,9 +3,11 @@
 Steps: segment the source frame (mask, or depth range + largest component, optional floor removal, border
 erosion) → triangulate it (``depth_mesh``) → embedded deformation graph (``deformation_graph``) → for every
 other frame, outwards from the source frame, register the graph to that frame's object points starting from
-the neighbouring frame's result (``solver.GraphRegistration``, Gauss–Newton/LM, or ``sgd.SGDRegistration``,
-the published reference optimiser). Frames without a mask are segmented by a depth range and image region
-around the object as tracked in the neighbouring frame. Pure function: no I/O.
+a constant-velocity prediction from the two neighbouring frames' results (``solver.GraphRegistration``,
+Gauss–Newton/LM, or ``sgd.SGDRegistration``, the published reference optimiser). A frame whose quick
+silhouette check fails is registered again with a large-motion stage and the better fit kept. Frames without a
+mask are segmented by a depth range and image region around the object as tracked in the neighbouring frame.
+Pure function: no I/O.
 """
 
 from __future__ import annotations
@@ -51,6 +53,9 @@ class TrackSettings:
     retry_poor        : (gn) a frame whose quick silhouette check (projected vertices vs mask) falls below
                         ``poor_iou`` is registered again with a large-motion stage of ``coarse_iterations``
                         first (see ``GNSettings.coarse_iterations``); the better of the two fits is kept
+    predict_motion    : (gn) initialise each frame by constant-velocity extrapolation of the two previous
+                        frames' node transforms (instead of the previous frame's), which removes most of the
+                        lag of ICP-type trackers along weakly observed directions (sliding along a body)
     large_motion      : (gn) register every frame with the large-motion settings (for frames far apart)
     metrics           : render the tracked mesh into every frame for IoU/DIC (off: faster, no IoU)
     seed              : random seed of point sampling
@@ -71,6 +76,7 @@ class TrackSettings:
     region_margin_px: int = 12
     poor_iou: float = 0.8
     retry_poor: bool = True
+    predict_motion: bool = True
     large_motion: bool = False
     coarse_iterations: int = 40
     metrics: bool = True
@@ -199,6 +205,25 @@ def quick_iou(vertices: np.ndarray, mask: np.ndarray, K: np.ndarray) -> float:
     return 1.0 if union == 0 else float(np.count_nonzero(splat & mask) / union)
 
 
+def predict_constant_velocity(R2: np.ndarray, T2: np.ndarray, R1: np.ndarray, T1: np.ndarray):
+    """Node transforms at the next frame if each node keeps its last relative motion.
+
+    With node maps M(x) = R(x − g) + g + T at the two previous frames (2 = older, 1 = newer), the relative
+    motion M1 ∘ M2⁻¹ applied once more gives R = Q R1 and T = T1 + Q (T1 − T2) with Q = R1 R2ᵀ.
+
+    R2, R1 : (N, 3, 3); T2, T1 : (N, 3); returns R (N, 3, 3), T (N, 3)
+    """
+    Q = R1 @ np.swapaxes(R2, -1, -2)
+    # re-orthonormalise (products of many rotations drift)
+    U, _, Vt = np.linalg.svd(Q @ R1)
+    R = U @ Vt
+    flip = np.linalg.det(R) < 0
+    if flip.any():
+        U[flip, :, 2] *= -1
+        R[flip] = U[flip] @ Vt[flip]
+    return R, T1 + np.einsum("nab,nb->na", Q, T1 - T2)
+
+
 def _frame_order(T: int, source: int) -> list[tuple[int, int]]:
     """(frame, initialise-from frame) pairs: forwards from the source frame, then backwards."""
     return [(t, t - 1) for t in range(source + 1, T)] + [(t, t + 1) for t in range(source - 1, -1, -1)]
@@ -254,6 +279,8 @@ def run_track(
     rmse = np.full(T, np.nan)
     inliers = np.zeros(T, dtype=np.int64)
     retried: list[int] = []
+    # the reference optimiser starts every frame from the previous one, as published
+    predict = settings.predict_motion and settings.solver == "gn"
     done = 1
     if progress is not None:
         progress(done, T)
@@ -264,7 +291,12 @@ def run_track(
         target = TargetFrame.from_depth(
             capture.depth_m[t], masks[t], capture.K, max_step_m=settings.max_edge_m
         )
-        R, Tr, info = reg.register(target, rotations[prev], translations[prev])
+        R0, T0 = rotations[prev], translations[prev]
+        prev2 = 2 * prev - t  # the frame before ``prev`` in tracking order
+        already = (prev2 >= s) if t > s else (prev2 <= s)
+        if predict and 0 <= prev2 < T and already:
+            R0, T0 = predict_constant_velocity(rotations[prev2], translations[prev2], R0, T0)
+        R, Tr, info = reg.register(target, R0, T0)
         moved = deform_points(
             mesh.vertices, graph.vertex_nodes, graph.vertex_weights, graph.node_positions, R, Tr
         )
@@ -279,7 +311,7 @@ def run_track(
                     large_motion_settings(settings.gn, settings.coarse_iterations),
                     seed=settings.seed + t,
                 )
-                R2, Tr2, info2 = retry.register(target, rotations[prev], translations[prev])
+                R2, Tr2, info2 = retry.register(target, R0, T0)
                 moved2 = deform_points(
                     mesh.vertices, graph.vertex_nodes, graph.vertex_weights, graph.node_positions, R2, Tr2
                 )

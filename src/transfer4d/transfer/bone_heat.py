@@ -1,17 +1,17 @@
 """Bone-heat skin weights (Baran & Popović 2007, "Automatic rigging and animation of 3D characters").
 
 For each bone b solve ``(−Δ + H) w_b = H p_b`` on the target surface, with Δ the cotangent Laplace–Beltrami
-operator ``M⁻¹ L`` (libigl ``cotmatrix`` L, ``massmatrix`` M), ``H_vv = c / d(v)²`` for the distance
-d(v) to the
-nearest bone *visible* from v (the segment from v to the bone's closest point does not cross the
-surface; embree
-rays), ``p_b(v) = 1`` when b is that bone. Multiplied by M the system is symmetric positive definite:
-``(−L + M H) W = M H P`` — one sparse Cholesky factorisation (cholespy), one back-substitution for all bones.
+operator ``M⁻¹ L`` (libigl ``cotmatrix`` L, Voronoi ``massmatrix`` M), ``H_vv = c / d(v)²`` for the distance
+d(v) to the nearest bone *visible* from v (the segment from v to the bone's closest point does not cross the
+surface; embree rays), and ``p_b(v) = 1`` when b is that bone. Multiplied by M the system is symmetric
+positive definite: ``(−L + M H) W = M H P`` — one sparse Cholesky factorisation (cholespy), one back-
+substitution for all bones at once.
 
-Weights belong to joints: bone parent→child moves with the parent joint's transform, so a joint's
-weight is the
-sum over its child bones. Leaf joints get no weight.
-"""
+Weights belong to joints: bone parent→child moves with the parent joint's transform, so a joint's weight is
+the sum over its child bones; leaf joints get no weight. Vertices that see no bone get heat only by
+diffusion; a connected component in which no vertex sees a bone (a loose piece) uses its nearest bones
+instead, and any row still without weight gets its nearest bone — both are counted in the result, never
+silent."""
 
 from __future__ import annotations
 

@@ -1,20 +1,22 @@
 """Skeleton embedding: place every source joint inside the (aligned) target, keeping topology and bone ratios.
 
-Design (instead of Pinocchio's discrete embedding on a medial sphere graph, whose failure cases are pose and
-orientation differences): the orientation and scale come from ``prepare.align_target`` (a search
-over candidate
-rotations scored by symmetric ICP against the target's medial samples, so a target turned 90° needs no flag).
-Then an *articulated* symmetric ICP, root outward: for every joint with children, the whole subtree
-below it is
-rotated (and mildly scaled, which keeps the bone-length ratios within the subtree) about the joint
-so that its bone
-samples lie on the target's medial samples and the medial samples nearest to the subtree are
-covered. This moves a
-straight source leg into a spread target leg and a raised head into a lowered one. Joints still
-outside the volume
-afterwards are pulled to the nearest medial sample; a joint is *embedded* when it ends inside the
-target with most
-of its bone inside too. Joints that are not are reported by name (never dropped).
+Design (instead of Pinocchio's discrete embedding on a medial-sphere graph, whose failure cases are large
+pose and global orientation differences):
+
+1. orientation and scale come from ``prepare.align_target_candidates`` (candidate rotations scored by a
+   symmetric ICP of bone samples against the target's medial samples, so a target turned 90° needs no flag);
+   the stage embeds the best few and keeps the one with the lowest fit + articulation cost;
+2. tips: the target's most persistent geodesic extremities (feet, hands, head, tail; ``medial.extremities``)
+   are matched to the skeleton's leaf joints (Hungarian); a leaf that sticks out of the target is pulled to
+   its tip, which lets a straight source leg reach a spread target foot;
+3. articulated symmetric ICP, root outward, for a few sweeps: one trimmed similarity step of the whole
+   skeleton, then for every inner joint a rotation (and mild scale, keeping the ratios inside the subtree)
+   of its subtree about it, so that the bone samples lie on the medial samples and the medial samples near
+   the subtree are covered;
+4. joints still outside, or whose bones leave the volume, go to the nearest medial sample when that helps.
+
+A joint is *embedded* when it ends inside the target with at least ``inside_threshold`` of its bone inside.
+Joints that are not are reported by name, never dropped.
 """
 
 from __future__ import annotations
@@ -227,24 +229,48 @@ def embed_skeleton(
     # that keeps more of their bones inside (trial moves are tested in one batch: one winding-number call)
     pts, owner, _ = bone_samples(joints, parents, step=step)
     ins = inside(V, F, pts)
-    moved = ~ins[:J]  # bone_samples lists the joints first
+    moved = np.zeros(J, dtype=bool)
     frac = _fraction_by_owner(ins, owner, J)
     children_of = [np.nonzero(parents == j)[0] for j in range(J)]
     touching = [np.concatenate([[j] if j > 0 else [], children_of[j]]).astype(np.int64) for j in range(J)]
-    bad = [j for j in range(J) if moved[j] or (touching[j].size and frac[touching[j]].min() < 0.9)]
-    if bad:
+    for _ in range(3):  # a repair can expose the next one down the chain
+        outside_now = ~ins[:J]  # bone_samples lists the joints first
+        bad = [j for j in range(J) if outside_now[j] or (touching[j].size and frac[touching[j]].min() < 0.9)]
+        if not bad:
+            break
+        # trial move per bad joint: to the nearest medial sample; all trials tested in one batch
         nearest = M[tree_m.query(joints[bad])[1]]
-        trials = []
+        trials, owners = [], []
         for j, q in zip(bad, nearest, strict=True):
-            trial = joints.copy()
-            trial[j] = q
-            trials.append(bone_samples(trial, parents, step=step))
-        trial_ins = inside(V, F, np.vstack([t[0] for t in trials]))
-        bounds = np.cumsum([0] + [t[0].shape[0] for t in trials])
-        for n, (j, q) in enumerate(zip(bad, nearest, strict=True)):
-            tf = _fraction_by_owner(trial_ins[bounds[n] : bounds[n + 1]], trials[n][1], J)
-            if moved[j] or tf[touching[j]].mean() > frac[touching[j]].mean() + 1e-9:
-                joints[j] = q
+            options = [(j, q - joints[j], False)]
+            # pulling the joint along its bone towards the parent (subtree following) was tried as well: it
+            # repaired a cow's tail root but broke biped shoulders; not used
+            for jj, delta, carry in options:
+                trial = joints.copy()
+                trial[desc[jj] if carry else [jj]] += delta
+                pts_t, own_t, _ = bone_samples(trial, parents, step=step)
+                trials.append((jj, trial, pts_t, own_t))
+                owners.append(jj)
+        trial_ins = inside(V, F, np.vstack([t[2] for t in trials]))
+        bounds = np.cumsum([0] + [t[2].shape[0] for t in trials])
+        best: dict[int, tuple[float, np.ndarray]] = {}
+        for n, (j, trial, _, own_t) in enumerate(trials):
+            tf = _fraction_by_owner(trial_ins[bounds[n] : bounds[n + 1]], own_t, J)
+            score = float(tf[touching[j]].mean()) + (1.0 if trial_ins[bounds[n] + j] else 0.0)
+            if score > best.get(j, (-np.inf, None))[0] + 1e-9:
+                best[j] = (score, trial)
+        stale = np.zeros(J, dtype=bool)  # below an applied trial, other trials were scored on old joints
+        for j in bad:  # root first: apply the best trial of each joint if it beats the current placement
+            if stale[j]:
+                continue
+            score_now = float(frac[touching[j]].mean()) + (0.0 if outside_now[j] else 1.0)
+            if j in best and best[j][0] > score_now + 1e-9:
+                stale[desc[j]] = True
+                changed = np.nonzero(np.any(best[j][1] != joints, axis=1))[0]
+                joints[changed] = best[j][1][changed]
+                moved[j] = True
+            elif outside_now[j]:  # outside, nothing better: the nearest medial sample at least puts it inside
+                joints[j] = nearest[bad.index(j)]
                 moved[j] = True
         pts, owner, _ = bone_samples(joints, parents, step=step)
         ins = inside(V, F, pts)

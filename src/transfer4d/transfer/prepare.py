@@ -2,20 +2,15 @@
 
 Two steps, both pure functions:
 
-``prepare_target`` merge duplicate vertices, drop degenerate faces and tiny (or all but the largest)
-components,
-                    fill holes, orient outward, fix gross unit mismatches; keeps
-                    ``prepared_of_original`` so every
-                    vertex of the file can be found again (metrics compare in the file's vertex order).
-``align_target`` rigid orientation alignment of the target to the source skeleton: candidate
-rotations (the 24
-                    axis-aligned ones and 24 from principal axes, or only those that respect ``up``,
-                    or exactly
-                    ``rotate``), each refined by a similarity ICP of the skeleton's bone samples
-                    against the target's
-                    medial samples; the best one wins. The target keeps its size; the skeleton's
-                    scale (the size
-                    ratio) is returned with it.
+``prepare_target``
+    merge duplicate vertices, drop degenerate faces and tiny (or all but the largest) components, fill holes,
+    orient outward, fix gross unit mismatches; keeps ``prepared_of_original`` so that every vertex of the file
+    can be found again (metrics compare in the file's vertex order).
+``align_target_candidates`` / ``align_target``
+    rigid orientation alignment of the target to the source skeleton: candidate rotations (the 24 axis-aligned
+    ones and 24 from principal axes, or only those that map ``up`` to the source's up, or exactly ``rotate``),
+    each refined by a similarity ICP of the skeleton's bone samples against the target's medial samples. The
+    target keeps its size; the skeleton's fitted scale (the size ratio) comes with it.
 """
 
 from __future__ import annotations

@@ -1,17 +1,13 @@
 """Retargeting: drive the embedded target skeleton with the source motion, then skin the target mesh.
 
-The target's rest pose is generally not the source's (a spread leg, a lowered head), so source local rotations
-are not applied blindly. Per joint j we find the rest alignment ``A_j`` taking the target's rest
-bone frame to the
-source's: the parent's alignment, then the smallest rotation bringing the (aligned) target bone
-direction onto the
-source bone direction (one child), or the best rotation for all child directions (several children,
-Kabsch); the
-twist therefore comes from the parent's frame. At frame t the target's world rotation is ``G_src[t,
-j] @ A_j``:
-every target bone points where the source's bone points at t. Local rotations follow from the world ones; the
-root translation is the source's displacement scaled by the size ratio.
-"""
+The target's rest pose is generally not the source's (a spread leg, a lowered head), so the source's local
+rotations are not copied blindly. Per joint j the rest alignment ``A_j`` takes the target's rest bone frame
+to the source's: start from the parent's alignment, then apply the smallest rotation bringing the (aligned)
+target bone direction onto the source bone direction (one child), or the best rotation for all child
+directions (several children, Kabsch); the twist therefore comes from the parent's frame. At frame t the
+target's world rotation is ``G_src[t, j] @ A_j``: every single-child bone points where the source's bone
+points at t. Local rotations follow from the world ones; the root translation is the source's displacement
+scaled by the size ratio."""
 
 from __future__ import annotations
 
@@ -46,13 +42,28 @@ def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.eye(3) + K + K @ K / (1.0 + c)
 
 
-def rest_alignment(joint_parents: np.ndarray, source_rest: np.ndarray, target_rest: np.ndarray) -> np.ndarray:
+def _angle(R: np.ndarray) -> float:
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def rest_alignment(
+    joint_parents: np.ndarray,
+    source_rest: np.ndarray,
+    target_rest: np.ndarray,
+    *,
+    max_correction_deg: float | None = 50.0,
+) -> np.ndarray:
     """Per-joint rotations A (J, 3, 3) taking the target's rest bone frames onto the source's.
 
-    joint_parents : (J,)
-    source_rest   : (J, 3) source rest joints
-    target_rest   : (J, 3) embedded target rest joints (same frame)
+    joint_parents      : (J,)
+    source_rest        : (J, 3) source rest joints
+    target_rest        : (J, 3) embedded target rest joints (same frame)
+    max_correction_deg : a joint whose correction (after its parent's) would exceed this keeps its
+                         parent's alignment: so large a difference is taken for anatomy (a cow's hanging tail
+                         against a bear's level one), not pose, and the source's rotations are copied there.
+                         None = always correct.
     """
+    limit = np.inf if max_correction_deg is None else np.radians(max_correction_deg)
     parents = np.asarray(joint_parents, dtype=np.int64)
     J = parents.shape[0]
     A = np.tile(np.eye(3), (J, 1, 1))
@@ -72,21 +83,27 @@ def rest_alignment(joint_parents: np.ndarray, source_rest: np.ndarray, target_re
             continue
         dt, ds = dt[good] / nt[good, None], ds[good] / ns[good, None]
         if dt.shape[0] == 1:
-            A[j] = rotation_between(dt[0], ds[0]) @ base
+            R = rotation_between(dt[0], ds[0])
+            A[j] = (R if _angle(R) <= limit else np.eye(3)) @ base
             continue
         H = dt.T @ ds
         U, S, Vt = np.linalg.svd(H)
         if S[1] < 1e-6 * max(S[0], 1e-300):  # all child directions parallel: no twist information
-            A[j] = rotation_between(dt.mean(0), ds.mean(0)) @ base
-            continue
-        D = np.eye(3)
-        D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-        A[j] = (Vt.T @ D @ U.T) @ base
+            R = rotation_between(dt.mean(0), ds.mean(0))
+        else:
+            D = np.eye(3)
+            D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+            R = Vt.T @ D @ U.T
+        A[j] = (R if _angle(R) <= limit else np.eye(3)) @ base
     return A
 
 
 def retarget_motion(
-    source: MotionSkeleton, target_rest_joint_positions: np.ndarray, *, size_ratio: float = 1.0
+    source: MotionSkeleton,
+    target_rest_joint_positions: np.ndarray,
+    *,
+    size_ratio: float = 1.0,
+    max_correction_deg: float | None = 50.0,
 ) -> MotionSkeleton:
     """The source motion on the target skeleton (rest = ``target_rest_joint_positions``, same frame).
 
@@ -101,7 +118,9 @@ def retarget_motion(
             f"{source.rest_joint_positions.shape}"
         )
     parents = np.asarray(source.joint_parents, dtype=np.int64)
-    A = rest_alignment(parents, source.rest_joint_positions, target_rest)
+    A = rest_alignment(
+        parents, source.rest_joint_positions, target_rest, max_correction_deg=max_correction_deg
+    )
     G = world_rotations_from_local(parents, source.local_rotations) @ A[None]
     local = local_from_world_rotations(parents, G)
     root = target_rest[0] + size_ratio * (source.root_translations - source.rest_joint_positions[0])

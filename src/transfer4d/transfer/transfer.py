@@ -1,10 +1,8 @@
-"""The transfer stage: source motion skeleton + target mesh → rigged, skinned, animated target (pure, no I/O).
+"""The transfer stage: source motion skeleton + target mesh → rigged, skinned, animated target (pure).
 
-Steps (each timed in ``TransferResult.seconds``): prepare (clean, align), embed (skeleton into the
-target), weights
-(bone heat), retarget (motion on the embedded skeleton + linear blend skinning). Export is done by
-the command.
-"""
+Steps (each timed in ``TransferResult.seconds``): prepare (clean, orientation candidates), embed (skeleton
+into the target, best candidate), weights (bone heat), retarget (motion on the embedded skeleton + linear
+blend skinning). Export is done by the command (``t4d transfer``)."""
 
 from __future__ import annotations
 
@@ -46,6 +44,8 @@ class TransferSettings:
     max_influences : joints per vertex in the exported skin
     orientation_candidates : how many of the best rigid alignments to embed before choosing
     rigid_weight   : weight of the rigid alignment cost when choosing among embedded candidates
+    max_correction_deg : rest-pose differences per bone up to this are corrected (bone directions
+                     follow the source); larger ones count as anatomy: rotations copied (None: always correct)
     """
 
     keep_largest: bool = False
@@ -58,6 +58,7 @@ class TransferSettings:
     max_influences: int = 4
     orientation_candidates: int = 4
     rigid_weight: float = 0.25
+    max_correction_deg: float | None = 50.0
 
 
 @dataclass(frozen=True)
@@ -195,7 +196,12 @@ def transfer(
     tick("weights", t0)
 
     t0 = time.perf_counter()
-    motion = retarget_motion(source, embedding.rest_joint_positions, size_ratio=embedding.size_ratio)
+    motion = retarget_motion(
+        source,
+        embedding.rest_joint_positions,
+        size_ratio=embedding.size_ratio,
+        max_correction_deg=settings.max_correction_deg,
+    )
     dense = dense_from_influences(skin_joints, skin_weights, len(source.joint_names))
     vertices = deform(motion, aligned.vertices, dense)
     tick("retarget", t0)

@@ -62,8 +62,12 @@ def take_screenshot(
     frame: int | None = None,
     width: int = 1400,
     height: int = 800,
+    context=None,
 ) -> Path:
-    """Rebuild the page if stale, open it from disk at ``frame`` (default: the middle), save ``png``."""
+    """Rebuild the page if stale, open it from disk at ``frame`` (default: the middle), save ``png``.
+
+    context : an open Playwright browser context to use (else one is started with ``chromium_context``)
+    """
     from transfer4d.viewer.page import viewer_is_stale, write_viewer
 
     out = Path(out_dir)
@@ -71,8 +75,16 @@ def take_screenshot(
         write_viewer(out)
     png = Path(png)
     png.parent.mkdir(parents=True, exist_ok=True)
-    with chromium_context(width=width, height=height) as context:
-        page = context.new_page()
+    if context is None:
+        with chromium_context(width=width, height=height) as own:
+            return _shoot(own, out, png, frame, width, height)
+    return _shoot(context, out, png, frame, width, height)
+
+
+def _shoot(context, out: Path, png: Path, frame: int | None, width: int, height: int) -> Path:
+    page = context.new_page()
+    try:
+        page.set_viewport_size({"width": width, "height": height})
         page.goto((out / "index.html").resolve().as_uri())
         page.wait_for_function("window.T4D_READY === true || window.T4D_ERROR !== undefined", timeout=60_000)
         error = page.evaluate("window.T4D_ERROR || null")
@@ -81,6 +93,8 @@ def take_screenshot(
         frames = page.evaluate("window.T4D_info.frames")
         page.evaluate(f"window.T4D_setFrame({frames // 2 if frame is None else int(frame)})")
         page.screenshot(path=str(png))
+    finally:
+        page.close()
     log.info("wrote %s", png)
     return png
 

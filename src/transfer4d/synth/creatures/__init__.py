@@ -10,7 +10,7 @@ Families (joint names and topology identical for all presets of a family):
 
 - ``quadruped`` (28 joints) presets ``bear`` (default), ``cow``, ``dog``, ``horse``
 - ``biped`` (23 joints) presets ``human`` (default), ``child``, ``stocky``
-- ``hexapod`` (30 joints, six-legged bug scaled to ~0.5 m) presets ``ant`` (default), ``beetle``
+- ``hexapod`` (30 joints, six-legged bug scaled up to ~0.7 m long) presets ``ant`` (default), ``beetle``
 
 ``seed = 0`` gives the preset's nominal proportions; any other seed multiplies every proportion by an
 independent factor in [0.92, 1.08] (deterministic in the seed).

@@ -338,7 +338,7 @@ BIPED_PRESETS: dict[str, dict[str, float]] = {
         hip_height=0.92,
         shoulder_height=1.44,
         shoulder_half=0.19,
-        hip_half=0.09,
+        hip_half=0.10,
         arm_deg=40.0,
         upper_arm=0.29,
         forearm=0.26,
@@ -365,7 +365,7 @@ BIPED_PRESETS: dict[str, dict[str, float]] = {
         hip_height=0.55,
         shoulder_height=0.90,
         shoulder_half=0.13,
-        hip_half=0.065,
+        hip_half=0.072,
         arm_deg=40.0,
         upper_arm=0.18,
         forearm=0.16,
@@ -392,7 +392,7 @@ BIPED_PRESETS: dict[str, dict[str, float]] = {
         hip_height=0.84,
         shoulder_height=1.40,
         shoulder_half=0.23,
-        hip_half=0.11,
+        hip_half=0.125,
         arm_deg=42.0,
         upper_arm=0.28,
         forearm=0.25,
@@ -509,7 +509,7 @@ def _build_biped(p: dict) -> Blueprint:
         bp.joint(f"{name}_ankle", f"{name}_knee", [0.0, ankle_y, hip[2]])
         bp.joint(f"{name}_toe", f"{name}_ankle", [p["foot_len"], p["r_toe"], hip[2]])
         bp.prim(
-            f"{name}_hip", f"{name}_hip", f"{name}_knee", p["r_thigh"], p["r_knee"], blend=0.5 * p["r_thigh"]
+            f"{name}_hip", f"{name}_hip", f"{name}_knee", p["r_thigh"], p["r_knee"], blend=0.35 * p["r_thigh"]
         )
         bp.prim(f"{name}_knee", f"{name}_knee", f"{name}_ankle", p["r_calf"], p["r_ankle"])
         # foot: heel behind the ankle to the toe, flat on the ground
