@@ -45,6 +45,7 @@ def _summary(metrics: dict) -> dict:
         "nodes",
         "seconds",
         "seconds_per_frame",
+        "cpu_seconds_per_frame",
         "iou_mean",
         "iou_min",
         "dic_mean",
@@ -65,7 +66,8 @@ def _row(name: str, m: dict) -> str:
 
     return (
         f"| {name} | {m.get('solver', '')} | {m.get('frames', '')} | {m.get('vertices', '')} | "
-        f"{m.get('nodes', '')} | {f('seconds_per_frame', '.3f')} | {f('iou_mean', '.3f')} | "
+        f"{m.get('nodes', '')} | {f('seconds_per_frame', '.3f')} | {f('cpu_seconds_per_frame', '.3f')} | "
+        f"{f('iou_mean', '.3f')} | "
         f"{f('track_err_mean_m', '.4f')} | {f('track_err_rel', '.4f')} | {f('peak_rss_mb', '.0f')} |"
     )
 
@@ -93,12 +95,14 @@ def bench_bear(args) -> list[tuple[str, dict]]:
     print(f"synthesised {args.frames} frames in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     settings = TrackSettings(sigma_m=args.sigma)
     rows = []
-    out = run_track(capture, settings=settings, gt=gt)
-    rows.append(("bear walk (GN)", _summary(out.metrics)))
+    if not args.sgd_only:
+        out = run_track(capture, settings=settings, gt=gt)
+        rows.append(("bear walk (GN)", _summary(out.metrics)))
     if args.sgd_frames > 0:
         cap_s, gt_s = _first(capture, gt, args.sgd_frames)
-        out_g = run_track(cap_s, settings=settings, gt=gt_s)
-        rows.append((f"bear walk, first {args.sgd_frames} (GN)", _summary(out_g.metrics)))
+        if not args.sgd_only:
+            out_g = run_track(cap_s, settings=settings, gt=gt_s)
+            rows.append((f"bear walk, first {args.sgd_frames} (GN)", _summary(out_g.metrics)))
         out_s = run_track(cap_s, settings=replace(settings, solver="sgd"), gt=gt_s)
         rows.append((f"bear walk, first {args.sgd_frames} (SGD, published setting)", _summary(out_s.metrics)))
     return rows
@@ -162,6 +166,7 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=None)
     p.add_argument("--sgd-frames", type=int, default=30)
     p.add_argument("--sigma", type=float, default=None)
+    p.add_argument("--sgd-only", action="store_true", help="bear: only the SGD reference run")
     p.add_argument("--vertices", type=int, default=20000)
     p.add_argument("--height", type=int, default=576)
     p.add_argument("--width", type=int, default=640)

@@ -37,7 +37,9 @@ def test_image_and_pixel_backprojection_agree():
     depth = rng.uniform(0.5, 3, size=(20, 30))
     k = np.array([[40.0, 0.0, 15.0], [0.0, 41.0, 10.0], [0.0, 0.0, 1.0]])
     rows, cols = np.nonzero(depth > 0)
-    assert np.allclose(backproject_image(depth, k)[rows, cols], backproject_pixels(rows, cols, depth[rows, cols], k))
+    assert np.allclose(
+        backproject_image(depth, k)[rows, cols], backproject_pixels(rows, cols, depth[rows, cols], k)
+    )
 
 
 def test_shape_errors():

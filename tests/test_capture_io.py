@@ -2,9 +2,9 @@ import json
 
 import numpy as np
 import pytest
-from conftest import MOOSE, write_depth_folder
 from PIL import Image
 
+from conftest import MOOSE, write_depth_folder
 from transfer4d.camera import backproject_image, project
 from transfer4d.errors import InputError
 from transfer4d.io.capture import read_capture, write_capture_folder
@@ -82,7 +82,9 @@ def test_unreadable_file(tmp_path):
 def test_mask_size_mismatch(small_capture_dir):
     (small_capture_dir / "mask").mkdir()
     Image.fromarray(np.zeros((5, 5), dtype=np.uint8)).save(small_capture_dir / "mask" / "frame_1.png")
-    _expect(small_capture_dir, r"frame_1.png: mask size 5×5 differs from its depth frame frame_1.png \(32×24\)")
+    _expect(
+        small_capture_dir, r"frame_1.png: mask size 5×5 differs from its depth frame frame_1.png \(32×24\)"
+    )
 
 
 def test_partial_masks(small_capture_dir):
@@ -103,7 +105,8 @@ def test_missing_intrinsics(tmp_path):
 def test_intrinsics_size_mismatch(tmp_path):
     write_depth_folder(tmp_path, np.zeros((1, 4, 4), dtype=np.uint16), K=None)
     (tmp_path / "intrinsics.json").write_text(
-        json.dumps({"fx": 5, "fy": 5, "cx": 2, "cy": 2, "width": 640, "height": 480}))
+        json.dumps({"fx": 5, "fy": 5, "cx": 2, "cy": 2, "width": 640, "height": 480})
+    )
     _expect(tmp_path, "intrinsics are for 640×480 images but the depth frames are 4×4")
 
 

@@ -2,9 +2,9 @@ import subprocess
 import sys
 
 import numpy as np
-from conftest import MOOSE, write_depth_folder
 from PIL import Image
 
+from conftest import MOOSE, write_depth_folder
 from transfer4d import __version__
 from transfer4d.cli import COMMANDS, main
 
@@ -39,7 +39,8 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
 
 def test_console_script_no_traceback(tmp_path):
     (tmp_path / "depth").mkdir()
-    result = subprocess.run([sys.executable, "-m", "transfer4d.cli", "info", str(tmp_path)],
-                            capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "transfer4d.cli", "info", str(tmp_path)], capture_output=True, text=True
+    )
     assert result.returncode == 2
     assert "Traceback" not in result.stderr and "no depth frames" in result.stderr

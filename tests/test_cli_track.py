@@ -104,3 +104,17 @@ def test_cli_track_large_motion(capture_dir, tmp_path):
     )
     metrics = json.loads((out / "track_metrics.json").read_text())
     assert metrics["frames"] == 2 and metrics["retried_frames"] == [] and metrics["iou_mean"] > 0.8
+
+
+def test_load_track_round_trip(capture_dir, tmp_path):
+    from transfer4d.errors import ArtefactError
+    from transfer4d.track.track import load_track
+
+    out = tmp_path / "rt"
+    assert main(["track", str(capture_dir), "-o", str(out), "--iterations", "2", "--no-metrics"]) == 0
+    tr = load_track(out / "track.npz")
+    data = load_npz(out / "track.npz")
+    np.testing.assert_allclose(tr.trajectory, data["trajectory"])
+    assert tr.vertex_pixel.dtype == np.int64 and tr.trajectory.dtype == np.float64
+    with pytest.raises(ArtefactError):
+        load_track(tmp_path / "missing.npz")

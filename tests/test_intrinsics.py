@@ -59,7 +59,9 @@ def test_json_errors(tmp_path):
 
 
 def test_find_missing_lists_what_was_looked_for(tmp_path):
-    with pytest.raises(InputError, match=r"looked for intrinsics.txt, intrinsics.json, cam_intr.txt, \*intr\*.txt"):
+    with pytest.raises(
+        InputError, match=r"looked for intrinsics.txt, intrinsics.json, cam_intr.txt, \*intr\*.txt"
+    ):
         find_intrinsics(tmp_path)
 
 

@@ -54,10 +54,12 @@ def test_skeletal_motion_of_a_bending_tube(tube_case):
         ms.joint_parents, ms.rest_joint_positions, ms.local_rotations, ms.root_translations
     )
     assert np.allclose(world[:, :, :3, 3], ms.joint_positions)
-    # The root (elbow) has two child bones: one carried by it, one by a zero-offset helper joint.
+    # The root (elbow) has two child bones: one carried by it, one by a helper joint at that bone's pivot —
+    # here the elbow itself.
     assert sm.is_helper.sum() == 1
     h = int(np.flatnonzero(sm.is_helper)[0])
-    assert np.allclose(ms.rest_joint_positions[h], ms.rest_joint_positions[ms.joint_parents[h]])
+    assert np.allclose(ms.rest_joint_positions[h], ms.rest_joint_positions[ms.joint_parents[h]], atol=1e-3)
+    assert np.allclose(ms.rest_joint_positions[h], elbow, atol=0.01)
     # Relative rotation of the two bones at the last frame is the bend (1.2 rad).
     G = world[-1, :, :3, :3]
     a, b = sm.bone_joint

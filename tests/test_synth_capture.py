@@ -35,9 +35,13 @@ def test_backprojected_pixels_lie_on_gt_mesh(quadruped):
 
 def test_gt_skeleton_consistent_with_mesh(quadruped):
     _, gt = quadruped
-    world = forward_kinematics(gt.joint_parents, gt.rest_joint_positions, gt.local_rotations, gt.root_translations)
+    world = forward_kinematics(
+        gt.joint_parents, gt.rest_joint_positions, gt.local_rotations, gt.root_translations
+    )
     assert np.allclose(world, gt.joint_transforms, atol=1e-9)
-    verts = linear_blend_skinning(gt.rest_vertices, gt.skin_weights, skinning_matrices(world, gt.rest_joint_positions))
+    verts = linear_blend_skinning(
+        gt.rest_vertices, gt.skin_weights, skinning_matrices(world, gt.rest_joint_positions)
+    )
     assert np.allclose(verts, gt.vertices, atol=1e-9)
 
 
@@ -46,7 +50,9 @@ def test_object_in_front_of_camera_and_framed(quadruped):
     assert 1.5 <= gt.metadata["distance_m"] <= 4.0
     mask = gt.pixel_face[0] >= 0
     rows, cols = np.nonzero(mask)
-    assert rows.min() > 0 and cols.min() > 0 and rows.max() < 143 and cols.max() < 159  # not cut by the border
+    assert (
+        rows.min() > 0 and cols.min() > 0 and rows.max() < 143 and cols.max() < 159
+    )  # not cut by the border
     # the creature stands upright: its feet (max camera y) are below its back
     up_axis = np.asarray(gt.metadata["camera_from_creature"])[:3, 1]
     assert up_axis[1] < -0.9
@@ -57,7 +63,9 @@ def test_motion_skeleton_from_gt_rest_is_frame(quadruped):
     ms = motion_skeleton_from_gt(gt, rest_frame=2)
     assert np.allclose(ms.rest_joint_positions, gt.joint_positions[2])
     assert np.allclose(ms.local_rotations[2], np.eye(3), atol=1e-9)
-    world = forward_kinematics(ms.joint_parents, ms.rest_joint_positions, ms.local_rotations, ms.root_translations)
+    world = forward_kinematics(
+        ms.joint_parents, ms.rest_joint_positions, ms.local_rotations, ms.root_translations
+    )
     assert np.allclose(world[..., :3, 3], gt.joint_positions, atol=1e-9)
 
 
@@ -78,8 +86,22 @@ def test_floor_is_background_geometry():
 
 def test_cli_synth_writes_readable_capture(tmp_path, capsys):
     out = tmp_path / "cap"
-    args = ["synth", "-o", str(out), "--frames", "3", "--vertices", "5000", "--width", "160", "--height", "144",
-            "--masks", "--noise", "none"]
+    args = [
+        "synth",
+        "-o",
+        str(out),
+        "--frames",
+        "3",
+        "--vertices",
+        "5000",
+        "--width",
+        "160",
+        "--height",
+        "144",
+        "--masks",
+        "--noise",
+        "none",
+    ]
     assert main(args) == 0
     capture = read_capture(out)
     gt = load_ground_truth(out / "gt.npz")
@@ -87,8 +109,17 @@ def test_cli_synth_writes_readable_capture(tmp_path, capsys):
     assert np.array_equal(capture.masks, gt.pixel_face >= 0)
     assert gt.vertices.dtype == np.float64 and gt.faces.shape[1] == 3
     with np.load(out / "gt.npz") as raw:
-        for key in ("faces", "vertices", "joint_names", "joint_parents", "joint_positions", "joint_transforms",
-                    "skin_weights", "pixel_face", "pixel_bary"):
+        for key in (
+            "faces",
+            "vertices",
+            "joint_names",
+            "joint_parents",
+            "joint_positions",
+            "joint_transforms",
+            "skin_weights",
+            "pixel_face",
+            "pixel_bary",
+        ):
             assert key in raw.files, key
         assert raw["faces"].dtype == np.int32 and raw["vertices"].dtype == np.float32
         assert raw["joint_parents"].dtype == np.int32 and raw["joint_parents"][0] == -1
@@ -101,7 +132,10 @@ def test_cli_synth_writes_readable_capture(tmp_path, capsys):
     assert "gt.npz: quadruped/bear walk" in capsys.readouterr().out
     # a target of the same family, under the same motion
     target = tmp_path / "cow"
-    assert main(["synth", "--target-of", str(out), "--preset", "cow", "--vertices", "5000", "-o", str(target)]) == 0
+    assert (
+        main(["synth", "--target-of", str(out), "--preset", "cow", "--vertices", "5000", "-o", str(target)])
+        == 0
+    )
     tgt = load_ground_truth(target / "gt.npz")
     assert tgt.num_frames == 3 and tgt.joint_names == gt.joint_names
     assert np.allclose(tgt.local_rotations, gt.local_rotations, atol=1e-6)

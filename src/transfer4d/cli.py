@@ -15,7 +15,7 @@ import click
 from transfer4d import __version__
 from transfer4d.errors import InputError
 
-COMMANDS = ("info", "synth", "skeleton", "track", "view", "transfer")
+COMMANDS = ("info", "synth", "track", "skeleton", "transfer", "run", "view", "demo")
 
 
 class _Group(click.Group):
@@ -35,7 +35,9 @@ class _Group(click.Group):
 def cli(verbose: int, quiet: bool) -> None:
     """transfer4d — motion capture from one depth camera, retargeted onto any mesh."""
     level = logging.WARNING if quiet else (logging.DEBUG if verbose >= 2 else logging.INFO)
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr, force=True)
+    logging.basicConfig(
+        level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr, force=True
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

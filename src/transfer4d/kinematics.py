@@ -62,7 +62,9 @@ def skinning_matrices(world_transforms: np.ndarray, rest_joint_positions: np.nda
     return S
 
 
-def linear_blend_skinning(rest_vertices: np.ndarray, skin_weights: np.ndarray, skinning: np.ndarray) -> np.ndarray:
+def linear_blend_skinning(
+    rest_vertices: np.ndarray, skin_weights: np.ndarray, skinning: np.ndarray
+) -> np.ndarray:
     """Deform rest vertices: v_t = Σ_j w_vj S[t, j] v.
 
     rest_vertices : (V, 3)
@@ -96,7 +98,9 @@ def axis_angle_to_matrix(axis_angle: np.ndarray) -> np.ndarray:
     return eye + s * Kx + (1 - c) * (Kx @ Kx)
 
 
-def kabsch(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def kabsch(
+    source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Best rigid motion (R, t) with target ≈ R @ source + t, batched.
 
     source, target : (..., n, 3)

@@ -28,7 +28,9 @@ def summarise_capture(capture, gt: dict | None = None) -> list[str]:
     if valid.any():
         d = capture.depth_m[valid]
         p1, p50, p99 = np.percentile(d, [1, 50, 99])
-        lines.append(f"depth range {d.min():.3f} – {d.max():.3f} m  (1% {p1:.3f}, median {p50:.3f}, 99% {p99:.3f})")
+        lines.append(
+            f"depth range {d.min():.3f} – {d.max():.3f} m  (1% {p1:.3f}, median {p50:.3f}, 99% {p99:.3f})"
+        )
     else:
         lines.append("depth range no valid pixels in any frame")
     lines.append(
@@ -37,7 +39,9 @@ def summarise_capture(capture, gt: dict | None = None) -> list[str]:
     )
     empty = np.flatnonzero(per_frame == 0)
     if empty.size:
-        lines.append(f"warning     {empty.size} frame(s) without any depth: {', '.join(map(str, empty[:10]))}")
+        lines.append(
+            f"warning     {empty.size} frame(s) without any depth: {', '.join(map(str, empty[:10]))}"
+        )
     if capture.masks is None:
         lines.append("masks       none (segmentation will use a depth range)")
     else:

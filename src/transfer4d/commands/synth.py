@@ -44,42 +44,103 @@ def _write_target(out: Path, target_of: Path, preset: str, vertices: int | None,
         mesh = trimesh.Trimesh(target.rest_vertices, target.faces, process=False)
         mesh.export(tmp / "mesh.obj")
         save_ground_truth(tmp / GT_FILENAME, gt)
-    click.echo(f"wrote {out}/mesh.obj ({len(target.rest_vertices)} vertices, {len(target.faces)} faces, "
-               f"rest pose, creature frame +y up) and {out}/{GT_FILENAME}")
+    click.echo(
+        f"wrote {out}/mesh.obj ({len(target.rest_vertices)} vertices, {len(target.faces)} faces, "
+        f"rest pose, creature frame +y up) and {out}/{GT_FILENAME}"
+    )
 
 
 @click.command("synth")
-@click.option("-o", "--out", "out", type=click.Path(file_okay=False, path_type=Path), required=True,
-              help="Output capture folder.")
-@click.option("--creature", default="quadruped", show_default=True,
-              help="Creature family (quadruped, biped, ...; see --list).")
+@click.option(
+    "-o",
+    "--out",
+    "out",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Output capture folder.",
+)
+@click.option(
+    "--creature",
+    default="quadruped",
+    show_default=True,
+    help="Creature family (quadruped, biped, ...; see --list).",
+)
 @click.option("--preset", default=None, help="Family member (e.g. bear, cow). Default: the family's first.")
 @click.option("--motion", default="walk", show_default=True, help="walk, nod, jump or turn.")
 @click.option("--frames", type=int, default=60, show_default=True, help="Number of frames (30 fps).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Proportion jitter and noise seed.")
-@click.option("--vertices", type=int, default=None,
-              help="Complete-mesh vertex count (≈5k–100k). Default 30000 (20000 with --target-of).")
-@click.option("--noise", type=click.Choice(["kinect", "none"]), default="kinect", show_default=True,
-              help="Depth sensor noise model.")
-@click.option("--distance", "distance_m", type=float, default=None,
-              help="Camera-to-object distance in metres. Default: auto-framed (fills ~80% of the image).")
-@click.option("--yaw", "yaw_deg", type=float, default=20.0, show_default=True,
-              help="Degrees the object is turned about its up axis away from a pure side view.")
+@click.option(
+    "--vertices",
+    type=int,
+    default=None,
+    help="Complete-mesh vertex count (≈5k–100k). Default 30000 (20000 with --target-of).",
+)
+@click.option(
+    "--noise",
+    type=click.Choice(["kinect", "none"]),
+    default="kinect",
+    show_default=True,
+    help="Depth sensor noise model.",
+)
+@click.option(
+    "--distance",
+    "distance_m",
+    type=float,
+    default=None,
+    help="Camera-to-object distance in metres. Default: auto-framed (fills ~80% of the image).",
+)
+@click.option(
+    "--yaw",
+    "yaw_deg",
+    type=float,
+    default=20.0,
+    show_default=True,
+    help="Degrees the object is turned about its up axis away from a pure side view.",
+)
 @click.option("--masks", is_flag=True, help="Also write mask/ (real recordings rarely have masks).")
 @click.option("--floor", is_flag=True, help="Render a ground plane under the creature.")
 @click.option("--width", type=int, default=640, show_default=True, help="Image width (px).")
 @click.option("--height", type=int, default=576, show_default=True, help="Image height (px).")
-@click.option("--target-of", type=click.Path(file_okay=False, exists=True, path_type=Path), default=None,
-              help="Make another member of this capture's family (under the same motion) as a transfer target.")
-@click.option("--from-anime", type=click.Path(dir_okay=False, exists=True, path_type=Path), default=None,
-              help="Render a DeformingThings4D .anime file instead of a creature.")
+@click.option(
+    "--target-of",
+    type=click.Path(file_okay=False, exists=True, path_type=Path),
+    default=None,
+    help="Make another member of this capture's family (under the same motion) as a transfer target.",
+)
+@click.option(
+    "--from-anime",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    default=None,
+    help="Render a DeformingThings4D .anime file instead of a creature.",
+)
 @click.option("--up", default="y", show_default=True, help="With --from-anime: the file's up axis.")
-@click.option("--scale", type=float, default=1.0, show_default=True,
-              help="With --from-anime: metres per file unit.")
+@click.option(
+    "--scale", type=float, default=1.0, show_default=True, help="With --from-anime: metres per file unit."
+)
 @click.option("--overwrite", is_flag=True, help="Replace an existing output folder.")
 @click.option("--list", "list_only", is_flag=True, help="List families, presets and motions, then exit.")
-def command(out, creature, preset, motion, frames, seed, vertices, noise, distance_m, yaw_deg, masks, floor,
-            width, height, target_of, from_anime, up, scale, overwrite, list_only) -> None:
+def command(
+    out,
+    creature,
+    preset,
+    motion,
+    frames,
+    seed,
+    vertices,
+    noise,
+    distance_m,
+    yaw_deg,
+    masks,
+    floor,
+    width,
+    height,
+    target_of,
+    from_anime,
+    up,
+    scale,
+    overwrite,
+    list_only,
+) -> None:
     """Write a synthetic capture folder (depth/, intrinsics.txt, optional mask/) and its gt.npz."""
     if list_only:
         from transfer4d.synth.creatures import FAMILIES
@@ -102,21 +163,46 @@ def command(out, creature, preset, motion, frames, seed, vertices, noise, distan
             from transfer4d.synth.anime import render_anime_capture
 
             capture, gt = render_anime_capture(
-                from_anime, up=up, yaw_deg=yaw_deg, distance_m=distance_m, scale=scale, image_size=image_size,
-                noise=noise, seed=seed, masks=masks, max_frames=frames, progress=progress)
+                from_anime,
+                up=up,
+                yaw_deg=yaw_deg,
+                distance_m=distance_m,
+                scale=scale,
+                image_size=image_size,
+                noise=noise,
+                seed=seed,
+                masks=masks,
+                max_frames=frames,
+                progress=progress,
+            )
         else:
             from transfer4d.synth.capture import make_synthetic_capture
 
             capture, gt = make_synthetic_capture(
-                family=creature, preset=preset, motion=motion, frames=frames, vertices=vertices or 30000,
-                noise=noise, seed=seed, distance_m=distance_m, yaw_deg=yaw_deg, image_size=image_size,
-                masks=masks, floor=floor, progress=progress)
+                family=creature,
+                preset=preset,
+                motion=motion,
+                frames=frames,
+                vertices=vertices or 30000,
+                noise=noise,
+                seed=seed,
+                distance_m=distance_m,
+                yaw_deg=yaw_deg,
+                image_size=image_size,
+                masks=masks,
+                floor=floor,
+                progress=progress,
+            )
     render_s = time.perf_counter() - start
     with atomic_directory(out, overwrite=overwrite) as tmp:
         write_capture_folder(tmp, capture)
         save_ground_truth(tmp / GT_FILENAME, gt)
     object_px = (gt.pixel_face[0] >= 0).sum()
-    what = f"{gt.metadata.get('family')}/{gt.metadata.get('preset')} {motion}" if from_anime is None else from_anime
+    what = (
+        f"{gt.metadata.get('family')}/{gt.metadata.get('preset')} {motion}"
+        if from_anime is None
+        else from_anime
+    )
     click.echo(
         f"wrote {out}: {capture.num_frames} frames {width}×{height} of {what}, "
         f"{gt.vertices.shape[1]} mesh vertices, {object_px} object pixels in frame 0, "

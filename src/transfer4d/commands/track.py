@@ -7,33 +7,12 @@ from dataclasses import replace
 from pathlib import Path
 
 import click
-import numpy as np
 
-from transfer4d.artefacts import record_capture_path, save_npz, write_json
+from transfer4d.artefacts import record_capture_path, write_json
 from transfer4d.commands._common import capture_options
 from transfer4d.progress import progress_bar
 
 log = logging.getLogger(__name__)
-
-
-def track_arrays(out) -> dict[str, np.ndarray]:
-    """The ``track.npz`` payload of a ``TrackOutput`` (bulk arrays as float32)."""
-    tr = out.track
-    return {
-        "vertices": tr.vertices.astype(np.float64),
-        "faces": tr.faces.astype(np.int64),
-        "normals": tr.normals.astype(np.float64),
-        "source_frame": np.int64(tr.source_frame),
-        "vertex_pixel": tr.vertex_pixel.astype(np.int32),
-        "node_positions": tr.node_positions.astype(np.float64),
-        "node_edges": tr.node_edges.astype(np.int64),
-        "node_rotations": tr.node_rotations.astype(np.float32),
-        "node_translations": tr.node_translations.astype(np.float32),
-        "trajectory": tr.trajectory.astype(np.float32),
-        "vertex_nodes": out.graph.vertex_nodes.astype(np.int32),
-        "vertex_weights": out.graph.vertex_weights.astype(np.float32),
-        "sigma_m": np.float64(out.graph.sigma_m),
-    }
 
 
 @click.command("track")
@@ -118,7 +97,7 @@ def command(
     """Track the incomplete source mesh through every frame of CAPTURE."""
     from transfer4d.io.capture import read_capture
     from transfer4d.io.ground_truth import find_ground_truth
-    from transfer4d.track.track import TrackSettings, run_track
+    from transfer4d.track.track import TrackSettings, run_track, save_track
 
     capture = read_capture(capture_path, intrinsics=intrinsics, depth_scale=depth_scale)
     gt = find_ground_truth(capture_path)
@@ -144,7 +123,7 @@ def command(
     with progress_bar("track") as progress:
         result = run_track(capture, settings=settings, progress=progress, gt=gt)
     out.mkdir(parents=True, exist_ok=True)
-    save_npz(out / "track.npz", track_arrays(result))
+    save_track(out / "track.npz", result.track, graph=result.graph)
     write_json(out / "track_metrics.json", result.metrics)
     record_capture_path(out, capture_path)
     m = result.metrics

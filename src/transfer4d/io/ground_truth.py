@@ -102,6 +102,8 @@ def ground_truth_summary(capture_path: str | Path) -> dict | None:
         return None
     with np.load(gt_path, allow_pickle=False) as data:
         summary = json.loads(str(data["metadata_json"])) if "metadata_json" in data.files else {}
-        summary["mesh_vertices"] = int(data["rest_vertices"].shape[0]) if "rest_vertices" in data.files else None
+        summary["mesh_vertices"] = (
+            int(data["rest_vertices"].shape[0]) if "rest_vertices" in data.files else None
+        )
         summary["joints"] = int(data["joint_names"].shape[0]) if "joint_names" in data.files else 0
     return summary

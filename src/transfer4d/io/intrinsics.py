@@ -96,7 +96,9 @@ def find_intrinsics(folder: str | Path) -> Path:
                 found.append(p)
     looked_for = ", ".join(INTRINSICS_PATTERNS)
     if not found:
-        raise InputError(f"{folder}: no intrinsics file found (looked for {looked_for}); pass --intrinsics FILE")
+        raise InputError(
+            f"{folder}: no intrinsics file found (looked for {looked_for}); pass --intrinsics FILE"
+        )
     if len(found) > 1:
         names = ", ".join(p.name for p in found)
         raise InputError(f"{folder}: ambiguous intrinsics ({names}); pass --intrinsics FILE to choose one")

@@ -21,7 +21,9 @@ def turbo(values: np.ndarray) -> np.ndarray:
     return (np.clip(powers @ _TURBO.T, 0.0, 1.0) * 255).astype(np.uint8)
 
 
-def depth_to_rgb(depth_m: np.ndarray, *, near_m: float | None = None, far_m: float | None = None) -> np.ndarray:
+def depth_to_rgb(
+    depth_m: np.ndarray, *, near_m: float | None = None, far_m: float | None = None
+) -> np.ndarray:
     """(H, W) depth in metres → (H, W, 3) uint8; near is red, far is blue, no reading is black."""
     depth = np.asarray(depth_m, dtype=np.float64)
     valid = depth > 0

@@ -3,8 +3,11 @@
 Skinning bones are tree edges (parent joint → child joint). In the ``MotionSkeleton`` convention (see
 ``transfer4d.records``) a joint's rotation moves all of its children, so
 - a joint with one child bone carries that bone's rotation;
-- a joint with several child bones carries the rotation of the bone with the most skin weight, and each other
-  child bone gets a *helper joint* at the same rest position (zero offset, named ``<joint>.<k>``) carrying it;
+- the root carries its heaviest child bone (most skin weight); a non-root joint with several child bones
+  carries none (it follows its parent bone, local rotation identity);
+- every other child bone of a branching joint gets a *helper joint* (named ``<joint>.<k>``, child of that
+  joint) carrying it, placed at the bone's own pivot: the rotation centre between it and the bone it hangs
+  from (legs leave a body at different points even where the curve skeleton has one branch node);
 - leaves carry no bone (local rotation identity).
 
 Joint rest positions: a joint between bones a and c moves with both, so where the bones really turn about each
@@ -17,12 +20,11 @@ SSDR transforms are free rigid motions, so joints computed from two adjacent bon
 motion that is exactly consistent with the tree, rotations are refitted top-down with the joint as pivot: with
 the joint's position p_t fixed by forward kinematics of its parent, R_t = argmin Σ_v W(v, b) ‖R (x_v − p) −
 (y_v^t − p_t)‖² (orthogonal Procrustes about the pivot, batched over frames). The bone's end joint enters the
-fit as one more point, aimed at its SSDR-predicted position and weighted like all the bone's vertices together:
-without it, small rotation errors of thin bones add up along long chains (measured on an ant: 2 cm at the
-legs' tips). The root position per frame is
-the
-SSDR-predicted position of the rest root, averaged over the bones incident to it. The source frame is the rest
-pose: rotations identity and root at rest there, exactly.
+fit as one more point, aimed at its SSDR-predicted position, with ``anchor_weight`` × the weight of all the
+bone's vertices together; it limits drift down long chains (hexapod/turn: skeletal RMS 6.7 → 4.2 mm; the
+deepest leg bones still reach ≈ 2 cm, see the report). The root position per frame is the SSDR-predicted
+position of the rest root, averaged over the bones incident to it. The source frame is the rest pose:
+rotations identity and root at rest there, exactly.
 """
 
 from __future__ import annotations
@@ -46,8 +48,8 @@ class SkeletalMotion:
 
     skeleton            : ``MotionSkeleton`` (J joints, helper joints included)
     bone_joint          : (B,) int64 — motion-skeleton joint carrying each skinning bone
-    tree_joint          : (J,) int64 — joint-tree joint of each motion-skeleton joint (helpers: their tree joint)
-    is_helper           : (J,) bool — zero-offset helper joints
+    tree_joint          : (J,) int64 — joint-tree joint of each motion-skeleton joint (helpers: their branch)
+    is_helper           : (J,) bool — helper joints added for the extra child bones of branching joints
     joint_skin_weights  : (V, J) float64 — skin weights over motion-skeleton joints
     """
 
@@ -69,6 +71,20 @@ def _procrustes_about_pivot(X: np.ndarray, Y: np.ndarray, w: np.ndarray) -> np.n
     return np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
 
 
+def _pivot(M: np.ndarray, pairs: list[tuple[int, int]], p0: np.ndarray, min_angle_rad: float) -> np.ndarray:
+    """argmin_p Σ_pairs Σ_t ‖(R_a − R_c) p + (t_a − t_c)‖² + μ ‖p − p0‖², μ = T · |pairs| · θ₀²."""
+    T = M.shape[0]
+    A = np.zeros((3, 3))
+    rhs = np.zeros(3)
+    for a, c in pairs:
+        D = M[:, a, :3, :3] - M[:, c, :3, :3]  # (T, 3, 3)
+        d = M[:, a, :3, 3] - M[:, c, :3, 3]
+        A += np.einsum("tka,tkb->ab", D, D)
+        rhs -= np.einsum("tka,tk->a", D, d)
+    mu = T * len(pairs) * min_angle_rad**2
+    return np.linalg.solve(A + mu * np.eye(3), rhs + mu * p0)
+
+
 def refine_joint_positions(
     tree: JointTree,
     bone_transforms: np.ndarray,
@@ -84,7 +100,6 @@ def refine_joint_positions(
     bone_mass       : (B,) total skin weight of each bone (bones below ``min_bone_mass`` are not trusted)
     """
     M = np.asarray(bone_transforms, dtype=np.float64)
-    T = M.shape[0]
     P0 = tree.joint_positions
     J = len(P0)
     incident = [[] for _ in range(J)]
@@ -97,16 +112,7 @@ def refine_joint_positions(
         bones = [b for b in incident[j] if bone_mass[b] >= min_bone_mass]
         if len(bones) < 2:
             continue
-        pairs = [(bones[0], c) for c in bones[1:]]
-        A = np.zeros((3, 3))
-        rhs = np.zeros(3)
-        for a, c in pairs:
-            D = M[:, a, :3, :3] - M[:, c, :3, :3]  # (T, 3, 3)
-            d = M[:, a, :3, 3] - M[:, c, :3, 3]
-            A += np.einsum("tka,tkb->ab", D, D)
-            rhs -= np.einsum("tka,tk->a", D, d)
-        mu = T * len(pairs) * min_angle_rad**2
-        p = np.linalg.solve(A + mu * np.eye(3), rhs + mu * P0[j])
+        p = _pivot(M, [(bones[0], c) for c in bones[1:]], P0[j], min_angle_rad)
         if np.linalg.norm(p - P0[j]) <= 0.5 * lengths[incident[j]].min():
             out[j] = p
     return out
@@ -146,16 +152,29 @@ def skeletal_motion(
         child_bones[pj].append(b)
     mass = W.sum(axis=0)
     joint_rest = refine_joint_positions(tree, M, mass) if refine_joints else tree.joint_positions
+    lengths = np.linalg.norm(
+        tree.joint_positions[tree.bone_joints[:, 1]] - tree.joint_positions[tree.bone_joints[:, 0]], axis=1
+    )
+
+    def bone_pivot(a: int, c: int, p0: np.ndarray) -> np.ndarray:
+        """Rest pivot of child bone c on bone a: their rotation centre, or p0 if untrusted / too far."""
+        if not refine_joints or mass[a] < 20.0 or mass[c] < 20.0:
+            return p0
+        p = _pivot(M, [(a, c)], p0, 0.05)
+        return p if np.linalg.norm(p - p0) <= 0.5 * min(lengths[a], lengths[c]) else p0
+
     # Build the motion-skeleton joint list in depth-first order (the order a BVH file has, so that writing and
-    # reading skeleton.bvh keeps joint indices): a joint, the subtree of the bone it carries, then each helper
-    # joint followed by its bone's subtree.
+    # reading skeleton.bvh keeps joint indices). A joint with one child bone carries it; the root carries its
+    # heaviest child bone; every other child bone of a branching joint gets a helper joint at its own pivot
+    # (rotation centre relative to the bone it hangs from), and a non-root branching joint itself follows its
+    # parent bone (identity local rotation).
     names, parents, rest, tree_joint, helper, carried = [], [], [], [], [], []
     bone_joint = -np.ones(B, dtype=np.int64)
 
-    def add(name: str, parent: int, tj: int, is_helper: bool, bone: int) -> int:
+    def add(name: str, parent: int, tj: int, position: np.ndarray, is_helper: bool, bone: int) -> int:
         names.append(name)
         parents.append(parent)
-        rest.append(joint_rest[tj])
+        rest.append(position)
         tree_joint.append(tj)
         helper.append(is_helper)
         carried.append(bone)
@@ -166,11 +185,17 @@ def skeletal_motion(
     def visit(tj: int, ms_parent: int) -> None:
         bones = sorted(child_bones[tj], key=lambda b: -mass[b])
         name = "root" if tj == 0 else f"joint_{tj:02d}"
-        me = add(name, ms_parent, tj, False, bones[0] if bones else -1)
-        if bones:
-            visit(int(tree.bone_joints[bones[0], 1]), me)
-        for k, b in enumerate(bones[1:], start=1):
-            h = add(f"{name}.{k}", me, tj, True, b)
+        if tj == 0 or len(bones) <= 1:
+            own = bones[0] if bones else -1
+            me = add(name, ms_parent, tj, joint_rest[tj], False, own)
+            if own >= 0:
+                visit(int(tree.bone_joints[own, 1]), me)
+            hang_from, others = own, bones[1:]
+        else:
+            me = add(name, ms_parent, tj, joint_rest[tj], False, -1)
+            hang_from, others = tj - 1, bones  # bone tj − 1 ends at tree joint tj
+        for k, b in enumerate(others, start=1):
+            h = add(f"{name}.{k}", me, tj, bone_pivot(hang_from, b, joint_rest[tj]), True, b)
             visit(int(tree.bone_joints[b, 1]), h)
 
     sys.setrecursionlimit(max(sys.getrecursionlimit(), 4 * Jt + 100))
@@ -197,9 +222,8 @@ def skeletal_motion(
         wb = np.maximum(mass[bones], 1e-9)
         wb = wb / wb.sum()
         anchor[tj] = np.einsum("b,tbij,j->ti", wb, M[:, bones, :3, :], np.r_[joint_rest[tj], 1.0])
-    # Top-down pivot refit of world rotations: the bone's vertices plus its end joint's anchor (weighted like all
-    # its vertices together) plus, lightly, three axis points turned by the SSDR rotation (fixes the twist when
-    # a bone has few vertices).
+    # Top-down pivot refit of world rotations: the bone's vertices, its end joint's anchor and, lightly, three
+    # axis points turned by the SSDR rotation (fixes the twist when a bone has few vertices).
     G = np.broadcast_to(np.eye(3), (T, J, 3, 3)).copy()
     pos = np.zeros((T, J, 3))
     for j in range(J):
@@ -224,7 +248,9 @@ def skeletal_motion(
             length * np.swapaxes(M[:, b, :3, :3], -1, -2),  # rows: R e_k
         ]
         wts = [W[vs, b], np.array([anchor_weight * wsum]), np.full(3, 0.01 * wsum)]
-        G[:, j] = _procrustes_about_pivot(np.concatenate(src), np.concatenate(dst, axis=1), np.concatenate(wts))
+        G[:, j] = _procrustes_about_pivot(
+            np.concatenate(src), np.concatenate(dst, axis=1), np.concatenate(wts)
+        )
     G[source_frame] = np.eye(3)
     local = local_from_world_rotations(parents, G)
     local[source_frame] = np.eye(3)

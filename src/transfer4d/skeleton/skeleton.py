@@ -331,7 +331,7 @@ def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
             vg = rm.source_vertex_gt_joints(gt, track.vertex_pixel, src)
             counts = np.bincount(vg[vg >= 0], minlength=len(gt.joint_names))
             visible = counts >= 20
-            joints = result.tree.joint_positions
+            joints = ms.rest_joint_positions  # delivered skeleton joints (helpers at their pivots included)
             out["joint_err_m"] = rm.joint_error(gt.joint_positions[src], visible, joints)
             out["joint_err_rel"] = out["joint_err_m"] / diag
             out["gt_joints_visible"] = int(visible.sum())

@@ -102,13 +102,23 @@ def render_anime_capture(
         vertices = vertices[:max_frames]
     creature_pts = vertices @ (creature_from_file_axes(up).T * scale)
     K = camera_matrix(image_size)
-    camera_from_creature = place_in_camera(creature_pts, K, image_size, yaw_deg=yaw_deg,
-                                           elevation_deg=elevation_deg, distance_m=distance_m)
+    camera_from_creature = place_in_camera(
+        creature_pts, K, image_size, yaw_deg=yaw_deg, elevation_deg=elevation_deg, distance_m=distance_m
+    )
     cam_vertices = to_camera_frame(camera_from_creature, creature_pts)
     metadata = {
-        "source": "anime", "path": str(path), "up": up, "yaw_deg": yaw_deg, "elevation_deg": elevation_deg,
-        "scale": scale, "noise": noise, "seed": seed, "frames": int(vertices.shape[0]),
-        "camera_from_creature": camera_from_creature.tolist(), "image_size": list(image_size), "K": K.tolist(),
+        "source": "anime",
+        "path": str(path),
+        "up": up,
+        "yaw_deg": yaw_deg,
+        "elevation_deg": elevation_deg,
+        "scale": scale,
+        "noise": noise,
+        "seed": seed,
+        "frames": int(vertices.shape[0]),
+        "camera_from_creature": camera_from_creature.tolist(),
+        "image_size": list(image_size),
+        "K": K.tolist(),
     }
     gt = GroundTruth(faces=faces, vertices=cam_vertices, rest_vertices=cam_vertices[0], metadata=metadata)
     rendered = render_sequence(cam_vertices, faces, K, image_size, noise=noise, seed=seed, progress=progress)

@@ -161,15 +161,20 @@ def floor_mesh(camera_from_creature: np.ndarray, *, half_size_m: float = 6.0, ce
 
 
 def _posed(creature, local_rotations, root_translations):
-    world = forward_kinematics(creature.joint_parents, creature.rest_joint_positions, local_rotations,
-                               root_translations)
-    verts = linear_blend_skinning(creature.rest_vertices, creature.skin_weights,
-                                  skinning_matrices(world, creature.rest_joint_positions))
+    world = forward_kinematics(
+        creature.joint_parents, creature.rest_joint_positions, local_rotations, root_translations
+    )
+    verts = linear_blend_skinning(
+        creature.rest_vertices, creature.skin_weights, skinning_matrices(world, creature.rest_joint_positions)
+    )
     return world, verts
 
 
 def animated_ground_truth(
-    creature, local_rotations: np.ndarray, root_translations: np.ndarray, camera_from_creature: np.ndarray,
+    creature,
+    local_rotations: np.ndarray,
+    root_translations: np.ndarray,
+    camera_from_creature: np.ndarray,
     metadata: dict,
 ) -> GroundTruth:
     """Pose a creature with a motion (creature frame) and express everything in the camera frame."""
@@ -226,17 +231,28 @@ def make_synthetic_capture(
         verts_creature, K, image_size, yaw_deg=yaw_deg, elevation_deg=elevation_deg, distance_m=distance_m
     )
     metadata = {
-        "source": "synth", "family": creature.family, "preset": creature.preset, "motion": motion,
-        "frames": frames, "fps": fps, "seed": seed, "vertices_requested": vertices, "noise": noise,
-        "yaw_deg": yaw_deg, "elevation_deg": elevation_deg, "floor": floor,
-        "image_size": list(image_size), "K": K.tolist(),
+        "source": "synth",
+        "family": creature.family,
+        "preset": creature.preset,
+        "motion": motion,
+        "frames": frames,
+        "fps": fps,
+        "seed": seed,
+        "vertices_requested": vertices,
+        "noise": noise,
+        "yaw_deg": yaw_deg,
+        "elevation_deg": elevation_deg,
+        "floor": floor,
+        "image_size": list(image_size),
+        "K": K.tolist(),
     }
     gt = animated_ground_truth(creature, local_rotations, root_translations, camera_from_creature, metadata)
     z = gt.vertices[..., 2]
     gt.metadata["distance_m"] = float((z.min() + z.max()) / 2.0)
     floor_geom = floor_mesh(camera_from_creature) if floor else None
-    rendered = render_sequence(gt.vertices, gt.faces, K, image_size, noise=noise, seed=seed, floor=floor_geom,
-                               progress=progress)
+    rendered = render_sequence(
+        gt.vertices, gt.faces, K, image_size, noise=noise, seed=seed, floor=floor_geom, progress=progress
+    )
     gt = _with_pixels(gt, rendered)
     return _capture_from(rendered, K, masks), gt
 
@@ -247,7 +263,9 @@ def _with_pixels(gt: GroundTruth, rendered: RenderedSequence) -> GroundTruth:
     return replace(gt, pixel_face=rendered.pixel_face, pixel_bary=rendered.pixel_bary)
 
 
-def _capture_from(rendered: RenderedSequence, K: np.ndarray, masks: bool, source: str = "synthetic") -> Capture:
+def _capture_from(
+    rendered: RenderedSequence, K: np.ndarray, masks: bool, source: str = "synthetic"
+) -> Capture:
     T = rendered.depth_m.shape[0]
     object_masks = rendered.pixel_face >= 0 if masks else None
     return Capture(

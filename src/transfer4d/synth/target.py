@@ -14,7 +14,9 @@ from transfer4d.records import GroundTruth
 from transfer4d.synth.capture import animated_ground_truth
 
 
-def target_ground_truth(source_gt: GroundTruth, *, preset: str, vertices: int = 20000, seed: int | None = None):
+def target_ground_truth(
+    source_gt: GroundTruth, *, preset: str, vertices: int = 20000, seed: int | None = None
+):
     """(target creature, its GroundTruth in the source's camera frame)."""
     from transfer4d.synth.creatures import make_creature
 
@@ -32,6 +34,11 @@ def target_ground_truth(source_gt: GroundTruth, *, preset: str, vertices: int = 
     rest_root_src = (source_gt.rest_joint_positions[0] - b) @ R
     scale = target.rest_joint_positions[0, 1] / rest_root_src[1]
     root_tgt = target.rest_joint_positions[0] + (root_src - rest_root_src) * scale
-    metadata = {**{k: v for k, v in meta.items() if k != "path"}, "preset": target.preset,
-                "target_of": meta.get("path", ""), "root_scale": float(scale), "vertices_requested": vertices}
+    metadata = {
+        **{k: v for k, v in meta.items() if k != "path"},
+        "preset": target.preset,
+        "target_of": meta.get("path", ""),
+        "root_scale": float(scale),
+        "vertices_requested": vertices,
+    }
     return target, animated_ground_truth(target, local_creature, root_tgt, M, metadata)

@@ -445,3 +445,71 @@ def track(
     """Track stage: (records.Track, metrics dict). See ``run_track``."""
     out = run_track(capture, settings=settings, progress=progress, gt=gt)
     return out.track, out.metrics
+
+
+TRACK_KEYS = (
+    "vertices",
+    "faces",
+    "normals",
+    "source_frame",
+    "vertex_pixel",
+    "node_positions",
+    "node_edges",
+    "node_rotations",
+    "node_translations",
+    "trajectory",
+)
+
+
+def track_arrays(tr: Track, graph: DeformationGraph | None = None) -> dict[str, np.ndarray]:
+    """The ``track.npz`` payload (bulk arrays as float32; graph skinning added when ``graph`` is given)."""
+    arrays = {
+        "vertices": tr.vertices.astype(np.float64),
+        "faces": tr.faces.astype(np.int64),
+        "normals": tr.normals.astype(np.float64),
+        "source_frame": np.int64(tr.source_frame),
+        "vertex_pixel": tr.vertex_pixel.astype(np.int32),
+        "node_positions": tr.node_positions.astype(np.float64),
+        "node_edges": tr.node_edges.astype(np.int64),
+        "node_rotations": tr.node_rotations.astype(np.float32),
+        "node_translations": tr.node_translations.astype(np.float32),
+        "trajectory": tr.trajectory.astype(np.float32),
+    }
+    if graph is not None:
+        arrays["vertex_nodes"] = graph.vertex_nodes.astype(np.int32)
+        arrays["vertex_weights"] = graph.vertex_weights.astype(np.float32)
+        arrays["sigma_m"] = np.float64(graph.sigma_m)
+    return arrays
+
+
+def save_track(path, tr: Track, *, graph: DeformationGraph | None = None):
+    """Write ``track.npz`` atomically (see ``track_arrays``); returns the path."""
+    from transfer4d.artefacts import save_npz
+
+    return save_npz(path, track_arrays(tr, graph))
+
+
+def load_track(path) -> Track:
+    """Read ``track.npz`` into a ``records.Track`` (float64 / int64 in memory).
+
+    ``ArtefactError`` names the file on a missing key or inconsistent shapes.
+    """
+    from transfer4d.artefacts import load_npz
+    from transfer4d.errors import ArtefactError, ShapeError
+
+    a = load_npz(path, required=TRACK_KEYS)
+    try:
+        return Track(
+            vertices=np.asarray(a["vertices"], dtype=np.float64),
+            faces=np.asarray(a["faces"], dtype=np.int64),
+            normals=np.asarray(a["normals"], dtype=np.float64),
+            source_frame=int(a["source_frame"]),
+            vertex_pixel=np.asarray(a["vertex_pixel"], dtype=np.int64),
+            trajectory=np.asarray(a["trajectory"], dtype=np.float64),
+            node_positions=np.asarray(a["node_positions"], dtype=np.float64),
+            node_edges=np.asarray(a["node_edges"], dtype=np.int64),
+            node_rotations=np.asarray(a["node_rotations"], dtype=np.float64),
+            node_translations=np.asarray(a["node_translations"], dtype=np.float64),
+        )
+    except ShapeError as exc:
+        raise ArtefactError(f"{path}: inconsistent track arrays ({exc})") from None

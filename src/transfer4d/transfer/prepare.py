@@ -460,10 +460,12 @@ def align_target_candidates(
         return out
 
     # Identity first: a target already in the source frame (self-transfer) that holds the skeleton as is
-    # keeps it exactly (no ICP drift).
+    # (≥ 85% of its joints and bone samples inside) keeps it exactly, no ICP drift; the embedding then only
+    # repairs the joints left outside. A skeleton estimated from the partial view sits mostly, not wholly,
+    # inside the complete mesh.
     in_place = inside(V, F, S)
     choices = []  # (cost, s, R_final, trans, outside, label)
-    if rotate is None and in_place.mean() >= 0.97 and inside(V, F, joints).all():
+    if rotate is None and in_place.mean() >= 0.85 and inside(V, F, joints).mean() >= 0.85:
         choices.append(
             (0.0, 1.0, np.eye(3), np.zeros(3), 1.0 - in_place.mean(), "identity (skeleton already inside)")
         )

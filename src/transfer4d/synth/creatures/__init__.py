@@ -40,7 +40,7 @@ __all__ = ["FAMILIES", "Creature", "LegChain", "Rig", "creature_rig", "make_crea
 FAMILIES: dict[str, tuple[str, ...]] = {family: tuple(presets) for family, presets in PRESETS.items()}
 
 MIN_VERTICES = 1000
-MAX_VERTICES = 1_000_000
+MAX_VERTICES = 300_000  # the dense float32 grid is ~1 GB at 300k vertices
 JITTER = 0.08
 
 

@@ -93,7 +93,7 @@ def _bounds(prims: dict, pad: float) -> tuple[np.ndarray, np.ndarray]:
 def sample_field(prims: dict, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     """Field on a regular grid, exact near the surface, ±clamp elsewhere.
 
-    returns values (nx, ny, nz) float64 metres, origin (3,) metres (position of grid index 0, 0, 0)
+    returns values (nx, ny, nz) float32 metres, origin (3,) metres (position of grid index 0, 0, 0)
     """
     h = float(spacing)
     P = len(prims["ra"])
@@ -127,10 +127,12 @@ def sample_field(prims: dict, spacing: float) -> tuple[np.ndarray, np.ndarray]:
             continue
         d = np.minimum(primitive_distance(pts[rows], prims, i), clamp)
         fa[rows] = smin(fa[rows], d, prims["blend"][i])
-    blocks = np.where(fc > 0, clamp, -clamp)[:, None] * np.ones((1, BLOCK**3))
+    # float32 grid (marching cubes input): halves the memory of the largest array; values near 0 keep ~1e-9 m
+    blocks = np.empty((centres.shape[0], BLOCK**3), dtype=np.float32)
+    blocks[:] = np.where(fc > 0, clamp, -clamp).astype(np.float32)[:, None]
     blocks[act_idx] = fa
     values = blocks.reshape(*nb, BLOCK, BLOCK, BLOCK).transpose(0, 3, 1, 4, 2, 5).reshape(*n)
-    values[values == 0.0] = 1e-12  # no grid value exactly on the level set (degenerate triangles)
+    values[values == 0.0] = 1e-9  # no grid value exactly on the level set (degenerate triangles)
     log.debug("field: grid %s, %d of %d blocks near the surface", tuple(n), act_idx.size, centres.shape[0])
     return values, origin
 

@@ -1,0 +1,82 @@
+"""t4d run: settings resolution, skip/resume by settings hash, config round trip (one tiny end-to-end run)."""
+
+import json
+
+import pytest
+
+from transfer4d.cli import main
+from transfer4d.errors import InputError
+from transfer4d.io.capture import write_capture_folder
+from transfer4d.io.ground_truth import save_ground_truth
+from transfer4d.pipeline import STAGES, RunConfig, resolve_settings, run_pipeline, settings_to_args
+from transfer4d.synth.capture import make_synthetic_capture
+
+
+@pytest.fixture(scope="module")
+def tiny_capture(tmp_path_factory):
+    root = tmp_path_factory.mktemp("run")
+    capture, gt = make_synthetic_capture(frames=4, vertices=5000, image_size=(144, 160), noise="none")
+    write_capture_folder(root / "cap", capture)
+    save_ground_truth(root / "cap" / "gt.npz", gt)
+    return root
+
+
+def test_resolve_and_args_round_trip():
+    spec = STAGES["track"]
+    resolved = resolve_settings(spec, {"sigma": "0.07", "remove_floor": True})
+    assert resolved["sigma"] == 0.07 and resolved["remove_floor"] is True and resolved["solver"] == "gn"
+    args = settings_to_args(spec, resolved)
+    assert "--remove-floor" in args and args[args.index("--sigma") + 1] == "0.07"
+    with pytest.raises(InputError, match="unknown setting"):
+        resolve_settings(spec, {"sigmaa": 1})
+    with pytest.raises(InputError, match="sigma"):
+        resolve_settings(spec, {"sigma": "abc"})
+
+
+def test_run_skip_and_resume(tiny_capture, capsys):
+    out = tiny_capture / "out"
+    config = RunConfig(
+        capture=tiny_capture / "cap", target="gt", out=out, stages={"skeleton": {"no_baseline": True}}
+    )
+    first = run_pipeline(config)
+    assert [o.status for o in first] == ["ran", "ran", "ran"]
+    for name in ("track.npz", "skeleton.npz", "skeleton.bvh", "result.glb", "config.toml", "run.json"):
+        assert (out / name).is_file(), name
+    run = json.loads((out / "run.json").read_text())
+    assert set(run["stages"]) == {"track", "skeleton", "transfer"} and run["peak_rss_mb"] > 0
+    assert "numpy" in run["versions"]
+    assert [o.status for o in run_pipeline(config)] == ["skipped"] * 3
+    # a changed skeleton setting reruns skeleton and everything after it, not track
+    config.stages["skeleton"]["eps_split"] = 0.3
+    assert [o.status for o in run_pipeline(config)] == ["skipped", "ran", "ran"]
+    assert [o.status for o in run_pipeline(config, from_stage="transfer")] == ["skipped", "skipped", "ran"]
+    # the saved config reproduces the run: everything is skipped
+    capsys.readouterr()
+    assert main(["run", "--config", str(out / "config.toml"), "-o", str(out), "--no-viewer"]) == 0
+    assert capsys.readouterr().out.count("unchanged, skipped") == 3
+
+
+def test_run_errors(tiny_capture, tmp_path, capsys):
+    assert main(["run", str(tiny_capture / "nope"), "--target", "gt", "-o", str(tmp_path / "o")]) == 2
+    assert "no such capture" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[track]\nsigmaa = 1\n")
+    assert (
+        main(
+            [
+                "run",
+                str(tiny_capture / "cap"),
+                "--target",
+                "gt",
+                "-o",
+                str(tmp_path / "o"),
+                "--config",
+                str(bad),
+            ]
+        )
+        == 2
+    )
+    assert "unknown setting" in capsys.readouterr().err
+    bad.write_text("[nonsense\n")
+    assert main(["run", "--config", str(bad), "-o", str(tmp_path / "o")]) == 2
+    assert "invalid TOML" in capsys.readouterr().err
