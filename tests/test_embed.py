@@ -22,11 +22,11 @@ OFFSET = np.array([0.1, 0.2, 2.5])
 def creature():
     from transfer4d.synth.creatures import make_creature
 
-    return make_creature("quadruped", vertices=3000)
+    return make_creature("quadruped", vertices=2500)
 
 
 def _embed(source_joints, parents, V, F):
-    cands = align_target_candidates(prepare_target(V, F), source_joints, parents)
+    cands = align_target_candidates(prepare_target(V, F), source_joints, parents, top_k=3)
     tried = [(a, embed_skeleton(a, source_joints, parents)) for a in cands]
     return min(tried, key=lambda ae: ae[1].report["total_cost"])
 

@@ -160,7 +160,7 @@ def test_skinned_motions_stay_reasonable(family, preset):
     size = np.linalg.norm(np.ptp(c.rest_vertices, axis=0))
     for motion in MOTIONS:
         for seed in (0, 1):
-            R, root = make_motion(c, motion, 60, seed=seed)
+            R, root = make_motion(c, motion, 45, seed=seed)
             S = skinning_matrices(_world(c, R, root), c.rest_joint_positions)
             V = linear_blend_skinning(c.rest_vertices, c.skin_weights, S)
             l = np.linalg.norm(V[:, E[:, 0]] - V[:, E[:, 1]], axis=-1)

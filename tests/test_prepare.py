@@ -72,9 +72,11 @@ def test_hole_filling_closes_the_mesh():
 
 def test_unit_scale_for_a_mesh_in_millimetres():
     V, F = tube_mesh(length=1.0, radius=0.2, max_edge=0.2)
-    p = prepare_target(V * 1000.0, F, source_size_m=1.2)
-    assert p.unit_scale < 0.01
-    assert np.isclose(np.ptp(p.vertices[:, 2]), 1.2 * np.ptp(V[:, 2]) / np.linalg.norm(np.ptp(V, axis=0)))
+    size = np.linalg.norm(np.ptp(V, axis=0))
+    p = prepare_target(V * 1000.0, F, source_size_m=size * 1.3)  # millimetres: snapped to the unit
+    assert p.unit_scale == 1e-3 and np.allclose(np.ptp(p.vertices, axis=0), np.ptp(V, axis=0))
+    q = prepare_target(V * 370.0, F, source_size_m=size)  # no common unit near: matched to the size
+    assert np.isclose(q.unit_scale, 1 / 370.0)
     assert prepare_target(V, F, source_size_m=1.2).unit_scale == 1.0
     assert prepare_target(V, F, unit_scale=2.0).unit_scale == 2.0
 

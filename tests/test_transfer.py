@@ -67,6 +67,35 @@ def test_cross_creature_turned_target(capture):
     assert result.vertices[..., 2].min() > 0.5
 
 
+def test_dirty_target_in_centimetres_with_holes_and_loose_pieces(capture):
+    """A user's mesh: centimetres, three holes, two loose eyeballs; cleaned, reported, and still animated."""
+    import trimesh
+
+    from transfer4d.synth.target import target_ground_truth
+
+    gt, src = capture
+    cow, cow_gt = target_ground_truth(gt, preset="cow", vertices=4500)
+    V, F = cow.rest_vertices, cow.faces
+    rng = np.random.default_rng(0)
+    drop = np.zeros(len(F), dtype=bool)
+    for c in rng.choice(len(V), 3, replace=False):
+        drop |= np.linalg.norm(V[F].mean(1) - V[c], axis=1) < 0.04
+    eye = trimesh.creation.icosphere(subdivisions=2, radius=0.03)
+    head = cow.rest_joint_positions[cow.joint_index("head")]
+    Ve = np.asarray(eye.vertices)
+    V2 = np.vstack([V, Ve + head + [0.05, 0.2, 0.12], Ve + head + [0.05, 0.2, -0.12]]) * 100.0
+    F2 = np.vstack([F[~drop], np.asarray(eye.faces) + len(V), np.asarray(eye.faces) + len(V) + len(Ve)])
+    result = transfer(src, V2, F2, name="cow_cm.obj")
+    rep = result.report()["target"]
+    assert rep["unit_scale"] == 0.01 and rep["holes_filled"] == 3
+    assert rep["components"] == 3 and rep["dropped_components"] == 2
+    pred, kept = result.vertices_in_file_order()
+    body = kept < len(V)
+    assert np.all(kept[~body] >= len(V)) and not np.any(~body)  # the eyes were dropped, nothing else
+    lpe = local_pose_error(pred, cow_gt.vertices[:, kept]).mean()
+    assert result.embedding.joints_embedded_pct >= 95.0 and lpe < 0.03
+
+
 def test_settings_and_errors(capture):
     gt, src = capture
     Rx = axis_angle_to_matrix(np.array([np.pi, 0.0, 0.0]))

@@ -15,7 +15,7 @@ import click
 from transfer4d import __version__
 from transfer4d.errors import InputError
 
-COMMANDS = ("info", "synth", "track", "skeleton", "transfer", "run", "view", "demo")
+COMMANDS = ("info", "synth", "track", "skeleton", "transfer", "run", "view", "demo", "bench")
 
 
 class _Group(click.Group):

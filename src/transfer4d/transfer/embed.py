@@ -144,7 +144,7 @@ def embed_skeleton(
     scale_bounds: tuple[float, float] = (0.6, 1.6),
     inside_threshold: float = 0.75,
     anchor_weight: float = 2.0,
-    articulation_weight: float = 0.1,
+    articulation_weight: float = 0.2,
 ) -> Embedding:
     """Embed the source skeleton into the aligned target.
 
@@ -177,14 +177,7 @@ def embed_skeleton(
         # only leaves that stick out of the target need pulling to a tip; a leaf already inside keeps to the
         # medial samples around it (a tip can be a wrong one: an ear rather than the snout)
         out_leaf = ~inside(V, F, joints[anchor_joint]) if anchor_joint.size else np.zeros(0, dtype=bool)
-        # ... or that stop short of a tip lying straight ahead of their bone (a leg too short for the target)
-        ahead = anchor_point - joints[anchor_joint]
-        bone = joints[anchor_joint] - joints[parents[anchor_joint]]
-        gap = np.linalg.norm(ahead, axis=1)
-        cos = np.einsum("ij,ij->i", ahead, bone) / np.maximum(gap * np.linalg.norm(bone, axis=1), 1e-300)
-        short = (cos > 0.5) & (gap > 0.05 * diag)
-        keep_anchor = out_leaf | short
-        anchor_joint, anchor_point = anchor_joint[keep_anchor], anchor_point[keep_anchor]
+        anchor_joint, anchor_point = anchor_joint[out_leaf], anchor_point[out_leaf]
         for _ in range(sweeps):
             # (1) the whole articulated skeleton: one trimmed symmetric similarity step (+ tip anchors)
             pts, owner, _ = bone_samples(joints, parents, step=step)

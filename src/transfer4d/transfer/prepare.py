@@ -127,7 +127,8 @@ def prepare_target(
     keep_largest           : keep only the largest connected component
     min_component_fraction : otherwise drop components with less than this fraction of the surface area
     unit_scale             : multiply coordinates by this; None = 1, unless ``source_size_m`` is given and the
-                             mesh is more than 5× larger or smaller than it (then it is scaled to that size)
+                             mesh is more than 5× larger or smaller than it: then a common unit factor (mm,
+                             cm, inch, dm, ft) within 2× of the size match, else the size match itself
     source_size_m          : bounding-box diagonal of the source shape, metres (for the unit check)
     raises                 : InputError naming ``name`` for empty meshes or meshes without an inside
     """
@@ -172,8 +173,9 @@ def prepare_target(
         keep_comp[np.argmax(comp_area)] = True
     else:
         keep_comp = comp_area >= min_component_fraction * comp_area.sum()
-    report["components"] = int(n_comp)
-    report["dropped_components"] = int(n_comp - keep_comp.sum())
+    has_faces = np.bincount(label[F[:, 0]], minlength=n_comp) > 0  # unreferenced vertices are no component
+    report["components"] = int(has_faces.sum())
+    report["dropped_components"] = int((has_faces & ~keep_comp).sum())
     F = F[keep_comp[label[F[:, 0]]]]
     used = np.zeros(nV, dtype=bool)
     used[F.ravel()] = True
@@ -216,6 +218,12 @@ def prepare_target(
             ratio = size / source_size_m
             if ratio > 5.0 or ratio < 0.2:
                 unit_scale = source_size_m / size
+                # a common unit (mm, cm, inch, dm, km-ish exports) within 2× of the size match is the likelier
+                # truth: the target keeps its real proportions to the source
+                units = np.array([1e-3, 1e-2, 0.0254, 0.1, 0.3048, 10.0, 100.0, 1000.0])
+                near = units[np.argmin(np.abs(np.log(units / unit_scale)))]
+                if abs(np.log(near / unit_scale)) < np.log(2.0):
+                    unit_scale = float(near)
                 log.warning(
                     "%s: size %.3g is %.3g× the source's; scaled by %.4g", name, size, ratio, unit_scale
                 )

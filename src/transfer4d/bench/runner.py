@@ -1,0 +1,346 @@
+"""One benchmark sequence's job, and the process pool that runs a suite.
+
+Per synthetic sequence, under ``BENCH/seq/<name>/``:
+
+1. ``capture/`` and ``target/`` — ``t4d synth`` (the source capture with ``gt.npz``) and ``t4d synth --target-of``
+   (the cross-creature target with its own GT animation), each in a subprocess so that rendering memory does not
+   count in the pipeline's peak;
+2. ``run/`` — the pipeline (:func:`transfer4d.pipeline.run_pipeline`) with the main solver and the cross target;
+   its transfer metrics are kept as ``run/transfer_cross_metrics.json``;
+3. self-transfer: ``t4d transfer run --target gt`` → ``run/transfer_self_metrics.json`` (``run/
+   transfer_metrics.json`` is then restored to the cross transfer that ``run.json`` describes);
+4. ``gtskel/`` — the GT-skeleton upper bound for embedding: ``t4d transfer gtskel --from-gt capture --target
+   target/mesh.obj``;
+5. ``sgd/`` — the reference optimiser, ``t4d track capture --solver sgd`` on the first ``sgd_frames`` frames; the
+   comparison with the main solver uses the same frames of both (per-frame errors) and seconds per frame.
+
+An ``.anime`` sequence does steps 1 (``--from-anime``), track + skeleton of 2, and 5. Every sequence runs in its
+own worker process (``max_tasks_per_child=1``: a fresh process, so its peak memory is its own). A failing step is
+recorded in the row (``status`` = ``failed`` when the main pipeline did not finish, ``partial`` when only a
+comparison failed), with its error, and the suite goes on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import multiprocessing
+import resource
+import shutil
+import subprocess
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+from transfer4d.artefacts import read_json, write_json
+from transfer4d.bench.suites import SequenceSpec
+
+log = logging.getLogger(__name__)
+
+ROW_FILE = "bench_row.json"
+
+
+class StepError(RuntimeError):
+    """A benchmark step failed; the message names the step."""
+
+
+def _synth(args: list[str], log_file: Path) -> float:
+    """Run ``t4d synth ARGS`` in a subprocess; returns its wall seconds. Raises StepError with its stderr tail."""
+    t0 = time.perf_counter()
+    with open(log_file, "a") as fh:
+        fh.write(f"$ t4d synth {' '.join(args)}\n")
+        fh.flush()
+        proc = subprocess.run(
+            [sys.executable, "-m", "transfer4d.cli", "-q", "synth", *args],
+            stdout=fh,
+            stderr=subprocess.PIPE,
+            text=True,
+            check=False,
+        )
+        fh.write(proc.stderr)
+    if proc.returncode != 0:
+        tail = proc.stderr.strip().splitlines()[-1:] or [f"exit status {proc.returncode}"]
+        raise StepError(f"synth: {tail[0]}")
+    return time.perf_counter() - t0
+
+
+def _stage(name: str, args: list[str]) -> None:
+    from transfer4d.pipeline import STAGES
+
+    STAGES[name].command.main(args=args, prog_name=f"t4d {name}", standalone_mode=False)
+
+
+def _settings_args(stage: str, pairs: tuple) -> list[str]:
+    from transfer4d.pipeline import STAGES, settings_to_args
+
+    return settings_to_args(STAGES[stage], dict(pairs))
+
+
+def _f(d: dict | None, key: str):
+    """A scalar metric (float/int/str) from a metrics dict, or None."""
+    if not d:
+        return None
+    value = d.get(key)
+    return value if isinstance(value, int | float | str) and not isinstance(value, bool) else None
+
+
+def _mean(values) -> float | None:
+    arr = np.asarray([v for v in values if v is not None], dtype=np.float64)
+    return float(arr.mean()) if arr.size else None
+
+
+def _ratio(a, b) -> float | None:
+    return float(a) / float(b) if a is not None and b not in (None, 0) else None
+
+
+def _transfer_fields(prefix: str, m: dict | None) -> dict:
+    seconds = (m or {}).get("seconds") or {}
+    return {
+        f"{prefix}_pje": _f(m, "joints_embedded_pct"),
+        f"{prefix}_re_rel": _f(m, "re_rel"),
+        f"{prefix}_lpe_rel": _f(m, "lpe_rel"),
+        f"{prefix}_s": float(sum(seconds.values())) if isinstance(seconds, dict) and seconds else None,
+    }
+
+
+def _spec_fields(spec: SequenceSpec) -> dict:
+    return {
+        "name": spec.name,
+        "kind": spec.kind,
+        "family": spec.family,
+        "preset": spec.preset or "",
+        "motion": spec.motion,
+        "target_preset": spec.target_preset or "",
+        "frames": spec.frames,
+        "image": f"{spec.width}x{spec.height}",
+        "seed": spec.fixed_seed,
+        "bear_scale": spec.bear_scale,
+    }
+
+
+def _synth_steps(spec: SequenceSpec, seq: Path, log_file: Path) -> tuple[Path, Path | None, float]:
+    capture, target = seq / "capture", seq / "target"
+    common = [
+        "--frames", str(spec.frames), "--seed", str(spec.fixed_seed), "--noise", spec.noise,
+        "--width", str(spec.width), "--height", str(spec.height), "--overwrite",
+    ]  # fmt: skip
+    if spec.kind == "anime":
+        seconds = _synth(["-o", str(capture), "--from-anime", str(spec.anime_path), *common], log_file)
+        return capture, None, seconds
+    args = ["-o", str(capture), "--creature", spec.family, "--motion", spec.motion, *common]
+    if spec.preset:
+        args += ["--preset", spec.preset]
+    if spec.vertices:
+        args += ["--vertices", str(spec.vertices)]
+    seconds = _synth(args, log_file)
+    if spec.target_preset:
+        targs = ["--target-of", str(capture), "--preset", spec.target_preset, "-o", str(target), "--overwrite"]
+        if spec.target_vertices:
+            targs += ["--vertices", str(spec.target_vertices)]
+        seconds += _synth(targs, log_file)
+    return capture, (target if spec.target_preset else None), seconds
+
+
+def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, errors: list[str]) -> None:
+    from transfer4d.pipeline import RunConfig, run_pipeline
+
+    log_file = seq / "log.txt"
+    t0 = time.perf_counter()
+    capture, target, row["synth_s"] = _synth_steps(spec, seq, log_file)
+    run_out = seq / "run"
+    # --- main pipeline (main solver, cross target) ----------------------------------------------------------
+    t1 = time.perf_counter()
+    try:
+        if spec.kind == "anime" or target is None:
+            run_out.mkdir(parents=True, exist_ok=True)
+            _stage("track", [str(capture), "--out", str(run_out), *_settings_args("track", spec.track)])
+            _stage("skeleton", [str(run_out), *_settings_args("skeleton", spec.skeleton)])
+        else:
+            config = RunConfig(
+                capture=capture,
+                target=str(target / "mesh.obj"),
+                out=run_out,
+                stages={"track": dict(spec.track), "skeleton": dict(spec.skeleton)},
+            )
+            outcomes = run_pipeline(config, echo=log.info)
+            row["track_stage_s"] = outcomes[0].seconds
+            shutil.copyfile(run_out / "transfer_metrics.json", run_out / "transfer_cross_metrics.json")
+    except Exception as exc:
+        raise StepError(f"pipeline: {type(exc).__name__}: {exc}") from exc
+    row["pipeline_s"] = time.perf_counter() - t1
+    track = read_json(run_out / "track_metrics.json")
+    skel = read_json(run_out / "skeleton_metrics.json")
+    cross = read_json(run_out / "transfer_cross_metrics.json") if target is not None else None
+    row.update(
+        vertices=_f(track, "vertices"),
+        nodes=_f(track, "nodes"),
+        iou_mean=_f(track, "iou_mean"),
+        dic_mean=_f(track, "dic_mean"),
+        track_err_rel=_f(track, "track_err_rel"),
+        track_s=_f(track, "seconds"),
+        track_s_per_frame=_f(track, "seconds_per_frame"),
+        track_peak_mb=_f(track, "peak_rss_mb"),
+        joints=_f(skel, "joints"),
+        bones=_f(skel, "bones"),
+        re_rel=_f(skel, "re_rel"),
+        re_rel_ssdr_only=_f(skel, "re_rel_ssdr_only"),
+        p2p_rel=_f(skel, "p2p_rel"),
+        joint_err_rel=_f(skel, "joint_err_rel"),
+        skeleton_s=_f(skel, "seconds"),
+        skeleton_peak_mb=_f(skel, "peak_rss_mb"),
+    )
+    row["skel_vs_ssdr"] = _ratio(row["re_rel"], row["re_rel_ssdr_only"])
+    per_frame["iou"] = list(track.get("iou_per_frame") or [])
+    per_frame["track_err_m"] = list(track.get("track_err_per_frame_m") or [])
+    if cross is not None:
+        row.update(_transfer_fields("cross", cross))
+        steps = cross.get("seconds") or {}
+        row["embed_s"] = steps.get("embed")
+        row["weights_s"] = steps.get("weights")
+        row["retarget_s"] = None if not steps else float(steps.get("retarget", 0.0) + steps.get("export", 0.0))
+        row["transfer_peak_mb"] = _f(cross, "peak_rss_mb")
+        # --- self-transfer (target = the capture's own GT mesh) ---------------------------------------------
+        try:
+            _stage("transfer", [str(run_out), "--target", "gt", "--output", str(run_out / "self.glb"), "--no-bvh"])
+            shutil.copyfile(run_out / "transfer_metrics.json", run_out / "transfer_self_metrics.json")
+            row.update(_transfer_fields("self", read_json(run_out / "transfer_self_metrics.json")))
+        except Exception as exc:  # noqa: BLE001 — recorded, the sequence goes on
+            errors.append(f"self-transfer: {type(exc).__name__}: {exc}")
+        finally:
+            shutil.copyfile(run_out / "transfer_cross_metrics.json", run_out / "transfer_metrics.json")
+        # --- GT-skeleton upper bound for embedding ------------------------------------------------------------
+        gtskel = seq / "gtskel"
+        try:
+            gtskel.mkdir(parents=True, exist_ok=True)
+            _stage(
+                "transfer",
+                [str(gtskel), "--from-gt", str(capture), "--target", str(target / "mesh.obj"),
+                 "--output", str(gtskel / "cross.glb"), "--no-bvh"],
+            )  # fmt: skip
+            row.update(_transfer_fields("gtskel_cross", read_json(gtskel / "transfer_metrics.json")))
+        except Exception as exc:  # noqa: BLE001
+            errors.append(f"gt-skeleton transfer: {type(exc).__name__}: {exc}")
+        row["pje_vs_gtskel"] = _ratio(row.get("cross_pje"), row.get("gtskel_cross_pje"))
+    # --- reference optimiser on the same capture ------------------------------------------------------------
+    sgd_out = seq / "sgd"
+    try:
+        n = spec.sgd_frames or spec.frames
+        args = [str(capture), "--out", str(sgd_out), "--solver", "sgd", "--frames", str(n)]
+        _stage("track", args + _settings_args("track", spec.track + spec.sgd_track))
+        sgd = read_json(sgd_out / "track_metrics.json")
+        sgd_err = list(sgd.get("track_err_per_frame_m") or [])
+        main_err = per_frame["track_err_m"][: len(sgd_err)]
+        diag = _f(track, "bbox_diag_m")
+        row.update(
+            sgd_frames=_f(sgd, "frames"),
+            sgd_s_per_frame=_f(sgd, "seconds_per_frame"),
+            sgd_iou_mean=_f(sgd, "iou_mean"),
+            sgd_track_err_rel=_ratio(_mean(sgd_err), diag),
+            main_track_err_rel_same_frames=_ratio(_mean(main_err), diag),
+        )
+        row["sgd_time_ratio"] = _ratio(row["sgd_s_per_frame"], row["track_s_per_frame"])
+        row["sgd_err_ratio"] = _ratio(row["sgd_track_err_rel"], row["main_track_err_rel_same_frames"])
+        per_frame["sgd_track_err_m"] = sgd_err
+    except Exception as exc:  # noqa: BLE001
+        errors.append(f"sgd track: {type(exc).__name__}: {exc}")
+    row["total_s"] = time.perf_counter() - t0
+
+
+def run_sequence(spec: SequenceSpec, bench_dir: Path) -> dict:
+    """Run one benchmark sequence into ``bench_dir/seq/<name>/``; never raises for a failing step.
+
+    Returns
+    -------
+    dict
+        The result row: the spec's fields, ``status`` (``ok``/``partial``/``failed``), ``error`` and the metrics
+        (None where not measured), plus ``per_frame`` (lists per frame: ``iou``, ``track_err_m`` in metres,
+        ``sgd_track_err_m``). Also written to ``seq/<name>/bench_row.json``.
+    """
+    seq = Path(bench_dir) / "seq" / spec.name
+    seq.mkdir(parents=True, exist_ok=True)
+    row: dict = {**_spec_fields(spec), "status": "ok", "error": ""}
+    per_frame: dict = {}
+    errors: list[str] = []
+    handler = logging.FileHandler(seq / "log.txt")
+    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.addHandler(handler)
+    old_level = root.level
+    root.setLevel(logging.INFO)
+    try:
+        with open(seq / "log.txt", "a") as out, contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+            _sequence_body(spec, seq, row, per_frame, errors)
+    except Exception as exc:  # noqa: BLE001 — a failing sequence is a row, not the end of the suite
+        row["status"] = "failed"
+        errors.insert(0, str(exc) if isinstance(exc, StepError) else f"{type(exc).__name__}: {exc}")
+        (seq / "error.txt").write_text(traceback.format_exc())
+    finally:
+        root.removeHandler(handler)
+        root.setLevel(old_level)
+        handler.close()
+    if errors and row["status"] == "ok":
+        row["status"] = "partial"
+    row["error"] = "; ".join(e.replace("\n", " ") for e in errors)
+    row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    row["per_frame"] = per_frame
+    write_json(seq / ROW_FILE, row)
+    return row
+
+
+def _failed_row(spec: SequenceSpec, error: str) -> dict:
+    return {**_spec_fields(spec), "status": "failed", "error": error, "per_frame": {}}
+
+
+def run_suite(
+    specs: list[SequenceSpec],
+    bench_dir: Path,
+    *,
+    jobs: int = 1,
+    on_done: Callable[[dict], None] | None = None,
+) -> list[dict]:
+    """Run every sequence, each in a fresh worker process, ``jobs`` at a time; rows in ``specs`` order.
+
+    A worker that dies (killed, out of memory) gives that sequence a ``failed`` row; the others go on.
+    """
+    bench_dir = Path(bench_dir)
+    names = [s.name for s in specs]
+    if len(set(names)) != len(names):
+        raise ValueError("benchmark sequence names must be unique")
+    rows: dict[str, dict] = {}
+    pending = list(specs)
+    while pending:
+        ctx = multiprocessing.get_context("spawn")
+        broken = False
+        with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=ctx, max_tasks_per_child=1) as pool:
+            futures = {pool.submit(run_sequence, spec, bench_dir): spec for spec in pending}
+            for future in as_completed(futures):
+                spec = futures[future]
+                try:
+                    row = future.result()
+                except Exception as exc:  # noqa: BLE001 — BrokenProcessPool and the like
+                    if type(exc).__name__ == "BrokenProcessPool":
+                        broken = True
+                        continue
+                    row = _failed_row(spec, f"worker: {type(exc).__name__}: {exc}")
+                rows[spec.name] = row
+                if on_done is not None:
+                    on_done(row)
+        pending = [s for s in pending if s.name not in rows]
+        if broken and pending:
+            # The pool broke: run the rest one per pool so that only the sequence that kills its worker fails.
+            for spec in pending:
+                with ProcessPoolExecutor(max_workers=1, mp_context=ctx, max_tasks_per_child=1) as pool:
+                    try:
+                        row = pool.submit(run_sequence, spec, bench_dir).result()
+                    except Exception as exc:  # noqa: BLE001
+                        row = _failed_row(spec, f"worker process died: {type(exc).__name__}: {exc}")
+                rows[spec.name] = row
+                if on_done is not None:
+                    on_done(row)
+            pending = []
+    return [rows[s.name] for s in specs]
