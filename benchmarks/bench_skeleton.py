@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_skeleton.py                      # every family × motion (30 frames)
     .venv/bin/python benchmarks/bench_skeleton.py --families quadruped --motions walk
-    .venv/bin/python benchmarks/bench_skeleton.py --bear     # bear-scale timing (≈55k vertices × 120 frames)
+    .venv/bin/python benchmarks/bench_skeleton.py --bear     # bear-scale timing (≈70k vertices × 120 frames)
 
 Quality cases: ``make_synthetic_capture`` (no sensor noise) → ``ground_truth_track`` (the source-frame pixels'
 true positions) → ``skeletonize`` → ``skeleton_metrics``. Prints one row per case and the medians; ``--json``
@@ -57,11 +57,13 @@ def bear_scale(args) -> dict:
     from transfer4d.skeleton.skeleton import save_track
 
     track, gt = make_track(
-        "quadruped", "walk", frames=args.bear_frames, vertices=30000, image_size=(720, 800)
+        "quadruped", "walk", frames=args.bear_frames, vertices=30000, image_size=(816, 912)
     )
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "track.npz"
         save_track(path, track)
+        # Peak memory from VmHWM, not ru_maxrss: after fork + exec Linux keeps the parent's (the renderer's)
+        # high-water mark in the child's ru_maxrss.
         code = (
             "import json, resource, time, sys\n"
             "from transfer4d.skeleton.skeleton import load_track, skeletonize, SkeletonSettings\n"
@@ -69,10 +71,11 @@ def bear_scale(args) -> dict:
             "t = time.perf_counter(); c = time.process_time()\n"
             "r = skeletonize(tr, settings=SkeletonSettings(baseline=False))\n"
             "s = time.perf_counter() - t; cpu = time.process_time() - c\n"
+            "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1]\n"
             "print(json.dumps({'seconds': s, 'cpu_seconds': cpu, 'steps': r.seconds,\n"
             "  'bones': r.tree.num_bones,\n"
             "  'joints': len(r.skeleton.joint_names), 're_m': r.ssdr.rmse_m,\n"
-            "  'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))\n"
+            "  'peak_rss_mb': int(hwm) / 1024}))\n"
         )
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     res = json.loads(out.stdout.strip().splitlines()[-1])

@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -101,6 +103,7 @@ def timing(frames: int, vertices: int) -> dict:
     src = motion_skeleton_from_gt(gt, rest_frame=0)
     tgt, tgt_gt = target_ground_truth(gt, preset="stocky", vertices=vertices)
     t0 = time.perf_counter()
+    usage0 = resource.getrusage(resource.RUSAGE_SELF)
     r = transfer(src, tgt.rest_vertices, tgt.faces)
     with tempfile.TemporaryDirectory() as tmp:
         t1 = time.perf_counter()
@@ -119,6 +122,8 @@ def timing(frames: int, vertices: int) -> dict:
         write_bvh(Path(tmp) / "r.bvh", r.motion)
         export = time.perf_counter() - t1
     total = time.perf_counter() - t0
+    usage1 = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = (usage1.ru_utime - usage0.ru_utime) + (usage1.ru_stime - usage0.ru_stime)
     s = r.seconds
     return {
         "vertices": int(r.rest_vertices.shape[0]),
@@ -131,6 +136,8 @@ def timing(frames: int, vertices: int) -> dict:
         "export_s": export,
         "retarget_export_s": s["retarget"] + export,
         "total_s": total,
+        "cpu_s": cpu,
+        "load_avg_1min": os.getloadavg()[0],
         "peak_rss_mb": peak_rss_mb(),
         **_score(r, tgt_gt.vertices),
     }
@@ -249,6 +256,8 @@ def main() -> None:
                     "weights_s",
                     "retarget_export_s",
                     "total_s",
+                    "cpu_s",
+                    "load_avg_1min",
                     "peak_rss_mb",
                     "pje",
                     "lpe_rel",

@@ -56,7 +56,10 @@ def test_published_means_and_summary(tmp_path):
     agg = report.aggregate(rows, "iou_mean")
     assert agg == {"mean": pytest.approx(0.8), "median": pytest.approx(0.8), "n": 2}  # failed row left out
     text = report.summary_markdown(rows, {"suite": "x"}, pub)
-    assert "| tracking IoU (mean over frames) | 0.800 | 0.800 | 2 | 0.900 (paper IoU); CSV mean 0.900 of 2 |" in text
+    assert (
+        "| tracking IoU (mean over frames) | 0.800 | 0.800 | 2 | 0.900 (paper IoU); CSV mean 0.900 of 2 |"
+        in text
+    )
     assert "synth: boom" in text
 
 
@@ -86,9 +89,12 @@ def test_tiny_suite_end_to_end_with_a_failing_sequence(tmp_path, monkeypatch):
     with open(bench / "results.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     header = rows[0].keys()
-    for column in ("iou_mean", "dic_mean", "track_err_rel", "re_rel", "re_rel_ssdr_only", "p2p_rel", "joints",
-                   "self_pje", "self_lpe_rel", "cross_pje", "cross_re_rel", "cross_lpe_rel", "gtskel_cross_pje",
-                   "sgd_time_ratio", "sgd_err_ratio", "track_s", "skeleton_s", "embed_s", "peak_rss_mb"):  # fmt: skip
+    expected = (
+        "iou_mean", "dic_mean", "track_err_rel", "re_rel", "re_rel_ssdr_only", "p2p_rel", "joints",
+        "self_pje", "self_lpe_rel", "cross_pje", "cross_re_rel", "cross_lpe_rel", "gtskel_cross_pje",
+        "sgd_time_ratio", "sgd_err_ratio", "track_s", "skeleton_s", "embed_s", "peak_rss_mb",
+    )  # fmt: skip
+    for column in expected:
         assert column in header, column
     by_name = {r["name"]: r for r in rows}
     good, broken = by_name["tiny-quadruped-bear-walk"], by_name["tiny-broken"]

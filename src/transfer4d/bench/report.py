@@ -1,6 +1,7 @@
 """Benchmark report: ``BENCH/results.csv``, ``BENCH/summary.md`` and ``BENCH/report.html`` (inline SVG plots).
 
-The published figures (Transfer4D paper, 80 DeformingThings4D sequences) are a reference column, never a claim of
+The published figures (Transfer4D paper, 80 DeformingThings4D sequences) are a reference column, never a
+claim of
 equality: our numbers are on synthetic captures. Where the authors' per-sequence CSVs are available
 (``../shared/data/published_scores``), their means are computed from them.
 """
@@ -19,8 +20,10 @@ import numpy as np
 CSV_COLUMNS = (
     "name", "kind", "family", "preset", "motion", "target_preset", "frames", "image", "seed", "bear_scale",
     "status", "error",
-    "vertices", "nodes", "iou_mean", "dic_mean", "track_err_rel", "track_s", "track_s_per_frame", "track_peak_mb",
-    "sgd_frames", "sgd_s_per_frame", "sgd_iou_mean", "sgd_track_err_rel", "main_track_err_rel_same_frames",
+    "vertices", "nodes", "iou_mean", "dic_mean", "track_err_rel", "track_s", "track_s_per_frame",
+    "track_peak_mb",
+    "sgd_frames", "main_s_per_frame_same_frames", "sgd_s_per_frame", "sgd_iou_mean", "sgd_track_err_rel",
+    "main_track_err_rel_same_frames",
     "sgd_time_ratio", "sgd_err_ratio",
     "joints", "bones", "re_rel", "re_rel_ssdr_only", "skel_vs_ssdr", "p2p_rel", "joint_err_rel", "skeleton_s",
     "skeleton_peak_mb",
@@ -127,7 +130,7 @@ def default_published_dir() -> Path | None:
 
 
 def published_means(directory: Path | None) -> list[dict]:
-    """Mean/median/n of the authors' per-sequence scores, one dict per (file, column) of ``PUBLISHED_CSVS``."""
+    """Mean, median and n of the authors' per-sequence scores, one dict per (file, column) listed."""
     if directory is None:
         return []
     out = []
@@ -136,9 +139,7 @@ def published_means(directory: Path | None) -> list[dict]:
         if not path.is_file():
             continue
         with open(path, newline="") as fh:
-            values = [
-                float(r[column]) * scale for r in csv.DictReader(fh) if r.get(column) not in (None, "")
-            ]
+            values = [float(r[column]) * scale for r in csv.DictReader(fh) if r.get(column) not in (None, "")]
         if values:
             out.append(
                 {
@@ -185,7 +186,7 @@ def _fmt(value, spec: str) -> str:
 
 
 def write_csv(path: Path, rows: list[dict]) -> list[str]:
-    """``results.csv``: one row per sequence, scalar columns only (``CSV_COLUMNS`` first); returns the header."""
+    """``results.csv``: one row per sequence, scalar columns (``CSV_COLUMNS`` first); returns the header."""
     extra = sorted(
         {k for r in rows for k, v in r.items() if k not in CSV_COLUMNS and not isinstance(v, dict | list)}
     )
@@ -296,8 +297,10 @@ def summary_markdown(rows: list[dict], meta: dict, published: list[dict]) -> str
         lines.append("")
         lines.append(
             f"Bear-scale case: {r.get('frames')} frames, {r.get('image')} px, {_fmt(r.get('vertices'), 'd')} "
-            f"tracked vertices, {_fmt(r.get('nodes'), 'd')} graph nodes, {_fmt(r.get('joints'), 'd')} joints; "
-            f"track {_fmt(r.get('track_s_per_frame'), '.2f')} s/frame."
+            f"tracked vertices, {_fmt(r.get('nodes'), 'd')} graph nodes, {_fmt(r.get('joints'), 'd')} "
+            f"joints; "
+            f"track {_fmt(r.get('track_s_per_frame'), '.2f')} s/frame (published: 3,630 s / 120 frames = "
+            f"{PUBLISHED['track_s'][0] / 120:.1f} s/frame, on a GPU)."
         )
     # --- per sequence --------------------------------------------------------------------------------------
     lines += [
@@ -325,18 +328,23 @@ def summary_markdown(rows: list[dict], meta: dict, published: list[dict]) -> str
         ]
         for p in published:
             lines.append(
-                f"| {p['label']} | {p['file']}, `{p['column']}` | {p['n']} | {p['mean']:.4g} | {p['median']:.4g} |"
+                f"| {p['label']} | {p['file']}, `{p['column']}` | {p['n']} | {p['mean']:.4g} | "
+                f"{p['median']:.4g} |"
             )
         lines += [
             "",
-            "RE and LPE in the authors' CSVs use the paper's own normalisation, not ours (RMS / GT diagonal), so "
+            "RE and LPE in the authors' CSVs use the paper's own normalisation, not ours (RMS / GT "
+            "diagonal), so "
             "only their ratios (ours ÷ SSDR) are set beside ours above.",
         ]
     lines += [
         "",
-        "Columns: IoU/DIC as `t4d track` (DIC in 1/m²); trk err = mean vertex error / GT bounding-box diagonal; "
-        "sgd t×/err× = reference optimiser (`--solver sgd`) ÷ main solver, seconds per frame and error on the "
-        "same frames; RE/P2P relative to the GT diagonal; PJE = % of source joints embedded; LPE = local pose "
+        "Columns: IoU/DIC as `t4d track` (DIC in 1/m²); trk err = mean vertex error / GT bounding-box "
+        "diagonal; "
+        "sgd t×/err× = reference optimiser (`--solver sgd`) ÷ main solver, seconds per frame and error on "
+        "the "
+        "same frames; RE/P2P relative to the GT diagonal; PJE = % of source joints embedded; LPE = local "
+        "pose "
         "error after per-frame Procrustes, relative to the GT diagonal; GT-skel = the capture's GT skeleton "
         "embedded into the cross target (upper bound for embedding).",
     ]
@@ -372,10 +380,18 @@ def _esc(text) -> str:
     return html.escape(str(text))
 
 
-def svg_strip(title: str, values: list[tuple[str, float]], *, reference: float | None = None) -> str:
+def svg_strip(
+    title: str,
+    values: list[tuple[str, float]],
+    *,
+    reference: float | None = None,
+    reference_label: str = "published",
+    colors: dict[str, str] | None = None,
+) -> str:
     """Distribution of one metric: a dot per sequence on a horizontal axis, the median as a bar.
 
-    ``values``: (sequence name, value) pairs; ``reference``: a published value drawn as a dashed red line.
+    ``values``: (sequence name, value) pairs; ``reference``: a value drawn as a dashed red line, labelled
+    ``reference_label``; ``colors``: dot colour per sequence name (default: by position).
     """
     w, h, left, right = 560, 90, 20, 20
     xs = [v for _, v in values] + ([reference] if reference is not None else [])
@@ -403,17 +419,19 @@ def svg_strip(title: str, values: list[tuple[str, float]], *, reference: float |
         )
     for i, (name, v) in enumerate(values):
         y = 34 + (i % 4) * 5
+        color = (colors or {}).get(name, PALETTE[i % len(PALETTE)])
         parts.append(
-            f'<circle cx="{sx(v):.1f}" cy="{y}" r="4" fill="{PALETTE[i % len(PALETTE)]}" fill-opacity="0.8">'
+            f'<circle cx="{sx(v):.1f}" cy="{y}" r="4" fill="{color}" fill-opacity="0.8">'
             f"<title>{_esc(name)}: {v:.4g}</title></circle>"
         )
     if reference is not None:
         parts.append(
             f'<line x1="{sx(reference):.1f}" y1="22" x2="{sx(reference):.1f}" y2="55" stroke="#d62728" '
-            f'stroke-dasharray="4 3"><title>published {reference:.4g}</title></line>'
+            f'stroke-dasharray="4 3"><title>{_esc(reference_label)} {reference:.4g}</title></line>'
         )
         parts.append(
-            f'<text x="{sx(reference):.1f}" y="86" text-anchor="middle" fill="#d62728">published</text>'
+            f'<text x="{sx(reference):.1f}" y="86" text-anchor="middle" fill="#d62728">'
+            f"{_esc(reference_label)}</text>"
         )
     parts.append("</svg>")
     return "".join(parts)
@@ -438,14 +456,15 @@ def svg_stacked_bars(title: str, rows: list[tuple[str, list[float]]], labels: li
     for j, label in enumerate(labels):
         parts.append(f'<rect x="{x}" y="20" width="10" height="10" fill="{PALETTE[j % len(PALETTE)]}"/>')
         parts.append(f'<text x="{x + 14}" y="29">{_esc(label)}</text>')
-        x += 14 + 7 * len(label) + 16
+        x += 14 + 6 * len(label) + 12
     for i, (name, values) in enumerate(rows):
         y = top + i * (bar_h + gap)
         parts.append(f'<text x="{left - 6}" y="{y + 12}" text-anchor="end">{_esc(name)}</text>')
         acc = 0.0
         for j, v in enumerate(values):
             parts.append(
-                f'<rect x="{sx(acc):.1f}" y="{y}" width="{max(sx(acc + v) - sx(acc), 0):.1f}" height="{bar_h}" '
+                f'<rect x="{sx(acc):.1f}" y="{y}" width="{max(sx(acc + v) - sx(acc), 0):.1f}" '
+                f'height="{bar_h}" '
                 f'fill="{PALETTE[j % len(PALETTE)]}"><title>{_esc(name)} {_esc(labels[j])}: {v:.1f} s</title>'
                 "</rect>"
             )
@@ -461,7 +480,7 @@ def svg_stacked_bars(title: str, rows: list[tuple[str, list[float]]], labels: li
 
 def svg_lines(title: str, series: list[tuple[str, list[float], bool]], *, ylabel: str) -> str:
     """Line plot over frame index; ``series``: (label, values per frame, dashed)."""
-    w, h, left, right, top, bottom = 820, 300, 60, 200, 24, 36
+    w, h, left, right, top, bottom = 880, 300, 60, 270, 24, 36
     all_v = [v for _, vals, _ in series for v in vals if v is not None and math.isfinite(v)]
     n = max([len(vals) for _, vals, _ in series] + [2])
     lo, hi = (min(all_v), max(all_v)) if all_v else (0.0, 1.0)
@@ -489,9 +508,7 @@ def svg_lines(title: str, series: list[tuple[str, list[float], bool]], *, ylabel
         parts.append(f'<text x="{left - 6}" y="{sy(t) + 4:.1f}" text-anchor="end">{_tick_label(t)}</text>')
     for t in _ticks(0, n - 1):
         if t == int(t):
-            parts.append(
-                f'<text x="{sx(t):.1f}" y="{h - bottom + 14}" text-anchor="middle">{int(t)}</text>'
-            )
+            parts.append(f'<text x="{sx(t):.1f}" y="{h - bottom + 14}" text-anchor="middle">{int(t)}</text>')
     bases: dict[str, int] = {}
     for k, (label, vals, dashed) in enumerate(series):
         base = label.split(" (")[0]
@@ -506,7 +523,7 @@ def svg_lines(title: str, series: list[tuple[str, list[float], bool]], *, ylabel
         parts.append(
             f'<line x1="{w - right + 10}" y1="{ly}" x2="{w - right + 30}" y2="{ly}" stroke="{color}"{dash}/>'
         )
-        parts.append(f'<text x="{w - right + 34}" y="{ly + 4}">{_esc(label[:28])}</text>')
+        parts.append(f'<text x="{w - right + 34}" y="{ly + 4}">{_esc(label[:40])}</text>')
     parts.append("</svg>")
     return "".join(parts)
 
@@ -515,21 +532,41 @@ def report_html(rows: list[dict], meta: dict, summary_md: str) -> str:
     """``report.html``: the plots as inline SVG, then the summary (as preformatted markdown)."""
     ok = [r for r in rows if r.get("status") != "failed"]
     sections = []
+    colors = {r["name"]: PALETTE[i % len(PALETTE)] for i, r in enumerate(ok)}
+    legend = " ".join(
+        f'<span style="color:{c}">&#9679;</span>&nbsp;{_esc(name)}' for name, c in colors.items()
+    )
     dists = []
     for key, label, _ in AGGREGATE:
         vals = [(r["name"], v) for r in ok for v in [_num(r.get(key))] if v is not None]
         if vals:
             ref = PUBLISHED[key][0] if key in PUBLISHED else None
-            dists.append(svg_strip(label, vals, reference=ref))
-    for key, label in (("sgd_time_ratio", "sgd ÷ main: s/frame"), ("sgd_err_ratio", "sgd ÷ main: error"),
-                       ("skel_vs_ssdr", "skeleton RE ÷ plain SSDR RE")):  # fmt: skip
+            dists.append(svg_strip(label, vals, reference=ref, colors=colors))
+    ratios = (
+        ("sgd_time_ratio", "sgd ÷ main: s/frame"),
+        ("sgd_err_ratio", "sgd ÷ main: error"),
+        ("skel_vs_ssdr", "skeleton RE ÷ plain SSDR RE"),
+    )
+    for key, label in ratios:
         vals = [(r["name"], v) for r in ok for v in [_num(r.get(key))] if v is not None]
         if vals:
-            dists.append(svg_strip(label, vals, reference=1.0))
-    sections.append("<h2>Per-metric distributions</h2><p>One dot per sequence; black bar: median; red dashed: "
-                    "published value (or 1 for ratios).</p>" + "".join(f"<div>{d}</div>" for d in dists))
+            dists.append(svg_strip(label, vals, reference=1.0, reference_label="ratio 1", colors=colors))
+    sections.append(
+        "<h2>Per-metric distributions</h2><p>One dot per sequence; black bar: median; red dashed: "
+        f"published value (or 1 for ratios).</p><p>{legend}</p><div style='display:flex;flex-wrap:wrap'>"
+        + "".join(f"<div>{d}</div>" for d in dists)
+        + "</div>"
+    )
     stage_keys = ("synth_s", "track_stage_s", "skeleton_s", "cross_s", "self_s", "gtskel_cross_s")
-    stage_labels = ["render", "track", "skeleton", "transfer", "self-transfer", "GT-skel transfer", "sgd + other"]
+    stage_labels = [
+        "render",
+        "track",
+        "skeleton",
+        "transfer",
+        "self-transfer",
+        "GT-skel transfer",
+        "sgd + other",
+    ]
     bars = []
     for r in ok:
         vals = [_num(r.get(k)) or 0.0 for k in stage_keys]
@@ -543,7 +580,9 @@ def report_html(rows: list[dict], meta: dict, summary_md: str) -> str:
     for r in ok:
         pf = r.get("per_frame") or {}
         if pf.get("track_err_m"):
-            err_series.append((r["name"], [1000.0 * v if v is not None else None for v in pf["track_err_m"]], False))
+            err_series.append(
+                (r["name"], [1000.0 * v if v is not None else None for v in pf["track_err_m"]], False)
+            )
             if pf.get("sgd_track_err_m"):
                 err_series.append((f"{r['name']} (sgd)", [1000.0 * v for v in pf["sgd_track_err_m"]], True))
         if pf.get("iou"):
@@ -551,14 +590,14 @@ def report_html(rows: list[dict], meta: dict, summary_md: str) -> str:
     if err_series:
         sections.append(
             "<h2>Error over frame index</h2><p>Solid: main solver; dashed: reference optimiser (sgd, its "
-            "frames).</p>"
-            + svg_lines("tracking error (mean over vertices)", err_series, ylabel="mm")
+            "frames).</p>" + svg_lines("tracking error (mean over vertices)", err_series, ylabel="mm")
         )
     if iou_series:
         sections.append(svg_lines("silhouette IoU", iou_series, ylabel="IoU"))
     return (
         "<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>transfer4d benchmark "
-        f"{_esc(meta.get('suite', ''))}</title><style>body{{font-family:sans-serif;max-width:900px;margin:auto}}"
+        f"{_esc(meta.get('suite', ''))}</title>"
+        "<style>body{font-family:sans-serif;max-width:1200px;margin:auto}"
         "pre{white-space:pre-wrap;font-size:12px}</style></head><body>"
         f"<h1>transfer4d benchmark — suite {_esc(meta.get('suite', ''))}</h1>"
         f"<p>{_esc(meta.get('date', ''))} · {_esc(meta.get('machine', ''))}</p>"

@@ -2,20 +2,28 @@
 
 Per synthetic sequence, under ``BENCH/seq/<name>/``:
 
-1. ``capture/`` and ``target/`` — ``t4d synth`` (the source capture with ``gt.npz``) and ``t4d synth --target-of``
-   (the cross-creature target with its own GT animation), each in a subprocess so that rendering memory does not
+1. ``capture/`` and ``target/`` — ``t4d synth`` (the source capture with ``gt.npz``) and ``t4d synth
+--target-of``
+   (the cross-creature target with its own GT animation), each in a subprocess so that rendering memory does
+   not
    count in the pipeline's peak;
-2. ``run/`` — the pipeline (:func:`transfer4d.pipeline.run_pipeline`) with the main solver and the cross target;
+2. ``run/`` — the pipeline (:func:`transfer4d.pipeline.run_pipeline`) with the main solver and the cross
+target;
    its transfer metrics are kept as ``run/transfer_cross_metrics.json``;
 3. self-transfer: ``t4d transfer run --target gt`` → ``run/transfer_self_metrics.json`` (``run/
    transfer_metrics.json`` is then restored to the cross transfer that ``run.json`` describes);
 4. ``gtskel/`` — the GT-skeleton upper bound for embedding: ``t4d transfer gtskel --from-gt capture --target
    target/mesh.obj``;
-5. ``sgd/`` — the reference optimiser, ``t4d track capture --solver sgd`` on the first ``sgd_frames`` frames; the
-   comparison with the main solver uses the same frames of both (per-frame errors) and seconds per frame.
+5. ``sgd/`` — the reference optimiser, ``t4d track capture --solver sgd`` on the first ``sgd_frames`` frames;
+the
+   comparison with the main solver uses the same frames of both: errors from the per-frame errors of both
+   runs,
+   seconds per frame from a main-solver run on those frames alone (``gn_same_frames/``, ``--no-metrics``).
 
-An ``.anime`` sequence does steps 1 (``--from-anime``), track + skeleton of 2, and 5. Every sequence runs in its
-own worker process (``max_tasks_per_child=1``: a fresh process, so its peak memory is its own). A failing step is
+An ``.anime`` sequence does steps 1 (``--from-anime``), track + skeleton of 2, and 5. Every sequence runs in
+its
+own worker process (``max_tasks_per_child=1``: a fresh process, so its peak memory is its own). A failing
+step is
 recorded in the row (``status`` = ``failed`` when the main pipeline did not finish, ``partial`` when only a
 comparison failed), with its error, and the suite goes on.
 """
@@ -50,7 +58,7 @@ class StepError(RuntimeError):
 
 
 def _synth(args: list[str], log_file: Path) -> float:
-    """Run ``t4d synth ARGS`` in a subprocess; returns its wall seconds. Raises StepError with its stderr tail."""
+    """Run ``t4d synth ARGS`` in a subprocess; returns its wall seconds; StepError with its stderr tail."""
     t0 = time.perf_counter()
     with open(log_file, "a") as fh:
         fh.write(f"$ t4d synth {' '.join(args)}\n")
@@ -139,7 +147,15 @@ def _synth_steps(spec: SequenceSpec, seq: Path, log_file: Path) -> tuple[Path, P
         args += ["--vertices", str(spec.vertices)]
     seconds = _synth(args, log_file)
     if spec.target_preset:
-        targs = ["--target-of", str(capture), "--preset", spec.target_preset, "-o", str(target), "--overwrite"]
+        targs = [
+            "--target-of",
+            str(capture),
+            "--preset",
+            spec.target_preset,
+            "-o",
+            str(target),
+            "--overwrite",
+        ]
         if spec.target_vertices:
             targs += ["--vertices", str(spec.target_vertices)]
         seconds += _synth(targs, log_file)
@@ -202,18 +218,23 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
         steps = cross.get("seconds") or {}
         row["embed_s"] = steps.get("embed")
         row["weights_s"] = steps.get("weights")
-        row["retarget_s"] = None if not steps else float(steps.get("retarget", 0.0) + steps.get("export", 0.0))
+        row["retarget_s"] = (
+            None if not steps else float(steps.get("retarget", 0.0) + steps.get("export", 0.0))
+        )
         row["transfer_peak_mb"] = _f(cross, "peak_rss_mb")
         # --- self-transfer (target = the capture's own GT mesh) ---------------------------------------------
         try:
-            _stage("transfer", [str(run_out), "--target", "gt", "--output", str(run_out / "self.glb"), "--no-bvh"])
+            _stage(
+                "transfer",
+                [str(run_out), "--target", "gt", "--output", str(run_out / "self.glb"), "--no-bvh"],
+            )
             shutil.copyfile(run_out / "transfer_metrics.json", run_out / "transfer_self_metrics.json")
             row.update(_transfer_fields("self", read_json(run_out / "transfer_self_metrics.json")))
         except Exception as exc:  # noqa: BLE001 — recorded, the sequence goes on
             errors.append(f"self-transfer: {type(exc).__name__}: {exc}")
         finally:
             shutil.copyfile(run_out / "transfer_cross_metrics.json", run_out / "transfer_metrics.json")
-        # --- GT-skeleton upper bound for embedding ------------------------------------------------------------
+        # --- GT-skeleton upper bound for embedding ----------------------------------------------------------
         gtskel = seq / "gtskel"
         try:
             gtskel.mkdir(parents=True, exist_ok=True)
@@ -236,14 +257,22 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
         sgd_err = list(sgd.get("track_err_per_frame_m") or [])
         main_err = per_frame["track_err_m"][: len(sgd_err)]
         diag = _f(track, "bbox_diag_m")
+        main_spf = _f(track, "seconds_per_frame")
+        if n < spec.frames:
+            # time the main solver on the same first n frames (errors: the main run's first n frames)
+            same = seq / "gn_same_frames"
+            args = [str(capture), "--out", str(same), "--solver", "gn", "--frames", str(n), "--no-metrics"]
+            _stage("track", args + _settings_args("track", spec.track))
+            main_spf = _f(read_json(same / "track_metrics.json"), "seconds_per_frame")
         row.update(
+            main_s_per_frame_same_frames=main_spf,
             sgd_frames=_f(sgd, "frames"),
             sgd_s_per_frame=_f(sgd, "seconds_per_frame"),
             sgd_iou_mean=_f(sgd, "iou_mean"),
             sgd_track_err_rel=_ratio(_mean(sgd_err), diag),
             main_track_err_rel_same_frames=_ratio(_mean(main_err), diag),
         )
-        row["sgd_time_ratio"] = _ratio(row["sgd_s_per_frame"], row["track_s_per_frame"])
+        row["sgd_time_ratio"] = _ratio(row["sgd_s_per_frame"], row["main_s_per_frame_same_frames"])
         row["sgd_err_ratio"] = _ratio(row["sgd_track_err_rel"], row["main_track_err_rel_same_frames"])
         per_frame["sgd_track_err_m"] = sgd_err
     except Exception as exc:  # noqa: BLE001
@@ -257,7 +286,8 @@ def run_sequence(spec: SequenceSpec, bench_dir: Path) -> dict:
     Returns
     -------
     dict
-        The result row: the spec's fields, ``status`` (``ok``/``partial``/``failed``), ``error`` and the metrics
+        The result row: the spec's fields, ``status`` (``ok``/``partial``/``failed``), ``error`` and the
+        metrics
         (None where not measured), plus ``per_frame`` (lists per frame: ``iou``, ``track_err_m`` in metres,
         ``sgd_track_err_m``). Also written to ``seq/<name>/bench_row.json``.
     """
@@ -273,7 +303,11 @@ def run_sequence(spec: SequenceSpec, bench_dir: Path) -> dict:
     old_level = root.level
     root.setLevel(logging.INFO)
     try:
-        with open(seq / "log.txt", "a") as out, contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+        with (
+            open(seq / "log.txt", "a") as out,
+            contextlib.redirect_stdout(out),
+            contextlib.redirect_stderr(out),
+        ):
             _sequence_body(spec, seq, row, per_frame, errors)
     except Exception as exc:  # noqa: BLE001 — a failing sequence is a row, not the end of the suite
         row["status"] = "failed"

@@ -1,7 +1,9 @@
 """Benchmark suites: fixed lists of synthetic sequences with fixed seeds (same command → same table).
 
-Every synthetic sequence is a source creature (family, preset) under a motion, rendered by ``t4d synth`` with a
-seed derived from its name, and a cross-creature target: another preset of the same family under the same motion
+Every synthetic sequence is a source creature (family, preset) under a motion, rendered by ``t4d synth`` with
+a
+seed derived from its name, and a cross-creature target: another preset of the same family under the same
+motion
 (``t4d synth --target-of``). Suites:
 
 - ``tiny``: one 3-frame quadruped at 160×144 px, for the test (``make test``) — checks the machinery only.
@@ -9,7 +11,8 @@ seed derived from its name, and a cross-creature target: another preset of the s
   (quadruped, biped, hexapod) and every motion (walk, nod, jump, turn), plus a shortened bear-scale case
   (bear → cow, 30 frames at the full 640×576 px); the reference optimiser runs on the first 8 frames.
   About 10 minutes on 2 cores with ``--jobs 2``.
-- ``full``: every family × every motion × 2 presets (24 sequences, 60 frames, 640×576 px, Kinect noise; the two
+- ``full``: every family × every motion × 2 presets (24 sequences, 60 frames, 640×576 px, Kinect noise; the
+two
   presets of a family are each other's cross target), plus the bear-scale timing case (bear → cow, 120 frames,
   640×576 px, the published comparison); the reference optimiser runs on the first 20 frames.
 """
@@ -36,9 +39,11 @@ class SequenceSpec:
     """One benchmark sequence (picklable: it is sent to a worker process).
 
     ``kind`` is ``"synth"`` (a synthetic creature with full ground truth) or ``"anime"`` (a DeformingThings4D
-    file rendered with ``t4d synth --from-anime``: tracking and skeleton metrics only). ``sgd_frames`` limits the
+    file rendered with ``t4d synth --from-anime``: tracking and skeleton metrics only). ``sgd_frames`` limits
+    the
     reference-optimiser run to the first N frames (None: all); the comparison uses the same frames of both.
-    ``track``/``skeleton``/``transfer`` are extra stage settings (pipeline config keys), as (key, value) pairs.
+    ``track``/``skeleton``/``transfer`` are extra stage settings (pipeline config keys), as (key, value)
+    pairs.
     """
 
     name: str
@@ -95,7 +100,9 @@ def _quick() -> list[SequenceSpec]:
         ("quadruped", "horse", "turn", "cow"),
     ]
     seqs = [
-        SequenceSpec(f"quick-{f}-{p}-{m}", family=f, preset=p, motion=m, target_preset=t, frames=30, sgd_frames=8)
+        SequenceSpec(
+            f"quick-{f}-{p}-{m}", family=f, preset=p, motion=m, target_preset=t, frames=30, sgd_frames=8
+        )
         for f, p, m, t in picks
     ]
     seqs.append(
@@ -167,7 +174,8 @@ SUITE_DESCRIPTIONS = {
         "cow); reference optimiser on the first 8 frames (4 for the bear-scale case)"
     ),
     "full": (
-        "every family × every motion × 2 presets (24 sequences: quadruped bear/cow, biped human/child, hexapod "
+        "every family × every motion × 2 presets (24 sequences: quadruped bear/cow, biped human/child, "
+        "hexapod "
         "ant/beetle, each the other's cross target; 60 frames, 640×576 px, Kinect noise) plus the bear-scale "
         "timing case (bear walk → cow, 120 frames, 640×576 px, 70k-vertex bear, 21k-vertex cow); reference "
         "optimiser on the first 20 frames"
@@ -182,7 +190,9 @@ def suite(name: str) -> list[SequenceSpec]:
     return SUITES[name]()
 
 
-def anime_sequences(directory: Path, *, frames: int = 60, width: int = 320, height: int = 288) -> list[SequenceSpec]:
+def anime_sequences(
+    directory: Path, *, frames: int = 60, width: int = 320, height: int = 288
+) -> list[SequenceSpec]:
     """One sequence per ``*.anime`` file in ``directory`` (sorted by name): tracked and skeletonised only."""
     directory = Path(directory)
     if not directory.is_dir():

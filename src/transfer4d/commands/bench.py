@@ -1,6 +1,7 @@
 """``t4d bench [--suite quick|full|tiny] [--anime-dir DIR] [--jobs N] -o BENCH``: the evaluation protocol.
 
-Runs every sequence of the suite (each in its own process, ``--jobs`` at a time) into ``BENCH/seq/<name>/`` and
+Runs every sequence of the suite (each in its own process, ``--jobs`` at a time) into ``BENCH/seq/<name>/``
+and
 writes ``BENCH/results.csv``, ``BENCH/summary.md``, ``BENCH/report.html`` and ``BENCH/bench.json``.
 """
 
@@ -26,7 +27,9 @@ def machine_description() -> str:
     parts = [f"{os.cpu_count()} cores (nproc {len(os.sched_getaffinity(0))})"]
     try:
         out = subprocess.run(["lscpu"], capture_output=True, text=True, check=False, timeout=10).stdout
-        model = next((ln.split(":", 1)[1].strip() for ln in out.splitlines() if ln.startswith("Model name")), None)
+        model = next(
+            (ln.split(":", 1)[1].strip() for ln in out.splitlines() if ln.startswith("Model name")), None
+        )
         if model:
             parts.append(model)
     except (OSError, subprocess.SubprocessError):

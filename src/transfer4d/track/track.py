@@ -52,7 +52,9 @@ class TrackSettings:
     poor_iou          : frames whose silhouette IoU is below this are flagged (metrics and a warning)
     retry_poor        : (gn) a frame whose quick silhouette check (projected vertices vs mask) falls below
                         ``poor_iou`` is registered again with a large-motion stage of ``coarse_iterations``
-                        first (see ``GNSettings.coarse_iterations``); the better of the two fits is kept
+                        first (see ``GNSettings.coarse_iterations``); the better of the two fits is kept.
+                        Only a sudden drop (by more than ``retry_drop`` from the neighbouring frame) is
+                        retried
     predict_motion    : (gn) initialise each frame by constant-velocity extrapolation of the two previous
                         frames' node transforms (instead of the previous frame's), which removes most of the
                         lag of ICP-type trackers along weakly observed directions (sliding along a body)
@@ -76,6 +78,7 @@ class TrackSettings:
     region_margin_px: int = 12
     poor_iou: float = 0.8
     retry_poor: bool = True
+    retry_drop: float = 0.05
     predict_motion: bool = True
     large_motion: bool = False
     coarse_iterations: int = 40
@@ -260,11 +263,7 @@ def run_track(
     graph = build_deformation_graph(mesh.vertices, mesh.faces, sigma_m=settings.sigma_m)
     N = graph.num_nodes
     if settings.solver == "gn":
-        gn = (
-            large_motion_settings(settings.gn, settings.coarse_iterations)
-            if settings.large_motion
-            else settings.gn
-        )
+        gn = large_motion_settings(settings.gn, settings.coarse_iterations) if settings.large_motion else settings.gn
         reg = GraphRegistration(mesh.vertices, mesh.normals, graph, gn, seed=settings.seed)
     else:
         reg = SGDRegistration(mesh.vertices, mesh.normals, graph, settings.sgd, seed=settings.seed)
@@ -279,6 +278,8 @@ def run_track(
     rmse = np.full(T, np.nan)
     inliers = np.zeros(T, dtype=np.int64)
     retried: list[int] = []
+    quick = np.ones(T)  # quick silhouette check per tracked frame (the source frame counts as 1)
+    q2 = 0.0
     # the reference optimiser starts every frame from the previous one, as published
     predict = settings.predict_motion and settings.solver == "gn"
     done = 1
@@ -288,22 +289,20 @@ def run_track(
         t0 = time.perf_counter()
         c0 = time.process_time()
         masks[t] = _segment_tracked(capture, t, trajectory[prev], settings)
-        target = TargetFrame.from_depth(
-            capture.depth_m[t], masks[t], capture.K, max_step_m=settings.max_edge_m
-        )
+        target = TargetFrame.from_depth(capture.depth_m[t], masks[t], capture.K, max_step_m=settings.max_edge_m)
         R0, T0 = rotations[prev], translations[prev]
         prev2 = 2 * prev - t  # the frame before ``prev`` in tracking order
         already = (prev2 >= s) if t > s else (prev2 <= s)
         if predict and 0 <= prev2 < T and already:
             R0, T0 = predict_constant_velocity(rotations[prev2], translations[prev2], R0, T0)
         R, Tr, info = reg.register(target, R0, T0)
-        moved = deform_points(
-            mesh.vertices, graph.vertex_nodes, graph.vertex_weights, graph.node_positions, R, Tr
-        )
+        moved = deform_points(mesh.vertices, graph.vertex_nodes, graph.vertex_weights, graph.node_positions, R, Tr)
         retry_ok = not settings.large_motion and settings.coarse_iterations > 0
         if settings.solver == "gn" and settings.retry_poor and retry_ok:
             q = quick_iou(moved, masks[t], capture.K)
-            if q < settings.poor_iou:
+            # retry only on a sudden drop: a slow decline is the incomplete source mesh not covering newly
+            # seen surface (e.g. a leg hidden in the source frame), which a re-fit cannot mend
+            if q < settings.poor_iou and q < quick[prev] - settings.retry_drop:
                 retry = GraphRegistration(
                     mesh.vertices,
                     mesh.normals,
@@ -320,6 +319,7 @@ def run_track(
                 retried.append(int(t))
                 if q2 > q:
                     R, Tr, info, moved = R2, Tr2, info2, moved2
+            quick[t] = max(q, q2) if t in retried else q
         rotations[t], translations[t] = R, Tr
         trajectory[t] = moved
         frame_seconds[t] = time.perf_counter() - t0
@@ -417,9 +417,7 @@ def ground_truth_error(track: Track, gt: GroundTruth) -> dict:
     if gt.pixel_face is None:
         return {}
     if gt.num_frames != track.trajectory.shape[0]:
-        raise InputError(
-            f"ground truth has {gt.num_frames} frames but the track has {track.trajectory.shape[0]}"
-        )
+        raise InputError(f"ground truth has {gt.num_frames} frames but the track has {track.trajectory.shape[0]}")
     s = track.source_frame
     truth, ok = true_trajectory(track.vertex_pixel, gt.pixel_face[s], gt.pixel_bary[s], gt.faces, gt.vertices)
     Vs = gt.vertices[s]

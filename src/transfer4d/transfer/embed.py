@@ -5,7 +5,8 @@ pose and global orientation differences):
 
 1. orientation and scale come from ``prepare.align_target_candidates`` (candidate rotations scored by a
    symmetric ICP of bone samples against the target's medial samples, so a target turned 90° needs no flag);
-   the stage embeds the best few and keeps the one with the lowest fit + articulation cost;
+   the stage gives the 6 best distinct ones a quick trial embedding, embeds the best two fully and keeps the
+   one with the lowest fit + articulation + rigid cost;
 2. tips: the target's most persistent geodesic extremities (feet, hands, head, tail; ``medial.extremities``)
    are matched to the skeleton's leaf joints (Hungarian); a leaf that sticks out of the target is pulled to
    its tip, which lets a straight source leg reach a spread target foot;
@@ -141,16 +142,18 @@ def embed_skeleton(
     sweeps: int = 8,
     refine: bool | None = None,
     max_step_scale: float = 1.15,
-    scale_bounds: tuple[float, float] = (0.6, 1.6),
+    scale_bounds: tuple[float, float] = (0.4, 2.5),
     inside_threshold: float = 0.75,
     anchor_weight: float = 2.0,
-    articulation_weight: float = 0.2,
+    articulation_weight: float = 0.1,
+    repair_rounds: int = 3,
 ) -> Embedding:
     """Embed the source skeleton into the aligned target.
 
     rest_joint_positions : (J, 3) source rest skeleton, metres, source frame
     joint_parents        : (J,) root first
     refine               : run the articulated ICP (None: unless the skeleton already sits inside unscaled)
+    repair_rounds        : rounds of moving bad joints to the medial axis (0 for a quick trial embedding)
     returns              : the embedding (joints in the source frame, where ``target.vertices`` are)
     """
     V, F = target.vertices, target.faces
@@ -233,7 +236,7 @@ def embed_skeleton(
     frac = _fraction_by_owner(ins, owner, J)
     children_of = [np.nonzero(parents == j)[0] for j in range(J)]
     touching = [np.concatenate([[j] if j > 0 else [], children_of[j]]).astype(np.int64) for j in range(J)]
-    for _ in range(3):  # a repair can expose the next one down the chain
+    for _ in range(repair_rounds):  # a repair can expose the next one down the chain
         outside_now = ~ins[:J]  # bone_samples lists the joints first
         bad = [j for j in range(J) if outside_now[j] or (touching[j].size and frac[touching[j]].min() < 0.9)]
         if not bad:
@@ -243,8 +246,8 @@ def embed_skeleton(
         trials, owners = [], []
         for j, q in zip(bad, nearest, strict=True):
             options = [(j, q - joints[j], False)]
-            # pulling the joint along its bone towards the parent (subtree following) was tried as well: it
-            # repaired a cow's tail root but broke biped shoulders; not used
+            # pulling the joint in along its bone (subtree following) was tried as well: it did not repair a
+            # cow's tail root and broke biped shoulders; not used
             for jj, delta, carry in options:
                 trial = joints.copy()
                 trial[desc[jj] if carry else [jj]] += delta

@@ -56,7 +56,7 @@ class TransferSettings:
     refine: bool | None = None
     heat_constant: float = 1.0
     max_influences: int = 4
-    orientation_candidates: int = 4
+    orientation_candidates: int = 6
     rigid_weight: float = 0.25
     max_correction_deg: float | None = 50.0
 
@@ -167,13 +167,22 @@ def transfer(
     )
     tick("prepare", t0)
 
-    # A rigid fit cannot rank orientations of a differently posed target reliably: embed the best few and keep
-    # the one whose embedded skeleton fits the target best.
+    # A rigid fit cannot rank orientations of a differently posed target reliably (a biped with spread limbs
+    # fits nearly as well facing backwards): embed the best few and keep the one whose embedded skeleton fits
+    # the target best with the least re-posing.
     t0 = time.perf_counter()
-    tried = [(a, embed_skeleton(a, joints, source.joint_parents, refine=settings.refine)) for a in candidates]
 
     def cost(ae) -> float:  # embedded fit + articulation it needed + a little of the rigid fit
         return ae[1].report["total_cost"] + settings.rigid_weight * ae[0].score
+
+    # quick trial embeddings (3 sweeps, no repairs) of every candidate, then the full embedding of the best two
+    def embed(a, **quick):
+        return embed_skeleton(a, joints, source.joint_parents, refine=settings.refine, **quick)
+
+    if len(candidates) > 2:
+        trial = [(a, embed(a, sweeps=3, repair_rounds=0)) for a in candidates]
+        candidates = [a for a, _ in sorted(trial, key=lambda ae: cost(ae))[:2]]
+    tried = [(a, embed(a)) for a in candidates]
 
     aligned, embedding = min(tried, key=cost)
     if len(tried) > 1:
