@@ -63,24 +63,32 @@ def skinning_matrices(world_transforms: np.ndarray, rest_joint_positions: np.nda
 
 
 def linear_blend_skinning(
-    rest_vertices: np.ndarray, skin_weights: np.ndarray, skinning: np.ndarray
+    rest_vertices: np.ndarray, skin_weights: np.ndarray, skinning: np.ndarray, *, chunk_frames: int = 16
 ) -> np.ndarray:
     """Deform rest vertices: v_t = Σ_j w_vj S[t, j] v.
 
     rest_vertices : (V, 3)
-    skin_weights  : (V, J) rows sum to 1 (dense; sparse rows are fine)
+    skin_weights  : (V, J) rows sum to 1 (dense array; typically ≤ 4 non-zeros per row)
     skinning      : (T, J, 4, 4) from ``skinning_matrices``
     returns       : (T, V, 3) float64
     """
+    from scipy import sparse
+
     V = np.asarray(rest_vertices, dtype=np.float64)
-    W = np.asarray(skin_weights, dtype=np.float64)
     S = np.asarray(skinning, dtype=np.float64)
-    if W.shape != (V.shape[0], S.shape[1]):
-        raise ShapeError(f"skin_weights must be (V={V.shape[0]}, J={S.shape[1]}), got {W.shape}")
-    # Blend the 3×4 matrices per vertex first: (T, V, 12) = W @ (T, J, 12), one BLAS call per frame.
-    blended = np.einsum("vj,tjk->tvk", W, S[:, :, :3, :].reshape(S.shape[0], S.shape[1], 12))
-    blended = blended.reshape(S.shape[0], V.shape[0], 3, 4)
-    return np.einsum("tvab,vb->tva", blended[..., :3], V) + blended[..., 3]
+    T, J = S.shape[:2]
+    if skin_weights.shape != (V.shape[0], J):
+        raise ShapeError(f"skin_weights must be (V={V.shape[0]}, J={J}), got {skin_weights.shape}")
+    # Blend the 3×4 matrices per vertex with the sparse weights (≤ 4 per row), a few frames at a time so the
+    # (V, frames × 12) intermediate stays small at 100k vertices.
+    W = sparse.csr_matrix(np.asarray(skin_weights, dtype=np.float64))
+    rows = S[:, :, :3, :].transpose(1, 0, 2, 3).reshape(J, T * 12)
+    out = np.empty((T, V.shape[0], 3))
+    for start in range(0, T, chunk_frames):
+        stop = min(start + chunk_frames, T)
+        blended = (W @ rows[:, start * 12 : stop * 12]).reshape(V.shape[0], stop - start, 3, 4)
+        out[start:stop] = (np.einsum("vtab,vb->tva", blended[..., :3], V) + blended[..., 3].transpose(1, 0, 2))
+    return out
 
 
 def axis_angle_to_matrix(axis_angle: np.ndarray) -> np.ndarray:

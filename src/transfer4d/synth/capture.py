@@ -7,8 +7,8 @@ a smaller ``image_size`` scales the focal length with the width so the field of 
 Placement (``camera_from_creature``): the creature frame (+x forward, +y up, +z right) is turned so the
 creature walks to the camera's right with its right side towards the camera, then yawed by ``yaw_deg`` about
 its up axis and tilted so the camera looks down by ``elevation_deg``; the whole sequence's bounding box is
-centred on the optical axis at ``distance_m`` (auto: the distance at which the sequence fills ~80% of the
-narrower image dimension).
+centred on the optical axis at ``distance_m`` (auto: the distance at which the sequence's box spans the image,
+then moved back until every vertex of every frame projects inside the image).
 """
 
 from __future__ import annotations
@@ -33,7 +33,8 @@ log = logging.getLogger(__name__)
 KINECT_NFOV = {"height": 576, "width": 640, "focal_px": 504.0}
 DEFAULT_ELEVATION_DEG = 15.0
 DEFAULT_YAW_DEG = 20.0
-FILL_FRACTION = 0.8
+FILL_FRACTION = 1.0
+FRAME_MARGIN_PX = 2
 
 
 def camera_matrix(image_size: tuple[int, int] = (576, 640)) -> np.ndarray:
@@ -73,12 +74,27 @@ def place_in_camera(
         fit_x = (hi[0] - lo[0]) * K[0, 0] / (FILL_FRACTION * width)
         fit_y = (hi[1] - lo[1]) * K[1, 1] / (FILL_FRACTION * height)
         distance_m = max(fit_x, fit_y) + (hi[2] - lo[2]) / 2.0
+        # The box test ignores perspective (near parts look bigger): back off until everything is in view.
+        for _ in range(40):
+            if _all_in_view(pts - centre + [0.0, 0.0, distance_m], K, image_size):
+                break
+            distance_m *= 1.03
     if not 0.3 <= distance_m <= 20.0:
         raise InputError(f"--distance {distance_m:g} m is outside 0.3–20 m")
     M = np.eye(4)
     M[:3, :3] = R
     M[:3, 3] = np.array([0.0, 0.0, distance_m]) - centre
     return M
+
+
+def _all_in_view(points: np.ndarray, K: np.ndarray, image_size: tuple[int, int]) -> bool:
+    """True if every point (n, 3) is in front of the camera and projects FRAME_MARGIN_PX inside the image."""
+    if np.any(points[:, 2] <= 0.05):
+        return False
+    uv = points[:, :2] / points[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    height, width = image_size
+    m = FRAME_MARGIN_PX
+    return bool(np.all((uv[:, 0] >= m) & (uv[:, 0] <= width - 1 - m) & (uv[:, 1] >= m) & (uv[:, 1] <= height - 1 - m)))
 
 
 def to_camera_frame(camera_from_creature: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -13,8 +13,9 @@ the walk its body bob and the jump its crouch; only the jump's flight phase leav
 
 - walk : gait of the family (quadruped lateral-sequence walk, biped alternating legs with counter-swinging
   arms, hexapod alternating tripod) at a stride frequency ``0.85 · sqrt(0.9 m / leg length)`` Hz (≈ 1 Hz for a
-  bear, 0.9 Hz for a human, 1.7 Hz for the bug); forward progress along +x capped at 0.6 m over the sequence
-  (feet slide when the cap is below the gait's natural speed).
+  bear, 0.9 Hz for a human, 1.7 Hz for the bug); forward progress along +x capped at 0.25 m over the sequence
+  (a near-treadmill walk, as in most 4D animal datasets, so a fixed camera can frame the animal closely; feet
+  slide when the cap is below the gait's natural speed).
 - nod  : head (and neck) nods down and up at 0.7 Hz, tail / abdomen wags at 1.5 Hz, biped arms sway.
 - jump : cycles of crouch → push-off → flight (root rises ``clip(0.4 · leg + 0.05, 0.2, 0.4)`` m) → landing →
   recovery, one cycle per ~2.4 s of sequence (at least one).
@@ -38,7 +39,7 @@ log = logging.getLogger(__name__)
 
 MOTIONS: tuple[str, ...] = ("walk", "nod", "jump", "turn")
 
-MAX_TRAVEL_M = 0.6
+MAX_TRAVEL_M = 0.25
 RAMP_S = 0.4
 X = np.array([1.0, 0.0, 0.0])
 Y = np.array([0.0, 1.0, 0.0])
