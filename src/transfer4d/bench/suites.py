@@ -10,7 +10,7 @@ motion
 - ``quick``: 4 sequences, 30 frames, 320×288 px, Kinect noise, that together cover every family
   (quadruped, biped, hexapod) and every motion (walk, nod, jump, turn), plus a shortened bear-scale case
   (bear → cow, 30 frames at the full 640×576 px); the reference optimiser runs on the first 8 frames.
-  About 10 minutes on 2 cores with ``--jobs 2``.
+  Measured with ``--jobs 2`` on the shared 2-core machine: 435 s (load 3–8), 730 s (load ≈ 10).
 - ``full``: every family × every motion × 2 presets (24 sequences, 60 frames, 640×576 px, Kinect noise; the
 two
   presets of a family are each other's cross target), plus the bear-scale timing case (bear → cow, 120 frames,
@@ -126,8 +126,8 @@ def _quick() -> list[SequenceSpec]:
 
 def _full() -> list[SequenceSpec]:
     seqs = []
-    for family, presets in FAMILY_PRESETS.items():
-        for motion in MOTIONS:
+    for motion in MOTIONS:  # motion-major: a run cut short (or --only) still spans every family
+        for family, presets in FAMILY_PRESETS.items():
             for i, preset in enumerate(presets):
                 seqs.append(
                     SequenceSpec(

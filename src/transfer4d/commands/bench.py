@@ -66,7 +66,11 @@ def machine_description() -> str:
     default=None,
     help="Sequences run in parallel, each in its own process. Default: number of CPU cores.",
 )
-@click.option("--only", default=None, help="Run only the sequences whose name contains this text.")
+@click.option(
+    "--only",
+    default=None,
+    help="Run only sequences whose name contains one of these (comma-separated) texts.",
+)
 @click.option(
     "--report-only",
     is_flag=True,
@@ -93,7 +97,8 @@ def command(suite_name, anime_dir, anime_frames, jobs, only, report_only, out) -
         specs += anime
         description += f"; plus {len(anime)} .anime sequence(s) from {anime_dir} ({anime_frames} frames)"
     if only:
-        specs = [s for s in specs if only in s.name]
+        wanted = [w.strip() for w in only.split(",") if w.strip()]
+        specs = [s for s in specs if any(w in s.name for w in wanted)]
     if not specs:
         raise InputError("nothing to run: the suite is empty (give --suite or --anime-dir, check --only)")
     if jobs is not None and jobs < 1:
