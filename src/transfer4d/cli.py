@@ -34,7 +34,8 @@ class _Group(click.Group):
 @click.option("-q", "--quiet", is_flag=True, help="Only errors (no warnings).")
 def cli(verbose: int, quiet: bool) -> None:
     """transfer4d — motion capture from one depth camera, retargeted onto any mesh."""
-    level = logging.ERROR if quiet else (logging.DEBUG if verbose >= 2 else logging.INFO if verbose else logging.WARNING)
+    levels = {0: logging.WARNING, 1: logging.INFO}
+    level = logging.ERROR if quiet else levels.get(verbose, logging.DEBUG)
     logging.basicConfig(
         level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr, force=True
     )
