@@ -8,7 +8,8 @@
   source mesh has ~70k vertices, σ chosen for ~900 graph nodes); the Gauss–Newton tracker, then the published
   SGD setting on the same capture (its first ``--sgd-frames`` frames, for time) and GN on those same frames.
 - ``families``: every creature family × every motion, noise on; median IoU and track_err_rel.
-- ``moose``: ``/work/shared/data/moose_pair``, source frame cam1_0015 → cam1_0009 (no masks: depth range).
+- ``moose``: ``/work/shared/data/moose_pair``, source frame cam1_0015 → cam1_0009 (no masks: depth range;
+  the target frame's mask is the whole moose: it is ~100 px right of the source's, see ``region_grow``).
 
 Results are printed as a table and written as JSON (``--json``). Timings are wall-clock on whatever else the
 machine is doing: run on an idle machine for figures you quote.
@@ -56,6 +57,7 @@ def _summary(metrics: dict) -> dict:
         "peak_rss_mb",
         "poor_frames",
         "retried_frames",
+        "distant_frames",
     )
     return {k: metrics[k] for k in keys if k in metrics}
 
@@ -156,6 +158,7 @@ def bench_moose(args) -> list[tuple[str, dict]]:
         m = _summary(out.metrics)
         target = capture.frame_names.index("cam1_0009")
         m["iou_target_frame"] = out.metrics["iou_per_frame"][target]
+        m["target_mask_pixels"] = int(out.masks[target].sum())
         rows.append((f"moose 0015→0009 ({solver}; target-frame IoU {m['iou_target_frame']:.3f})", m))
     return rows
 

@@ -105,3 +105,20 @@ def test_errors():
         segment_frame(np.zeros((4, 4, 1)), K)
     with pytest.raises(ShapeError):
         segment_frame(_scene(), K, mask=np.ones((3, 3), bool))
+
+
+def test_grow_region_keeps_object_that_left_the_predicted_region():
+    """A region only seeds the object when a grow region is given: the box is not cut at the region border,
+    a separate near piece outside the region is not picked up, and the grow region still bounds it."""
+    d = _scene()
+    region = np.zeros((48, 64), dtype=bool)
+    region[5:25, 5:18] = True  # overlaps the box's left part only
+    cut = segment_frame(d, K, near_m=0.5, far_m=1.5, erode_px=0, region=region)
+    assert cut.sum() == 15 * 8  # rows 10..24, cols 10..17
+    grow = np.ones((48, 64), dtype=bool)
+    whole = segment_frame(d, K, near_m=0.5, far_m=1.5, erode_px=0, region=region, grow_region=grow)
+    assert whole.sum() == 400 and whole[10:30, 10:30].all()
+    assert not whole[40:42, 50:52].any()  # the speck touches no seed
+    grow[:, 25:] = False
+    bounded = segment_frame(d, K, near_m=0.5, far_m=1.5, erode_px=0, region=region, grow_region=grow)
+    assert bounded.sum() == 20 * 15

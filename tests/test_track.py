@@ -102,13 +102,20 @@ def test_poor_frames_are_flagged_and_retried(walk, caplog):
     depth[3:] = np.roll(depth[3:], 25, axis=2)  # the object jumps 25 px sideways at frame 3
     cap = Capture(depth_m=depth, K=capture.K, frame_names=capture.frame_names)
     with caplog.at_level("WARNING"):
-        _, metrics = track(cap, settings=TrackSettings(gn=GNSettings(iterations=3), retry_poor=False))
+        _, metrics = track(
+            cap, settings=TrackSettings(gn=GNSettings(iterations=3), retry_poor=False, distant_iou=0.0)
+        )
     assert 3 in metrics["poor_frames"] and metrics["retried_frames"] == []
     assert any("fit poorly" in r.message for r in caplog.records)
     # the large-motion retry recovers (most of) the jump
-    _, retried = track(cap, settings=TrackSettings(gn=GNSettings(iterations=3)))
+    _, retried = track(cap, settings=TrackSettings(gn=GNSettings(iterations=3), distant_iou=0.0))
     assert 3 in retried["retried_frames"]
     assert retried["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2)
+    # by default the jump is seen before fitting (the silhouettes barely overlap): registered at once as a
+    # distant frame (frame 4 too: the constant-velocity prediction repeats the jump), no retry, as well
+    _, distant = track(cap, settings=TrackSettings(gn=GNSettings(iterations=3)))
+    assert 3 in distant["distant_frames"] and 3 not in distant["retried_frames"]
+    assert distant["iou_per_frame"][3] > max(0.8, retried["iou_per_frame"][3] - 0.02), distant["iou_per_frame"]
 
 
 def test_sgd_solver_runs(walk):
@@ -172,3 +179,24 @@ def test_constant_velocity_prediction_is_exact_for_constant_motion():
     R3, T3 = node_maps(3)
     np.testing.assert_allclose(R_pred, R3, atol=1e-12)
     np.testing.assert_allclose(T_pred, T3, atol=1e-12)
+
+
+def test_tracked_frame_segmentation_follows_an_object_beyond_its_predicted_region():
+    """A frame without a mask is segmented around the tracked object; an object that moved far (here: a box
+    whose previous position covers only its left part) is kept whole, not cut at the predicted region."""
+    from transfer4d.track.track import _segment_tracked
+
+    K = np.array([[100.0, 0.0, 40.0], [0.0, 100.0, 30.0], [0.0, 0.0, 1.0]])
+    depth = np.zeros((2, 60, 80))
+    depth[:, 20:40, 10:70] = 1.0
+    cap = Capture(depth_m=depth, K=K, frame_names=("a", "b"))
+    # previous vertices: a 1 m-deep patch projecting onto columns 10..30 only
+    u, v = np.meshgrid(np.arange(10, 31), np.arange(20, 40))
+    prev = np.stack([(u.ravel() - 40) / 100.0, (v.ravel() - 30) / 100.0, np.ones(u.size)], axis=1)
+    settings = TrackSettings(erode_px=0, region_margin_px=2, region_grow=2.0)
+    whole = _segment_tracked(cap, 1, prev, settings)
+    assert whole.sum() == 20 * 60
+    # the default growth (half the region's larger side, 12 px here) bounds it: columns 10..44
+    assert _segment_tracked(cap, 1, prev, replace(settings, region_grow=0.5)).sum() == 20 * 35
+    cut = _segment_tracked(cap, 1, prev, replace(settings, region_grow=0.0))
+    assert cut.sum() < 20 * 30

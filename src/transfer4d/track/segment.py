@@ -166,6 +166,7 @@ def segment_frame(
     erode_px: int = 1,
     component_fraction: float = 1.0,
     region: np.ndarray | None = None,
+    grow_region: np.ndarray | None = None,
 ) -> np.ndarray:
     """Object mask of one depth frame.
 
@@ -179,6 +180,10 @@ def segment_frame(
     mask    : (H, W) bool object mask, or None
     near_m, far_m : depth range in metres (used when ``mask`` is None; auto from this frame when None)
     region  : (H, W) bool, optional image region the object must lie in (e.g. around the tracked object)
+    grow_region : (H, W) bool, optional wider region (containing ``region``): with it, ``region`` only seeds
+              the object — every 4-connected piece of the depth-range mask inside ``grow_region`` that
+              overlaps ``region`` is kept whole, so an object that moved beyond the predicted region
+              (frames far apart) is not cut at the region's border
     returns : (H, W) bool
     """
     depth = _check_depth(depth_m)
@@ -196,7 +201,14 @@ def segment_frame(
         if not far_m > near_m:
             raise InputError(f"depth range is empty: near {near_m} m ≥ far {far_m} m")
         m = valid & (depth >= near_m) & (depth <= far_m)
-    if region is not None:
+    if region is not None and grow_region is not None:
+        m &= np.asarray(grow_region, dtype=bool)
+        labels, n = ndimage.label(m, structure=_FOUR)
+        keep = np.zeros(n + 1, dtype=bool)
+        keep[np.unique(labels[m & np.asarray(region, dtype=bool)])] = True
+        keep[0] = False
+        m = keep[labels]
+    elif region is not None:
         m &= np.asarray(region, dtype=bool)
     if remove_floor:
         m = remove_floor_plane(backproject_image(depth, K), m)

@@ -71,8 +71,9 @@ class GNSettings:
     tol                 : stop when the largest update is below this (radians / metres)
     coarse_iterations   : large-motion stage run first (0 = off): chamfer-like, i.e. point-to-point in both
                           directions with weight 1, rejection only beyond ``coarse_max_distance_m``, no
-                          normal test, no robust kernel, ARAP × 0.1 and strong LM damping (0.1) so that each
-                          step stays small and correspondences are re-estimated often
+                          normal test, no robust kernel, ARAP × ``coarse_arap`` and strong LM damping (0.1)
+                          so that each step stays small and correspondences are re-estimated often
+    coarse_arap         : ARAP weight of the large-motion stage relative to ``lambda_arap``
     """
 
     iterations: int = 8
@@ -93,6 +94,7 @@ class GNSettings:
     tol: float = 1e-5
     coarse_iterations: int = 0
     coarse_max_distance_m: float = 1.0
+    coarse_arap: float = 0.1
 
     def __post_init__(self):
         if self.association not in ("nearest", "projective"):
@@ -567,7 +569,7 @@ class GraphRegistration:
             s,
             iterations=s.coarse_iterations,
             max_distance_m=s.coarse_max_distance_m,
-            lambda_arap=0.1 * s.lambda_arap,
+            lambda_arap=s.coarse_arap * s.lambda_arap,
             lambda_point=1.0,
             backward_weight=1.0,
             backward_point=1.0,

@@ -49,6 +49,9 @@ class TrackSettings:
     gn, sgd           : settings of either solver
     range_margin_m    : depth margin around the tracked object for frames without a mask
     region_margin_px  : image margin around the tracked object's projection for frames without a mask
+    region_grow       : the object may extend beyond that region (whole depth-range pieces touching it are
+                        kept) by up to this fraction of the region's larger side (0: cut at the region), so
+                        that an object far from its predicted place (frames far apart) is not cut off
     poor_iou          : frames whose silhouette IoU is below this are flagged (metrics and a warning)
     retry_poor        : (gn) a frame whose quick silhouette check (projected vertices vs mask) falls below
                         ``poor_iou`` is registered again with a large-motion stage of ``coarse_iterations``
@@ -59,6 +62,9 @@ class TrackSettings:
                         frames' node transforms (instead of the previous frame's), which removes most of the
                         lag of ICP-type trackers along weakly observed directions (sliding along a body)
     large_motion      : (gn) register every frame with the large-motion settings (for frames far apart)
+    distant_iou       : (gn) a frame whose silhouette overlaps its initial pose's (quick check) less than
+                        this is registered with ``distant_frame_settings`` at once (frames far apart; no flag
+                        needed); 0 = off
     metrics           : render the tracked mesh into every frame for IoU/DIC (off: faster, no IoU)
     seed              : random seed of point sampling
     """
@@ -76,12 +82,14 @@ class TrackSettings:
     sgd: SGDSettings = field(default_factory=SGDSettings)
     range_margin_m: float = 0.15
     region_margin_px: int = 12
+    region_grow: float = 0.5
     poor_iou: float = 0.8
     retry_poor: bool = True
     retry_drop: float = 0.05
     predict_motion: bool = True
     large_motion: bool = False
     coarse_iterations: int = 40
+    distant_iou: float = 0.5
     metrics: bool = True
     seed: int = 0
 
@@ -145,6 +153,11 @@ def _segment_tracked(capture: Capture, t: int, previous_vertices: np.ndarray, se
     c1, r1 = np.ceil(uv.max(axis=0)).astype(int) + pad
     region = np.zeros((H, W), dtype=bool)
     region[max(r0, 0) : max(r1 + 1, 0), max(c0, 0) : max(c1 + 1, 0)] = True
+    grow = None
+    if settings.region_grow > 0:
+        g = max(pad, int(np.ceil(settings.region_grow * max(r1 - r0, c1 - c0))))
+        grow = np.zeros((H, W), dtype=bool)
+        grow[max(r0 - g, 0) : max(r1 + g + 1, 0), max(c0 - g, 0) : max(c1 + g + 1, 0)] = True
     return segment_frame(
         capture.depth_m[t],
         capture.K,
@@ -153,6 +166,7 @@ def _segment_tracked(capture: Capture, t: int, previous_vertices: np.ndarray, se
         remove_floor=settings.remove_floor,
         erode_px=settings.erode_px,
         region=region,
+        grow_region=grow,
         component_fraction=0.05,
     )
 
@@ -177,6 +191,20 @@ def large_motion_settings(gn: GNSettings, coarse_iterations: int) -> GNSettings:
         damping=0.1,
         huber_m=1.0,
     )
+
+
+def distant_frame_settings(gn: GNSettings, coarse_iterations: int = 100) -> GNSettings:
+    """GN settings for a frame far from its initialisation (silhouettes barely overlap, e.g. a pair of frames
+    of a video far apart): the large-motion settings with a longer coarse stage, a stiff graph in that
+    stage (ARAP 10 × the refinement's) and a longer refinement (60 iterations).
+
+    With a soft graph the nearest-point pulls of the chamfer stage fold a limb onto its neighbour (a moose's
+    far hind leg onto the near one) before the body has moved into place; a stiff one moves the body first
+    and leaves the limbs to the refinement. Used only for such frames: on frame-to-frame motion the longer,
+    softer fit is no better and its track error is worse.
+    """
+    lm = large_motion_settings(gn, coarse_iterations)
+    return replace(lm, coarse_arap=10.0, iterations=max(lm.iterations, 60))
 
 
 def _project(points: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -278,6 +306,7 @@ def run_track(
     rmse = np.full(T, np.nan)
     inliers = np.zeros(T, dtype=np.int64)
     retried: list[int] = []
+    distant_frames: list[int] = []
     quick = np.ones(T)  # quick silhouette check per tracked frame (the source frame counts as 1)
     q2 = 0.0
     # the reference optimiser starts every frame from the previous one, as published
@@ -295,9 +324,24 @@ def run_track(
         already = (prev2 >= s) if t > s else (prev2 <= s)
         if predict and 0 <= prev2 < T and already:
             R0, T0 = predict_constant_velocity(rotations[prev2], translations[prev2], R0, T0)
-        R, Tr, info = reg.register(target, R0, T0)
+        distant = False
+        if settings.solver == "gn" and not settings.large_motion and settings.distant_iou > 0:
+            start = deform_points(
+                mesh.vertices, graph.vertex_nodes, graph.vertex_weights, graph.node_positions, R0, T0
+            )
+            q0 = quick_iou(start, masks[t], capture.K)
+            distant = q0 < settings.distant_iou
+        if distant:
+            log.info("frame %d: silhouette overlap at start %.3f: registered as a distant frame", t, q0)
+            distant_frames.append(int(t))
+            far = GraphRegistration(
+                mesh.vertices, mesh.normals, graph, distant_frame_settings(settings.gn), seed=settings.seed + t
+            )
+            R, Tr, info = far.register(target, R0, T0)
+        else:
+            R, Tr, info = reg.register(target, R0, T0)
         moved = deform_points(mesh.vertices, graph.vertex_nodes, graph.vertex_weights, graph.node_positions, R, Tr)
-        retry_ok = not settings.large_motion and settings.coarse_iterations > 0
+        retry_ok = not settings.large_motion and not distant and settings.coarse_iterations > 0
         if settings.solver == "gn" and settings.retry_poor and retry_ok:
             q = quick_iou(moved, masks[t], capture.K)
             # retry only on a sudden drop: a slow decline is the incomplete source mesh not covering newly
@@ -364,6 +408,7 @@ def run_track(
         "cpu_seconds_per_frame": float(frame_cpu.sum() / max(T - 1, 1)),
         "rmse_m_per_frame": [None if not np.isfinite(r) else float(r) for r in rmse],
         "retried_frames": retried,
+        "distant_frames": distant_frames,
     }
     if settings.metrics:
         metrics.update(silhouette_summary(track, capture, masks, poor_iou=settings.poor_iou))
