@@ -49,7 +49,8 @@ def test_failed_write_leaves_nothing(tmp_path):
 def test_json_and_capture_path(tmp_path):
     write_json(tmp_path / "m.json", {"x": np.float32(1.5), "v": np.arange(3)})
     assert read_json(tmp_path / "m.json") == {"x": 1.5, "v": [0, 1, 2]}
-    record_capture_path(tmp_path, tmp_path / "cap")
+    record_capture_path(tmp_path, tmp_path / "cap", depth_scale=0.0001)
     assert recorded_capture_path(tmp_path) == (tmp_path / "cap").resolve()
+    assert read_json(tmp_path / "capture.json")["depth_scale"] == 0.0001
     with pytest.raises(ArtefactError):
         recorded_capture_path(tmp_path / "nowhere")

@@ -106,9 +106,21 @@ def read_json(path: str | os.PathLike):
         raise ArtefactError(f"{path}: invalid JSON ({exc})") from None
 
 
-def record_capture_path(out_dir: str | os.PathLike, capture_path: str | os.PathLike) -> Path:
-    """Remember in ``OUT/capture.json`` which capture an output folder came from (so later stages need no path)."""
-    return write_json(Path(out_dir) / "capture.json", {"capture": str(Path(capture_path).resolve())})
+def record_capture_path(
+    out_dir: str | os.PathLike,
+    capture_path: str | os.PathLike,
+    *,
+    intrinsics: str | os.PathLike | None = None,
+    depth_scale: float | None = None,
+) -> Path:
+    """Remember in ``OUT/capture.json`` which capture an output folder came from, and how it was read (so later
+    stages and the viewer need no path or flags)."""
+    info = {"capture": str(Path(capture_path).resolve())}
+    if intrinsics is not None:
+        info["intrinsics"] = str(Path(intrinsics).resolve())
+    if depth_scale is not None:
+        info["depth_scale"] = float(depth_scale)
+    return write_json(Path(out_dir) / "capture.json", info)
 
 
 def recorded_capture_path(out_dir: str | os.PathLike) -> Path:

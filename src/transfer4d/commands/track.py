@@ -125,7 +125,7 @@ def command(
     out.mkdir(parents=True, exist_ok=True)
     save_track(out / "track.npz", result.track, graph=result.graph)
     write_json(out / "track_metrics.json", result.metrics)
-    record_capture_path(out, capture_path)
+    record_capture_path(out, capture_path, intrinsics=intrinsics, depth_scale=depth_scale)
     m = result.metrics
     line = (
         f"tracked {m['frames']} frames: {m['vertices']} vertices, {m['nodes']} nodes, "
