@@ -169,7 +169,7 @@ def _values(rows: list[dict], key: str, *, where=None) -> list[float]:
     return [
         v
         for r in rows
-        if r.get("status") != "failed" and (where is None or where(r))
+        if r.get("status") in ("ok", "partial") and (where is None or where(r))
         for v in [_num(r.get(key))]
         if v is not None
     ]
@@ -211,8 +211,9 @@ def _agg_line(label: str, values: list[float], spec: str, published: str = "") -
 def summary_markdown(rows: list[dict], meta: dict, published: list[dict]) -> str:
     """The ``summary.md`` text: header, aggregated tables with a published column, per-sequence table."""
     pub_csv = {p["key"]: p for p in published if p["key"]}
-    ok = [r for r in rows if r.get("status") != "failed"]
+    ok = [r for r in rows if r.get("status") in ("ok", "partial")]
     failed = [r for r in rows if r.get("status") == "failed"]
+    not_run = sum(r.get("status") == "not run" for r in rows)
     lines = [
         f"# transfer4d benchmark — suite `{meta.get('suite', '?')}`",
         "",
@@ -221,14 +222,16 @@ def summary_markdown(rows: list[dict], meta: dict, published: list[dict]) -> str
         f"- Machine: {meta.get('machine', '?')}",
         f"- Suite: {meta.get('description', '')}",
         f"- Sequences: {len(rows)} ({sum(r.get('status') == 'ok' for r in rows)} ok, "
-        f"{sum(r.get('status') == 'partial' for r in rows)} partial, {len(failed)} failed); "
+        f"{sum(r.get('status') == 'partial' for r in rows)} partial, {len(failed)} failed"
+        + (f", {not_run} not run" if not_run else "")
+        + "); "
         f"--jobs {meta.get('jobs', 1)}; wall time {meta.get('wall_s', 0):.0f} s",
         "- Timings are wall-clock seconds on a machine shared with other work (and with the other `--jobs` "
         "workers), so they are noisy; ratios (sgd/main) are measured in the same process on the same data.",
         "- Data: synthetic captures (`t4d synth`, Kinect noise model), not the paper's DeformingThings4D "
         "sequences; the published column is a reference, not a like-for-like comparison.",
         "",
-        "## Aggregate (sequences that did not fail)",
+        "## Aggregate (sequences that finished: ok or partial)",
         "",
         "| metric | mean | median | n | published |",
         "|---|---|---|---|---|",
@@ -530,7 +533,7 @@ def svg_lines(title: str, series: list[tuple[str, list[float], bool]], *, ylabel
 
 def report_html(rows: list[dict], meta: dict, summary_md: str) -> str:
     """``report.html``: the plots as inline SVG, then the summary (as preformatted markdown)."""
-    ok = [r for r in rows if r.get("status") != "failed"]
+    ok = [r for r in rows if r.get("status") in ("ok", "partial")]
     sections = []
     colors = {r["name"]: PALETTE[i % len(PALETTE)] for i, r in enumerate(ok)}
     legend = " ".join(

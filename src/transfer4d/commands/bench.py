@@ -121,7 +121,7 @@ def command(suite_name, anime_dir, anime_frames, jobs, only, report_only, out) -
             try:
                 rows.append(read_json(out / "seq" / spec.name / ROW_FILE))
             except ArtefactError:
-                rows.append({"name": spec.name, "status": "failed", "error": "not run", "per_frame": {}})
+                rows.append({"name": spec.name, "status": "not run", "error": "", "per_frame": {}})
         try:
             old = read_json(out / "bench.json").get("meta", {})
             meta.update({k: old[k] for k in ("date", "machine", "jobs", "wall_s", "command") if k in old})
@@ -139,8 +139,8 @@ def command(suite_name, anime_dir, anime_frames, jobs, only, report_only, out) -
     meta.setdefault("wall_s", 0.0)
     write_json(out / "bench.json", {"meta": meta, "rows": rows})
     paths = write_report(out, rows, meta)
-    failed = sum(r.get("status") == "failed" for r in rows)
+    finished = sum(r.get("status") in ("ok", "partial") for r in rows)
     click.echo(
-        f"bench: {len(rows) - failed}/{len(rows)} sequences finished in {meta['wall_s']:.0f} s; "
+        f"bench: {finished}/{len(rows)} sequences finished in {meta['wall_s']:.0f} s; "
         f"{paths['summary.md']}, {paths['results.csv']}, {paths['report.html']}"
     )
