@@ -96,8 +96,7 @@ def test_real_sizes():
 
 
 def _proportions(c: Creature) -> np.ndarray:
-    """Scale-free proportions over the root → chest length: leg length, girth, chest → head-end, tail
-    reach."""
+    """Scale-free proportions over the root → chest length: leg length, girth, chest → head-end, tail reach."""
     rig = creature_rig(c)
     p = {n: c.rest_joint_positions[i] for i, n in enumerate(c.joint_names)}
     spine = sum(np.linalg.norm(p[b] - p[a]) for a, b in zip(rig.spine[:-1], rig.spine[1:], strict=True))

@@ -1,5 +1,4 @@
-"""Tests for transfer4d.synth.motions: proper rotations, each motion moves what it should, skinning stays
-sane."""
+"""Tests for transfer4d.synth.motions: proper rotations, each motion moves what it should, skinning stays sane."""
 
 from __future__ import annotations
 

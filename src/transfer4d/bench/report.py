@@ -1,7 +1,6 @@
 """Benchmark report: ``BENCH/results.csv``, ``BENCH/summary.md`` and ``BENCH/report.html`` (inline SVG plots).
 
-The published figures (Transfer4D paper, 80 DeformingThings4D sequences) are a reference column, never a
-claim of
+The published figures (Transfer4D paper, 80 DeformingThings4D sequences) are a reference column, never a claim of
 equality: our numbers are on synthetic captures. Where the authors' per-sequence CSVs are available
 (``../shared/data/published_scores``), their means are computed from them.
 """

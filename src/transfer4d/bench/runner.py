@@ -4,26 +4,20 @@ Per synthetic sequence, under ``BENCH/seq/<name>/``:
 
 1. ``capture/`` and ``target/`` — ``t4d synth`` (the source capture with ``gt.npz``) and ``t4d synth
 --target-of``
-   (the cross-creature target with its own GT animation), each in a subprocess so that rendering memory does
-   not
+   (the cross-creature target with its own GT animation), each in a subprocess so that rendering memory does not
    count in the pipeline's peak;
-2. ``run/`` — the pipeline (:func:`transfer4d.pipeline.run_pipeline`) with the main solver and the cross
-target;
+2. ``run/`` — the pipeline (:func:`transfer4d.pipeline.run_pipeline`) with the main solver and the cross target;
    its transfer metrics are kept as ``run/transfer_cross_metrics.json``;
 3. self-transfer: ``t4d transfer run --target gt`` → ``run/transfer_self_metrics.json`` (``run/
    transfer_metrics.json`` is then restored to the cross transfer that ``run.json`` describes);
 4. ``gtskel/`` — the GT-skeleton upper bound for embedding: ``t4d transfer gtskel --from-gt capture --target
    target/mesh.obj``;
-5. ``sgd/`` — the reference optimiser, ``t4d track capture --solver sgd`` on the first ``sgd_frames`` frames;
-the
-   comparison with the main solver uses the same frames of both: errors from the per-frame errors of both
-   runs,
+5. ``sgd/`` — the reference optimiser, ``t4d track capture --solver sgd`` on the first ``sgd_frames`` frames; the
+   comparison with the main solver uses the same frames of both: errors from the per-frame errors of both runs,
    seconds per frame from a main-solver run on those frames alone (``gn_same_frames/``, ``--no-metrics``).
 
-An ``.anime`` sequence does steps 1 (``--from-anime``), track + skeleton of 2, and 5. Every sequence runs in
-its
-own worker process (``max_tasks_per_child=1``: a fresh process, so its peak memory is its own). A failing
-step is
+An ``.anime`` sequence does steps 1 (``--from-anime``), track + skeleton of 2, and 5. Every sequence runs in its
+own worker process (``max_tasks_per_child=1``: a fresh process, so its peak memory is its own). A failing step is
 recorded in the row (``status`` = ``failed`` when the main pipeline did not finish, ``partial`` when only a
 comparison failed), with its error, and the suite goes on.
 """
@@ -286,8 +280,7 @@ def run_sequence(spec: SequenceSpec, bench_dir: Path) -> dict:
     Returns
     -------
     dict
-        The result row: the spec's fields, ``status`` (``ok``/``partial``/``failed``), ``error`` and the
-        metrics
+        The result row: the spec's fields, ``status`` (``ok``/``partial``/``failed``), ``error`` and the metrics
         (None where not measured), plus ``per_frame`` (lists per frame: ``iou``, ``track_err_m`` in metres,
         ``sgd_track_err_m``). Also written to ``seq/<name>/bench_row.json``.
     """

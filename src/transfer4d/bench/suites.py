@@ -1,9 +1,7 @@
 """Benchmark suites: fixed lists of synthetic sequences with fixed seeds (same command → same table).
 
-Every synthetic sequence is a source creature (family, preset) under a motion, rendered by ``t4d synth`` with
-a
-seed derived from its name, and a cross-creature target: another preset of the same family under the same
-motion
+Every synthetic sequence is a source creature (family, preset) under a motion, rendered by ``t4d synth`` with a
+seed derived from its name, and a cross-creature target: another preset of the same family under the same motion
 (``t4d synth --target-of``). Suites:
 
 - ``tiny``: one 3-frame quadruped at 160×144 px, for the test (``make test``) — checks the machinery only.
@@ -11,8 +9,7 @@ motion
   (quadruped, biped, hexapod) and every motion (walk, nod, jump, turn), plus a shortened bear-scale case
   (bear → cow, 30 frames at the full 640×576 px); the reference optimiser runs on the first 8 frames.
   Measured with ``--jobs 2`` on the shared 2-core machine: 435 s (load 3–8), 730 s (load ≈ 10).
-- ``full``: every family × every motion × 2 presets (24 sequences, 60 frames, 640×576 px, Kinect noise; the
-two
+- ``full``: every family × every motion × 2 presets (24 sequences, 60 frames, 640×576 px, Kinect noise; the two
   presets of a family are each other's cross target), plus the bear-scale timing case (bear → cow, 120 frames,
   640×576 px, the published comparison); the reference optimiser runs on the first 20 frames.
 """
@@ -39,8 +36,7 @@ class SequenceSpec:
     """One benchmark sequence (picklable: it is sent to a worker process).
 
     ``kind`` is ``"synth"`` (a synthetic creature with full ground truth) or ``"anime"`` (a DeformingThings4D
-    file rendered with ``t4d synth --from-anime``: tracking and skeleton metrics only). ``sgd_frames`` limits
-    the
+    file rendered with ``t4d synth --from-anime``: tracking and skeleton metrics only). ``sgd_frames`` limits the
     reference-optimiser run to the first N frames (None: all); the comparison uses the same frames of both.
     ``track``/``skeleton``/``transfer`` are extra stage settings (pipeline config keys), as (key, value)
     pairs.

@@ -1,7 +1,6 @@
 """``t4d bench [--suite quick|full|tiny] [--anime-dir DIR] [--jobs N] -o BENCH``: the evaluation protocol.
 
-Runs every sequence of the suite (each in its own process, ``--jobs`` at a time) into ``BENCH/seq/<name>/``
-and
+Runs every sequence of the suite (each in its own process, ``--jobs`` at a time) into ``BENCH/seq/<name>/`` and
 writes ``BENCH/results.csv``, ``BENCH/summary.md``, ``BENCH/report.html`` and ``BENCH/bench.json``.
 """
 

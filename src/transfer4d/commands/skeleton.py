@@ -1,7 +1,6 @@
 """``t4d skeleton OUT``: motion skeleton, skinning and skeletal motion from ``OUT/track.npz``.
 
-With ``--from-gt CAPTURE`` the track is built from the synthetic capture's ground truth instead (the
-source-frame
+With ``--from-gt CAPTURE`` the track is built from the synthetic capture's ground truth instead (the source-frame
 pixels' true positions over time) and saved as ``OUT/track.npz``, so the folder has the usual layout.
 Writes ``OUT/skeleton.npz``, ``OUT/skeleton.bvh`` and ``OUT/skeleton_metrics.json``.
 """

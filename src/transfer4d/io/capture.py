@@ -2,8 +2,7 @@
 (+ optional ``mask/``), or a single ``.npz`` / ``.npy`` depth stack.
 
 Frames are ordered by the last number in their file name (``frame_2.png`` before ``frame_10.png``).
-Masks are matched to depth frames by that number (or, failing it, by file stem); a mask may exist for only
-some frames.
+Masks are matched to depth frames by that number (or, failing it, by file stem); a mask may exist for only some frames.
 """
 
 from __future__ import annotations

@@ -2,8 +2,7 @@
 
 - ``reconstruction_error``: RMS of ‖Traj − AM‖ over vertices and frames (``re_m``), divided by a diagonal
   (``re_rel``).
-- ``point_to_plane_error``: mean |(p − c) · n| from reconstructed points p to the closest point c of the
-complete
+- ``point_to_plane_error``: mean |(p − c) · n| from reconstructed points p to the closest point c of the complete
   ground-truth mesh at the same frame (n: that triangle's unit normal), metres.
 - ``joint_error``: mean distance from each visible ground-truth joint to the nearest extracted joint, metres.
 - ``source_vertex_gt_joints`` / ``gt_limbs`` / ``limb_coverage``: which ground-truth limbs (chains ending in a
@@ -120,8 +119,7 @@ def limb_coverage(
 
     vertex_gt_joint    : (V,) dominant GT joint of each source vertex (−1 = unknown)
     bone_vertex_labels : (V,) extracted bone of each source vertex
-    A limb is visible when ≥ ``min_visible_vertices`` source vertices are dominated by its joints; a bone
-    belongs
+    A limb is visible when ≥ ``min_visible_vertices`` source vertices are dominated by its joints; a bone belongs
     to a limb when ≥ ``majority`` of its vertices are.
     returns : {"visible": [names], "covered": [names], "missing": [names]}
     """

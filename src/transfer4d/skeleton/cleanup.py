@@ -2,8 +2,7 @@
 
 Order: cycles are contracted first (each biconnected block with a cycle becomes one node), then disjoint
 components are joined by their nearest node pairs (a minimum spanning tree over components), then leaf
-branches of at most ``max_prune_nodes`` nodes are removed (repeated until none is left). Vertices of removed
-or
+branches of at most ``max_prune_nodes`` nodes are removed (repeated until none is left). Vertices of removed or
 merged nodes move to the node that absorbs them, so the vertex → node map stays complete.
 """
 

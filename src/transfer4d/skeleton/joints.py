@@ -5,8 +5,7 @@
 For a unit normal n, ‖(j − v) × n‖² = (j − v)ᵀ (I − n nᵀ)(j − v): the distance of j from the line through v
 along
 n. Points on the visible surface of a limb have normals through its axis, so this term pulls the node from the
-visible surface to the medial axis; the Euclidean term keeps it near the data and the smoothness term keeps
-the
+visible surface to the medial axis; the Euclidean term keeps it near the data and the smoothness term keeps the
 curve smooth. Each node gets a 3×3 data block A_i = Σ_v λ_cpp (I − n nᵀ) + λ_eucl I (built for all nodes at
 once
 with ``np.add.at``); the system (A + λ_smooth L ⊗ I₃) j = b is solved with one sparse factorisation.

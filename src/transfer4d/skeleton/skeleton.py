@@ -290,8 +290,7 @@ def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
     i.e.
     what transfer consumes), ``joints``, ``bones``, ``seconds`` (stage, without the baseline).
 
-    The diagonal is the GT complete mesh's bounding-box diagonal over the sequence when ``gt`` is given, else
-    the
+    The diagonal is the GT complete mesh's bounding-box diagonal over the sequence when ``gt`` is given, else the
     source mesh's own.
     """
     from transfer4d.kinematics import forward_kinematics, skinning_matrices

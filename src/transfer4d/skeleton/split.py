@@ -1,7 +1,6 @@
 """Motion-based bone splitting.
 
-A curve C_ik runs between two functional nodes (leaves or branch nodes). Its residual cost RC(i, k) is the
-mean
+A curve C_ik runs between two functional nodes (leaves or branch nodes). Its residual cost RC(i, k) is the mean
 over frames of the summed squared residuals of the best rigid motion (Kabsch) taking the rest positions of the
 vertices mapped to nodes i..k to their positions at that frame. The split node r* minimises
 RC(i, r−1) + RC(r, k); the curve is split when ε = 1 − (RC(i, r−1) + RC(r, k)) / RC(i, k) > ε_split,

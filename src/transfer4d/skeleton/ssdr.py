@@ -6,16 +6,12 @@ Alternates
   Kabsch fit of x_v to r_v / W(v, b) with weights W(v, b)², batched over frames;
 - **weights** (independent per vertex): min ‖A_v w − y_v‖² + λ ‖w − w̄_v‖² s.t. w ≥ 0, Σ w = 1 over the
 vertex's
-  candidate bones, where w̄_v is the mean weight of its mesh neighbours (Laplacian smoothness). The normal
-  matrix
-  A_vᵀA_v needs only per-bone-pair sums Σ_t S_kᵀ S_l (4×4), so it costs O(V·C²) after an O(B²T) precompute;
-  the
+  candidate bones, where w̄_v is the mean weight of its mesh neighbours (Laplacian smoothness). The normal matrix
+  A_vᵀA_v needs only per-bone-pair sums Σ_t S_kᵀ S_l (4×4), so it costs O(V·C²) after an O(B²T) precompute; the
   constrained solve is a batched active-set on the small KKT systems.
 
-Why not py-dem-bones (Dem Bones)? Its API works when seeded with one-hot labels (see the test), but at 70k
-vertices
-× 120 frames × 20 bones ten iterations take ≈ 14 s on 2 cores — the whole stage budget. Here transforms are
-fitted
+Why not py-dem-bones (Dem Bones)? Its API works when seeded with one-hot labels (see the test), but at 70k vertices
+× 120 frames × 20 bones ten iterations take ≈ 14 s on 2 cores — the whole stage budget. Here transforms are fitted
 on a stratified vertex sample and the weights solved for every vertex, which keeps bear-scale inputs to a few
 seconds. ``dem_bones_ssdr`` wraps Dem Bones for cross-checks.
 

@@ -2,8 +2,7 @@
 
 Joints are the functional nodes (leaves, branch nodes) plus the split nodes; a bone joins consecutive joints
 along a curve and owns the curve nodes between them. The root is the most central joint: the one whose largest
-path length (along bones, in metres) to any other joint is smallest. Bones point away from the root; joints
-are
+path length (along bones, in metres) to any other joint is smallest. Bones point away from the root; joints are
 ordered breadth-first from it, so parents precede children.
 """
 

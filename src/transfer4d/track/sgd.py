@@ -10,8 +10,7 @@ with (λ_data, λ_arap) = (1000, 10), learning rate 6e-2 decayed ×0.999 per ite
 
 What is implemented: **Adam** (β = (0.9, 0.999), ε = 1e-8), as the published PyTorch code used, with
 analytic gradients in plain numpy. Rotations are updated in the tangent space: the Adam step s_θ of node j is
-applied as R_j ← exp(−[s_θ]×) R_j, which for small steps equals Adam on an axis-angle parameter at the
-current rotation.
+applied as R_j ← exp(−[s_θ]×) R_j, which for small steps equals Adam on an axis-angle parameter at the current rotation.
 """
 
 from __future__ import annotations

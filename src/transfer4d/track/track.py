@@ -56,8 +56,7 @@ class TrackSettings:
     retry_poor        : (gn) a frame whose quick silhouette check (projected vertices vs mask) falls below
                         ``poor_iou`` is registered again with a large-motion stage of ``coarse_iterations``
                         first (see ``GNSettings.coarse_iterations``); the better of the two fits is kept.
-                        Only a sudden drop (by more than ``retry_drop`` from the neighbouring frame) is
-                        retried
+                        Only a sudden drop (by more than ``retry_drop`` from the neighbouring frame) is retried
     predict_motion    : (gn) initialise each frame by constant-velocity extrapolation of the two previous
                         frames' node transforms (instead of the previous frame's), which removes most of the
                         lag of ICP-type trackers along weakly observed directions (sliding along a body)

@@ -10,8 +10,7 @@ substitution for all bones at once.
 Weights belong to joints: bone parent→child moves with the parent joint's transform, so a joint's weight is
 the sum over its child bones; leaf joints get no weight. Vertices that see no bone get heat only by
 diffusion; a connected component in which no vertex sees a bone (a loose piece) uses its nearest bones
-instead, and any row still without weight gets its nearest bone — both are counted in the result, never
-silent."""
+instead, and any row still without weight gets its nearest bone — both are counted in the result, never silent."""
 
 from __future__ import annotations
 

@@ -8,8 +8,7 @@ dictionaries; the joint names and topology of a family never depend on the prese
 
 Primitive: a scaled round cone — the points within radius ``ra + t (rb − ra)`` of the segment ``a → b`` —
 measured in a space divided per axis by ``scale`` (so ``a = b`` with radii 1 and ``scale = (rx, ry, rz)`` is
-an ellipsoid). ``blend_m`` is the smooth-union radius used when the primitive joins the surface built before
-it.
+an ellipsoid). ``blend_m`` is the smooth-union radius used when the primitive joins the surface built before it.
 """
 
 from __future__ import annotations

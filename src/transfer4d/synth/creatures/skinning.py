@@ -3,8 +3,7 @@
 For a vertex, joint ``j`` gets ``s_j`` = the signed distance to the nearest primitive it owns (0 on the
 primitive that produced the surface there, > 0 for primitives farther away). Weights are a soft-min over
 joints, ``w_j ∝ exp(−(s_j − min_k s_k) / τ)`` with ``τ = TAU_FRACTION ·`` the local radius of the closest
-primitive, so the blend spans about one limb radius either side of a joint; the 4 largest are kept and
-renormalised.
+primitive, so the blend spans about one limb radius either side of a joint; the 4 largest are kept and renormalised.
 """
 
 from __future__ import annotations

@@ -2,8 +2,7 @@
 
 Field: ``f(p) = smin_k(... smin_k(d_0(p), d_1(p)) ..., d_P(p))`` with the polynomial smooth minimum
 ``smin_k(a, b) = min(a, b) − k/4 · max(k − |a − b|, 0)² / k²`` (exactly ``min`` once ``|a − b| ≥ k``),
-negative inside. Every ``d_i`` is 1-Lipschitz up to its taper (``1 + |rb − ra| / |b − a|``) and so is the
-fold.
+negative inside. Every ``d_i`` is 1-Lipschitz up to its taper (``1 + |rb − ra| / |b − a|``) and so is the fold.
 
 Evaluation only near the surface: the grid is cut into blocks of ``BLOCK³`` points; ``f`` at the block centres
 decides, by the Lipschitz bound, which blocks can hold the surface; those blocks are evaluated point by point,
@@ -41,8 +40,7 @@ def smin(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
 
 
 def primitive_distance(points: np.ndarray, prims: dict, i: int, *, with_radius: bool = False):
-    """Approximate signed distance (metres) from ``points`` (..., 3) to primitive ``i``; optionally the local
-    radius.
+    """Approximate signed distance (metres) from ``points`` (..., 3) to primitive ``i``; optionally the local radius.
 
     prims : dict of arrays from ``Blueprint.arrays()`` (a, b (P, 3); ra, rb (P,); scale (P, 3))
     returns d (...,) [and the primitive's radius at the closest axis point, metres, (...,)]
