@@ -96,8 +96,10 @@ def test_track_npz_round_trip(tmp_path):
     path = save_track(tmp_path / "track.npz", track)
     back = load_track(path)
     assert back.source_frame == 0
-    for k in ("vertices", "faces", "normals", "trajectory", "node_rotations"):
+    for k in ("vertices", "faces", "normals", "node_rotations"):
         assert np.array_equal(getattr(back, k), getattr(track, k))
+    # track.npz stores the trajectory as float32 (the format): equal to float32 precision
+    assert np.array_equal(back.trajectory, track.trajectory.astype(np.float32))
     arrays = load_npz(path)
     arrays.pop("trajectory")
     save_npz(tmp_path / "bad.npz", arrays)

@@ -22,21 +22,14 @@ log = logging.getLogger(__name__)
 
 
 def _ground_truth_track(capture, gt, source_frame: int):
-    try:
-        from transfer4d.track.ground_truth import ground_truth_track
-    except ImportError:  # the track stage's helper is not there yet
-        from transfer4d.skeleton.fixtures import ground_truth_track_fallback
+    from transfer4d.track.ground_truth import ground_truth_track
 
-        log.warning("transfer4d.track.ground_truth not available: using the skeleton stage's fallback")
-        return ground_truth_track_fallback(capture, gt, source_frame=source_frame)
     return ground_truth_track(capture, gt, source_frame=source_frame)
 
 
 def _load_track(path: Path):
-    try:
-        from transfer4d.track.track import load_track
-    except ImportError:
-        from transfer4d.skeleton.skeleton import load_track
+    from transfer4d.track.track import load_track
+
     return load_track(path)
 
 

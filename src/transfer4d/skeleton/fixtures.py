@@ -60,32 +60,6 @@ def bending_tube(
     return V, F, N, traj + drift, W, elbow
 
 
-def ground_truth_track_fallback(capture, gt, *, source_frame: int = 0):
-    """Minimal ground-truth ``Track`` (used only while ``transfer4d.track.ground_truth`` is not available).
-
-    Source mesh: the source frame's object pixels (``gt.pixel_face >= 0``) triangulated by
-    ``track.depth_mesh.build_depth_mesh``; each vertex follows its pixel's complete-mesh surface point
-    (face + barycentrics) through the sequence.
-    """
-    from transfer4d.records import Track
-    from transfer4d.track.depth_mesh import build_depth_mesh
-
-    mask = gt.pixel_face[source_frame] >= 0
-    mesh = build_depth_mesh(capture.depth_m[source_frame], mask, capture.K)
-    r, c = mesh.vertex_pixel[:, 0], mesh.vertex_pixel[:, 1]
-    face = gt.pixel_face[source_frame, r, c]
-    bary = gt.pixel_bary[source_frame, r, c].astype(np.float64)
-    corners = gt.faces[face]  # (V, 3)
-    traj = np.einsum("vk,tvkc->tvc", bary, gt.vertices[:, corners])
-    T = traj.shape[0]
-    return Track(
-        vertices=traj[source_frame].copy(), faces=mesh.faces, normals=mesh.normals, source_frame=source_frame,
-        vertex_pixel=mesh.vertex_pixel, trajectory=traj, node_positions=np.zeros((0, 3)),
-        node_edges=np.zeros((0, 2), dtype=np.int64), node_rotations=np.zeros((T, 0, 3, 3)),
-        node_translations=np.zeros((T, 0, 3)),
-    )  # fmt: skip
-
-
 def star_mesh(
     *,
     directions: np.ndarray | None = None,

@@ -34,13 +34,10 @@ from transfer4d.skeleton.motion import SkeletalMotion, skeletal_motion
 from transfer4d.skeleton.split import functional_curves, node_moments, split_curve
 from transfer4d.skeleton.ssdr import SSDRResult, motion_cluster_labels, ssdr
 from transfer4d.skeleton.tree import JointTree, build_joint_tree
+from transfer4d.track.track import load_track, save_track  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
 
-TRACK_KEYS = (
-    "vertices", "faces", "normals", "source_frame", "vertex_pixel", "trajectory",
-    "node_positions", "node_edges", "node_rotations", "node_translations",
-)  # fmt: skip
 SKELETON_KEYS = (
     "joint_names", "joint_parents", "rest_joint_positions", "local_rotations", "root_translations",
     "joint_positions",
@@ -255,32 +252,6 @@ def load_motion_skeleton(path: str | Path) -> MotionSkeleton:
     return motion_skeleton_from_arrays(load_npz(path, required=SKELETON_KEYS), source=str(path))
 
 
-def save_track(path: str | Path, track: Track) -> Path:
-    """Write a ``Track`` as ``track.npz`` (one key per field)."""
-    arrays = {k: np.asarray(getattr(track, k)) for k in TRACK_KEYS}
-    arrays["source_frame"] = np.int64(track.source_frame)
-    return save_npz(path, arrays)
-
-
-def load_track(path: str | Path) -> Track:
-    """Read ``track.npz`` into a ``Track`` (``ArtefactError`` names the file on a missing key or bad
-    shape)."""
-    a = load_npz(path, required=TRACK_KEYS)
-    try:
-        return Track(
-            vertices=np.asarray(a["vertices"], dtype=np.float64),
-            faces=np.asarray(a["faces"], dtype=np.int64),
-            normals=np.asarray(a["normals"], dtype=np.float64),
-            source_frame=int(a["source_frame"]),
-            vertex_pixel=np.asarray(a["vertex_pixel"], dtype=np.int64),
-            trajectory=np.asarray(a["trajectory"], dtype=np.float64),
-            node_positions=np.asarray(a["node_positions"], dtype=np.float64),
-            node_edges=np.asarray(a["node_edges"], dtype=np.int64),
-            node_rotations=np.asarray(a["node_rotations"], dtype=np.float64),
-            node_translations=np.asarray(a["node_translations"], dtype=np.float64),
-        )
-    except ValueError as exc:
-        raise ArtefactError(f"{path}: inconsistent track arrays ({exc})") from None
 
 
 # ------------------------------------------------------------------------------------------------ metrics
