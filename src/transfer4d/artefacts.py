@@ -6,11 +6,12 @@ temporary name in the same folder, then ``os.replace`` renames it (atomic on POS
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -20,14 +21,27 @@ from transfer4d.errors import ArtefactError
 SCHEMA_VERSION = 1
 
 
-def _atomic_target(path: Path) -> tuple[int, str]:
-    """A temporary file beside ``path`` with the permissions a plain ``open`` would give (mkstemp uses 0600)."""
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success it is renamed onto ``path``, on any error removed.
+
+    Every artefact writer goes through this, so a crash or Ctrl-C never leaves a half-written file. The
+    temporary gets the permissions a plain ``open`` would give (``mkstemp`` alone uses 0600).
+    """
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)
-    return fd, tmp
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def save_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], *, compress: bool = True) -> Path:
@@ -37,20 +51,13 @@ def save_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], *, compr
     and level 1 writes them several times faster than numpy's default for a few percent more bytes.
     """
     path = Path(path)
-    fd, tmp = _atomic_target(path)
-    os.close(fd)
     method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
-    try:
-        payload = {"schema_version": np.int64(SCHEMA_VERSION), **arrays}
-        with zipfile.ZipFile(tmp, "w", compression=method, compresslevel=1 if compress else None) as archive:
-            for key, value in payload.items():
-                with archive.open(f"{key}.npy", "w", force_zip64=True) as member:
-                    np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    payload = {"schema_version": np.int64(SCHEMA_VERSION), **arrays}
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", compression=method,
+                                                    compresslevel=1 if compress else None) as archive:
+        for key, value in payload.items():
+            with archive.open(f"{key}.npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
     return path
 
 
@@ -83,16 +90,9 @@ def _jsonable(value):
 def write_json(path: str | os.PathLike, obj) -> Path:
     """Write ``obj`` as indented JSON atomically (numpy scalars and arrays are converted)."""
     path = Path(path)
-    fd, tmp = _atomic_target(path)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(obj, fh, indent=2, default=_jsonable, allow_nan=True)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "w") as fh:
+        json.dump(obj, fh, indent=2, default=_jsonable, allow_nan=True)
+        fh.write("\n")
     return path
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from transfer4d.artefacts import atomic_path
 from transfer4d.errors import InputError, ShapeError
 
 log = logging.getLogger(__name__)
@@ -238,10 +239,8 @@ def write_glb(path: str | os.PathLike, **kwargs) -> Path:
     if path.suffix.lower() != ".glb":
         raise InputError(f"{path}: the result must be a .glb file")
     gltf = build_gltf(**kwargs)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    gltf.save_binary(str(tmp))
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        gltf.save_binary(str(tmp))
     log.info("wrote %s", path)
     return path
 

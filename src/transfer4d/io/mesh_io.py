@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from transfer4d.artefacts import atomic_path
 from transfer4d.errors import InputError, ShapeError
 
 log = logging.getLogger(__name__)
@@ -81,12 +82,9 @@ def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray)
     suffix = path.suffix.lower()
     if suffix not in WRITE_SUFFIXES:
         raise InputError(f"{path}: can only write {', '.join(WRITE_SUFFIXES)} meshes")
-    path.parent.mkdir(parents=True, exist_ok=True)
     mesh = trimesh.Trimesh(V, F, process=False)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         mesh.export(fh, file_type=suffix[1:])
-    os.replace(tmp, path)
     return path
 
 
