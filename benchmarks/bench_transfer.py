@@ -95,7 +95,6 @@ def cross_creature(frames: int, vertices: int, families=("quadruped", "biped", "
 def timing(frames: int, vertices: int) -> dict:
     """Biped (23 joints) human → stocky, ≈``vertices``-vertex target, ``frames`` frames; export included."""
     from transfer4d.io.bvh import write_bvh
-    from transfer4d.io.gltf import write_glb
 
     _, gt = make_synthetic_capture(
         family="biped", preset="human", motion="walk", frames=frames, vertices=5000, image_size=(72, 80)
@@ -107,18 +106,7 @@ def timing(frames: int, vertices: int) -> dict:
     r = transfer(src, tgt.rest_vertices, tgt.faces)
     with tempfile.TemporaryDirectory() as tmp:
         t1 = time.perf_counter()
-        write_glb(
-            Path(tmp) / "r.glb",
-            rest_vertices=r.rest_vertices,
-            faces=r.faces,
-            joint_names=r.motion.joint_names,
-            joint_parents=r.motion.joint_parents,
-            rest_joint_positions=r.motion.rest_joint_positions,
-            local_rotations=r.motion.local_rotations,
-            root_translations=r.motion.root_translations,
-            skin_joints=r.skin_joints,
-            skin_weights=r.skin_weights,
-        )
+        r.write_glb(Path(tmp) / "r.glb")
         write_bvh(Path(tmp) / "r.bvh", r.motion)
         export = time.perf_counter() - t1
     total = time.perf_counter() - t0

@@ -169,7 +169,6 @@ def command(
 ) -> None:
     """Embed the captured skeleton into a target mesh, skin it, retarget the motion, export glTF + BVH."""
     from transfer4d.io.bvh import write_bvh
-    from transfer4d.io.gltf import write_glb
     from transfer4d.io.mesh_io import write_mesh_sequence
     from transfer4d.metrics.transfer import transfer_metrics
     from transfer4d.progress import progress_bar
@@ -199,19 +198,7 @@ def command(
         result = transfer(skeleton, vertices, faces, settings=settings, name=name, progress=bar)
 
     t0 = time.perf_counter()
-    write_glb(
-        output,
-        rest_vertices=result.rest_vertices,
-        faces=result.faces,
-        joint_names=result.motion.joint_names,
-        joint_parents=result.motion.joint_parents,
-        rest_joint_positions=result.motion.rest_joint_positions,
-        local_rotations=result.motion.local_rotations,
-        root_translations=result.motion.root_translations,
-        skin_joints=result.skin_joints,
-        skin_weights=result.skin_weights,
-        fps=fps,
-    )
+    result.write_glb(output, fps=fps)
     written = [output]
     if bvh:
         written.append(write_bvh(output.with_suffix(".bvh"), result.motion, fps=fps))

@@ -99,6 +99,24 @@ class TransferResult:
         kept = np.nonzero(self.prepared.prepared_of_original >= 0)[0]
         return self.vertices[:, self.prepared.prepared_of_original[kept]], kept
 
+    def write_glb(self, path, *, fps: float = 30.0):
+        """Export the skinned, animated target as ``path`` (.glb, atomic); returns the path."""
+        from transfer4d.io.gltf import write_glb
+
+        return write_glb(
+            path,
+            rest_vertices=self.rest_vertices,
+            faces=self.faces,
+            joint_names=self.motion.joint_names,
+            joint_parents=self.motion.joint_parents,
+            rest_joint_positions=self.motion.rest_joint_positions,
+            local_rotations=self.motion.local_rotations,
+            root_translations=self.motion.root_translations,
+            skin_joints=self.skin_joints,
+            skin_weights=self.skin_weights,
+            fps=fps,
+        )
+
     def report(self) -> dict:
         names = self.motion.joint_names
         return {
