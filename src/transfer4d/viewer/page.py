@@ -23,6 +23,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from transfer4d.artefacts import atomic_path
 from transfer4d.errors import InputError
 from transfer4d.viewer.export import (
     DEFAULT_MAX_MESH_VERTICES,
@@ -124,17 +125,8 @@ def ensure_bundle() -> Path:
 
 
 def _write_atomic(path: Path, data: bytes | str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data.encode("utf-8") if isinstance(data, str) else data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data.encode("utf-8") if isinstance(data, str) else data)
 
 
 def write_viewer(
