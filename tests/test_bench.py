@@ -113,3 +113,21 @@ def test_tiny_suite_end_to_end_with_a_failing_sequence(tmp_path, monkeypatch):
     (bench / "summary.md").unlink()
     assert main(["bench", "--suite", "tiny", "--report-only", "-o", str(bench)]) == 0
     assert "tiny-broken" in (bench / "summary.md").read_text()
+
+
+def _is_timing(column: str) -> bool:
+    return column.endswith(("_s", "_mb", "s_per_frame", "_same_frames")) or column in ("sgd_time_ratio",)
+
+
+def test_same_command_gives_the_same_table(tmp_path):
+    """Seeds fixed and the curve skeleton reproducible: every column but times and memory repeats exactly."""
+    from transfer4d.cli import main
+
+    tables = []
+    for run in ("a", "b"):
+        assert main(["bench", "--suite", "tiny", "--jobs", "1", "-o", str(tmp_path / run)]) == 0
+        with open(tmp_path / run / "results.csv", newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        tables.append([{k: v for k, v in r.items() if not _is_timing(k)} for r in rows])
+    assert tables[0] == tables[1]
+    assert any(v not in ("", None) for v in tables[0][0].values() if v)  # compared something

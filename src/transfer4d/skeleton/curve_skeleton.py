@@ -26,6 +26,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from transfer4d.errors import InputError, ShapeError
+from transfer4d.skeleton.serial_pygel import serial_pygel
 
 log = logging.getLogger(__name__)
 
@@ -37,11 +38,13 @@ class CurveSkeleton:
     node_positions : (N, 3) float64 — metres
     edges          : (E, 2) int64 — node pairs, i < j, no duplicates
     vertex_node    : (V,) int64 — skeleton node of every mesh vertex (its separator set S_i)
+    reproducible   : whether MSLS ran seeded on one thread (``serial_pygel``): same input → same skeleton
     """
 
     node_positions: np.ndarray
     edges: np.ndarray
     vertex_node: np.ndarray
+    reproducible: bool = False
 
     def __post_init__(self):
         if self.node_positions.ndim != 2 or self.node_positions.shape[1] != 3:
@@ -149,6 +152,7 @@ def curve_skeleton(
     grow_thresh: int = 64,
     max_vertices: int = 10000,
     simplify: str = "cluster",
+    seed: int | None = 1,
 ) -> CurveSkeleton:
     """Local-separator curve skeleton of a triangle mesh, with the vertex → node map.
 
@@ -157,6 +161,8 @@ def curve_skeleton(
     grow_thresh  : MSLS separator growth limit (larger = coarser and faster)
     max_vertices : meshes with more vertices are reduced to about this many graph nodes first
     simplify     : "cluster" (voxel-grid vertex clustering, default) or "quadric" (see the module docstring)
+    seed         : run MSLS seeded on one thread (reproducible, see ``serial_pygel``); None = as pygel3d
+                   ships it (all cores, a different skeleton each call)
     returns      : ``CurveSkeleton`` (not yet cleaned: may have cycles or several components)
     """
     from pygel3d import graph
@@ -182,7 +188,8 @@ def curve_skeleton(
         log.info("simplified %d → %d vertices for the curve skeleton", len(V), len(work_V))
     else:
         work_E = canonical_edges(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]))
-    with _quiet_stdout():
+    serial = serial_pygel(seed) if seed is not None else contextlib.nullcontext(False)
+    with _quiet_stdout(), serial as reproducible:
         g = _graph_from_edges(work_V, work_E)
         skel, mapping = graph.MSLS_skeleton_and_map(g, grow_thresh=grow_thresh)
     node_ids = np.asarray(list(skel.nodes()), dtype=np.int64)
@@ -211,5 +218,8 @@ def curve_skeleton(
         vertex_node = work_node[nearest]
     log.info("curve skeleton: %d nodes, %d edges", len(node_ids), len(edges))
     return CurveSkeleton(
-        node_positions=positions_all[node_ids], edges=edges, vertex_node=vertex_node.astype(np.int64)
+        node_positions=positions_all[node_ids],
+        edges=edges,
+        vertex_node=vertex_node.astype(np.int64),
+        reproducible=bool(reproducible),
     )

@@ -77,6 +77,7 @@ class SkeletonResult:
     ssdr: SSDRResult
     baseline: SSDRResult | None
     seconds: dict = field(default_factory=dict)
+    reproducible: bool = False  # the curve skeleton ran seeded on one thread (``serial_pygel``)
 
     @property
     def skeleton(self) -> MotionSkeleton:
@@ -113,7 +114,9 @@ def skeletonize(
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
     cpu0 = time.process_time()
-    raw = curve_skeleton(X, track.faces, grow_thresh=s.grow_thresh, max_vertices=s.max_skeleton_vertices)
+    raw = curve_skeleton(
+        X, track.faces, grow_thresh=s.grow_thresh, max_vertices=s.max_skeleton_vertices, seed=s.seed
+    )
     seconds["curve_skeleton"] = time.perf_counter() - t0
     tick()
     t = time.perf_counter()
@@ -182,7 +185,7 @@ def skeletonize(
     curve = CurveSkeleton(node_positions=placed, edges=cleaned.edges, vertex_node=cleaned.vertex_node)
     return SkeletonResult(
         motion=motion, tree=tree, curve=curve, raw_node_positions=cleaned.node_positions,
-        ssdr=fit, baseline=baseline, seconds=seconds,
+        ssdr=fit, baseline=baseline, seconds=seconds, reproducible=raw.reproducible,
     )  # fmt: skip
 
 
@@ -293,6 +296,7 @@ def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
     out["seconds"] = result.seconds.get("total", float("nan"))
     out["cpu_seconds"] = result.seconds.get("total_cpu", float("nan"))
     out["seconds_by_step"] = result.seconds
+    out["reproducible"] = bool(result.reproducible)
     if gt is not None and gt.vertices.shape[0] == Y.shape[0]:
         out["p2p_m"] = rm.point_to_plane_error(AM, gt.vertices, gt.faces)
         out["p2p_rel"] = out["p2p_m"] / diag
