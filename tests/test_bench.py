@@ -100,6 +100,8 @@ def test_tiny_suite_end_to_end_with_a_failing_sequence(tmp_path, monkeypatch):
     good, broken = by_name["tiny-quadruped-bear-walk"], by_name["tiny-broken"]
     assert good["status"] == "ok", good["error"]
     assert 0.5 < float(good["iou_mean"]) <= 1.0
+    assert 0.5 < float(good["iou_oracle_mean"]) <= 1.0  # the IoU ceiling (perfect tracker of the same mesh)
+    assert float(good["iou_vs_oracle"]) == pytest.approx(float(good["iou_mean"]) / float(good["iou_oracle_mean"]))
     assert float(good["joints"]) >= 2 and 0.0 <= float(good["cross_pje"]) <= 100.0
     assert float(good["track_s"]) > 0 and float(good["peak_rss_mb"]) > 50
     assert broken["status"] == "failed" and "synth" in broken["error"]

@@ -36,6 +36,83 @@ def _check(name: str, array: np.ndarray, shape: tuple, dims: dict[str, int]) -> 
             dims[want] = got
 
 
+class FrameNotLoadedError(LookupError):
+    """A frame of a ``FrameSubset`` that was not loaded was asked for (a bug in the caller, not a user error)."""
+
+
+class FrameSubset:
+    """Some frames of a per-frame array of shape (T, ...), held without the others.
+
+    ``gt.npz``'s per-pixel truth (pixel_face (T, H, W), pixel_bary (T, H, W, 3)) is large; a stage that needs
+    only the source frame's reads just that frame (``load_ground_truth(path, pixel_frames=[s])``) into one of
+    these. Index it as the full array, by frame: ``a[t]`` and ``a[t, rows, cols]`` give frame t's data for a
+    loaded frame and raise ``FrameNotLoadedError`` for any other (never zeros); ``a[i:j]`` keeps the loaded
+    frames within that range, renumbered as slicing the full array would. Whole-array use (``np.asarray(a)``,
+    ``a >= 0``, iteration) raises ``TypeError``.
+
+    data       : (k, ...) the loaded frames, in the order of ``frames``
+    frames     : k distinct frame indices in [0, num_frames), increasing
+    num_frames : T, the full array's first dimension
+    shape      : (T, ...) the full array's shape; ``ndim``, ``dtype`` as the full array's
+    """
+
+    __slots__ = ("data", "frames", "num_frames", "_row")
+
+    def __init__(self, data: np.ndarray, frames, num_frames: int):
+        frames = tuple(int(t) for t in frames)
+        if data.ndim < 1 or data.shape[0] != len(frames):
+            raise ShapeError(f"FrameSubset: {len(frames)} frames but data has shape {data.shape}")
+        if list(frames) != sorted(set(frames)) or (frames and not 0 <= frames[0] <= frames[-1] < num_frames):
+            raise ShapeError(f"FrameSubset: frames must be increasing in [0, {num_frames}), got {frames}")
+        self.data = data
+        self.frames = frames
+        self.num_frames = int(num_frames)
+        self._row = {t: i for i, t in enumerate(frames)}
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return (self.num_frames,) + self.data.shape[1:]
+
+    @property
+    def ndim(self) -> int:
+        return self.data.ndim
+
+    @property
+    def dtype(self) -> np.dtype:
+        return self.data.dtype
+
+    def __len__(self) -> int:
+        return self.num_frames
+
+    def __repr__(self) -> str:
+        return f"FrameSubset(shape={self.shape}, dtype={self.dtype}, frames={self.frames})"
+
+    def __getitem__(self, key):
+        first, rest = (key[0], key[1:]) if isinstance(key, tuple) and key else (key, ())
+        if isinstance(first, slice):
+            if rest:
+                raise TypeError("FrameSubset: a slice of frames takes no further indices")
+            picked = range(self.num_frames)[first]
+            keep = [(j, self._row[t]) for j, t in enumerate(picked) if t in self._row]
+            return FrameSubset(self.data[[i for _, i in keep]], [j for j, _ in keep], len(picked))
+        if isinstance(first, bool) or not isinstance(first, int | np.integer):
+            raise TypeError(f"FrameSubset: index by frame number or a slice of frames, not {first!r}")
+        t = int(first) + (self.num_frames if first < 0 else 0)
+        if t not in self._row:
+            raise FrameNotLoadedError(
+                f"frame {int(first)} was not loaded (loaded frames: {list(self.frames)} of {self.num_frames})"
+            )
+        return self.data[(self._row[t],) + rest]
+
+    def __iter__(self):
+        raise TypeError("FrameSubset: iterate over .frames and index those")
+
+    def __array__(self, dtype=None, copy=None):
+        raise TypeError(
+            f"FrameSubset holds frames {list(self.frames)} of {self.num_frames} only; index a loaded frame"
+        )
+
+
 @dataclass(frozen=True)
 class Capture:
     """A depth video, as recorded.
@@ -84,8 +161,12 @@ class GroundTruth:
     faces                : (F, 3) int64 — complete mesh triangles
     vertices             : (T, V, 3) float64 — complete mesh per frame, metres, camera frame
     rest_vertices        : (V, 3) float64 — rest pose (same frame as rest_joint_positions)
-    pixel_face           : (T, H, W) int32 — complete-mesh face under each pixel, −1 = background
-    pixel_bary           : (T, H, W, 3) float32 — barycentrics within ``pixel_face``
+    pixel_face           : (T, H, W) int32 — complete-mesh face under each pixel, −1 = background; or a
+                           ``FrameSubset`` of shape (T, H, W) holding only some frames (``load_ground_truth(
+                           path, pixel_frames=[s])``): ``pixel_face[t]`` raises ``FrameNotLoadedError`` for a
+                           frame that was not loaded
+    pixel_bary           : (T, H, W, 3) float32 — barycentrics within ``pixel_face`` (a ``FrameSubset`` with
+                           the same frames when ``pixel_face`` is one)
     joint_names          : (J,) str
     joint_parents        : (J,) int64 — −1 for the root (joint 0)
     rest_joint_positions : (J, 3) float64
@@ -119,6 +200,9 @@ class GroundTruth:
         if self.pixel_face is not None:
             _check("pixel_face", self.pixel_face, ("T", "H", "W"), dims)
             _check("pixel_bary", self.pixel_bary, ("T", "H", "W", 3), dims)
+            subsets = [isinstance(a, FrameSubset) for a in (self.pixel_face, self.pixel_bary)]
+            if any(subsets) and not (all(subsets) and self.pixel_face.frames == self.pixel_bary.frames):
+                raise ShapeError("pixel_face and pixel_bary must hold the same frames")
         if self.joint_parents is not None:
             _check("joint_parents", self.joint_parents, ("J",), dims)
             _check("rest_joint_positions", self.rest_joint_positions, ("J", 3), dims)

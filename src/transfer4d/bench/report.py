@@ -19,8 +19,8 @@ import numpy as np
 CSV_COLUMNS = (
     "name", "kind", "family", "preset", "motion", "target_preset", "frames", "image", "seed", "bear_scale",
     "status", "error",
-    "vertices", "nodes", "iou_mean", "dic_mean", "track_err_rel", "track_s", "track_s_per_frame",
-    "track_peak_mb",
+    "vertices", "nodes", "iou_mean", "iou_oracle_mean", "iou_vs_oracle", "dic_mean", "track_err_rel", "track_s",
+    "track_s_per_frame", "track_peak_mb",
     "sgd_frames", "main_s_per_frame_same_frames", "sgd_s_per_frame", "sgd_iou_mean", "sgd_track_err_rel",
     "main_track_err_rel_same_frames",
     "sgd_time_ratio", "sgd_err_ratio",
@@ -61,6 +61,8 @@ PUBLISHED_CSVS = (
 # Aggregated metrics: (key, label, format).
 AGGREGATE = (
     ("iou_mean", "tracking IoU (mean over frames)", ".3f"),
+    ("iou_oracle_mean", "tracking IoU ceiling: the source mesh moved by the true motion", ".3f"),
+    ("iou_vs_oracle", "tracking IoU ÷ that ceiling", ".3f"),
     ("dic_mean", "tracking DIC (1/m²)", ".2e"),
     ("track_err_rel", "tracking error / GT diagonal", ".4f"),
     ("track_s_per_frame", "tracking s / frame", ".2f"),
@@ -98,6 +100,7 @@ PER_SEQUENCE = (
     ("status", "status", "s"),
     ("frames", "frames", "d"),
     ("iou_mean", "IoU", ".3f"),
+    ("iou_oracle_mean", "IoU ceil", ".3f"),
     ("dic_mean", "DIC", ".2e"),
     ("track_err_rel", "trk err", ".4f"),
     ("sgd_time_ratio", "sgd t×", ".2f"),
@@ -341,7 +344,10 @@ def summary_markdown(rows: list[dict], meta: dict, published: list[dict]) -> str
         ]
     lines += [
         "",
-        "Columns: IoU/DIC as `t4d track` (DIC in 1/m²); trk err = mean vertex error / GT bounding-box "
+        "Columns: IoU/DIC as `t4d track` (DIC in 1/m²); IoU ceil (`iou_oracle_mean`) = the IoU of a perfect "
+        "tracker: the same incomplete source-frame mesh moved with the true motion and scored against the same "
+        "masks, so surface hidden in the source frame keeps it below 1 and IoU ÷ ceiling (`iou_vs_oracle`) "
+        "is the share of the reachable IoU the tracker gets; trk err = mean vertex error / GT bounding-box "
         "diagonal; "
         "sgd t×/err× = reference optimiser (`--solver sgd`) ÷ main solver, seconds per frame and error on "
         "the "

@@ -190,6 +190,8 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
         vertices=_f(track, "vertices"),
         nodes=_f(track, "nodes"),
         iou_mean=_f(track, "iou_mean"),
+        iou_oracle_mean=_f(track, "iou_oracle_mean"),
+        iou_vs_oracle=_f(track, "iou_vs_oracle"),
         dic_mean=_f(track, "dic_mean"),
         track_err_rel=_f(track, "track_err_rel"),
         track_s=_f(track, "seconds"),
@@ -206,6 +208,7 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
     )
     row["skel_vs_ssdr"] = _ratio(row["re_rel"], row["re_rel_ssdr_only"])
     per_frame["iou"] = list(track.get("iou_per_frame") or [])
+    per_frame["iou_oracle"] = list(track.get("iou_oracle_per_frame") or [])
     per_frame["track_err_m"] = list(track.get("track_err_per_frame_m") or [])
     if cross is not None:
         row.update(_transfer_fields("cross", cross))
@@ -281,8 +284,8 @@ def run_sequence(spec: SequenceSpec, bench_dir: Path) -> dict:
     -------
     dict
         The result row: the spec's fields, ``status`` (``ok``/``partial``/``failed``), ``error`` and the metrics
-        (None where not measured), plus ``per_frame`` (lists per frame: ``iou``, ``track_err_m`` in metres,
-        ``sgd_track_err_m``). Also written to ``seq/<name>/bench_row.json``.
+        (None where not measured), plus ``per_frame`` (lists per frame: ``iou``, ``iou_oracle``, ``track_err_m``
+        in metres, ``sgd_track_err_m``). Also written to ``seq/<name>/bench_row.json``.
     """
     seq = Path(bench_dir) / "seq" / spec.name
     seq.mkdir(parents=True, exist_ok=True)

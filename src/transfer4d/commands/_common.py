@@ -13,6 +13,27 @@ import click
 from transfer4d.errors import InputError
 
 
+class SourceFrameType(click.ParamType):
+    """``--source-frame``: a frame index (≥ 0) or ``auto``. A bad value is an ``InputError`` (one line, exit 2);
+    whether the index exists is checked against the capture later."""
+
+    name = "INTEGER|auto"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, str) and value.strip().lower() == "auto":
+            return "auto"
+        try:
+            frame = value if isinstance(value, int) and not isinstance(value, bool) else int(str(value).strip())
+        except ValueError:
+            raise InputError(f"--source-frame must be a frame index or 'auto', got {value!r}") from None
+        if frame < 0:
+            raise InputError(f"--source-frame must be a frame index ≥ 0 or 'auto', got {frame}")
+        return frame
+
+
+SOURCE_FRAME = SourceFrameType()
+
+
 def capture_options(func):
     """``--intrinsics FILE`` and ``--depth-scale S`` for commands that read a capture."""
     func = click.option(

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from transfer4d.commands._common import SOURCE_FRAME
 from transfer4d.errors import InputError
 from transfer4d.pipeline import STAGE_ORDER, RunConfig, run_pipeline, summary_rows
 
@@ -98,7 +99,12 @@ def execute_run(
 )
 @click.option("--solver", type=click.Choice(["gn", "sgd"]), default=None, help="Tracking solver.")
 @click.option("--frames", type=int, default=None, help="Use only the first N frames.")
-@click.option("--source-frame", type=int, default=None, help="Frame that becomes the source mesh.")
+@click.option(
+    "--source-frame",
+    type=SOURCE_FRAME,
+    default=None,
+    help="Frame that becomes the source mesh, or 'auto' (largest silhouette).",
+)
 @click.option("--near", type=float, default=None, help="Near depth limit (m) for segmentation.")
 @click.option("--far", type=float, default=None, help="Far depth limit (m) for segmentation.")
 @click.option("--remove-floor", is_flag=True, help="Remove a dominant floor plane (RANSAC).")

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import replace
 from pathlib import Path
 
 import click
 
 from transfer4d.artefacts import record_capture_path, write_json
-from transfer4d.commands._common import capture_options
+from transfer4d.commands._common import SOURCE_FRAME, capture_options
+from transfer4d.errors import InputError
 from transfer4d.progress import progress_bar
 
 log = logging.getLogger(__name__)
@@ -34,7 +36,11 @@ log = logging.getLogger(__name__)
     help="gn: Gauss–Newton/LM (fast); sgd: the published gradient-descent setting (reference).",
 )
 @click.option(
-    "--source-frame", type=int, default=0, show_default=True, help="Frame that becomes the source mesh."
+    "--source-frame",
+    type=SOURCE_FRAME,
+    default=0,
+    show_default=True,
+    help="Frame that becomes the source mesh, or 'auto': the frame with the largest segmented silhouette.",
 )
 @click.option(
     "--near", "near_m", type=float, default=None, help="Near depth limit (m) where there is no mask."
@@ -97,12 +103,13 @@ def command(
     """Track the incomplete source mesh through every frame of CAPTURE."""
     from transfer4d.io.capture import read_capture
     from transfer4d.io.ground_truth import find_ground_truth
-    from transfer4d.track.track import TrackSettings, run_track, save_track
+    from transfer4d.track.track import TrackSettings, resolve_source_frame, run_track, save_track
+
+    auto_source = source_frame == "auto"
 
     capture = read_capture(capture_path, intrinsics=intrinsics, depth_scale=depth_scale)
-    gt = find_ground_truth(capture_path)
     if max_frames is not None:
-        capture, gt = _first_frames(capture, gt, max_frames)
+        capture = _first_frames(capture, max_frames)
     settings = TrackSettings(
         source_frame=source_frame,
         near_m=near_m,
@@ -120,8 +127,21 @@ def command(
     overrides = {k: v for k, v in (("iterations", iterations), ("points", points)) if v is not None}
     if overrides:
         settings = replace(settings, **{solver: replace(getattr(settings, solver), **overrides)})
+    select_s = time.perf_counter()
+    if auto_source:
+        settings = replace(settings, source_frame=resolve_source_frame(capture, settings))
+    select_s = time.perf_counter() - select_s
+    T = capture.num_frames
+    if not 0 <= settings.source_frame < T:
+        raise InputError(f"--source-frame {settings.source_frame} is out of range: the capture has {T} frames")
+    # the error metrics need the per-pixel truth of the source frame only: read just that frame of it
+    gt = find_ground_truth(capture_path, pixel_frames=[settings.source_frame])
+    if gt is not None and max_frames is not None:
+        gt = _first_gt_frames(gt, capture.num_frames)
     with progress_bar("track") as progress:
         result = run_track(capture, settings=settings, progress=progress, gt=gt)
+    if auto_source:  # resolved above (the ground truth is read for that frame only)
+        result.metrics.update(source_frame_auto=True, source_frame_select_s=float(select_s))
     out.mkdir(parents=True, exist_ok=True)
     save_track(out / "track.npz", result.track, graph=result.graph)
     write_json(out / "track_metrics.json", result.metrics)
@@ -139,14 +159,13 @@ def command(
     click.echo(f"wrote {out / 'track.npz'} and {out / 'track_metrics.json'}")
 
 
-def _first_frames(capture, gt, n: int):
-    from transfer4d.errors import InputError
+def _first_frames(capture, n: int):
     from transfer4d.records import Capture
 
     if n < 1:
         raise InputError(f"--frames must be ≥ 1, got {n}")
     n = min(n, capture.num_frames)
-    cap = Capture(
+    return Capture(
         depth_m=capture.depth_m[:n],
         K=capture.K,
         frame_names=capture.frame_names[:n],
@@ -154,15 +173,17 @@ def _first_frames(capture, gt, n: int):
         mask_present=None if capture.mask_present is None else capture.mask_present[:n],
         source=capture.source,
     )
-    if gt is not None:
-        gt = replace(
-            gt,
-            vertices=gt.vertices[:n],
-            pixel_face=None if gt.pixel_face is None else gt.pixel_face[:n],
-            pixel_bary=None if gt.pixel_bary is None else gt.pixel_bary[:n],
-            joint_positions=None if gt.joint_positions is None else gt.joint_positions[:n],
-            joint_transforms=None if gt.joint_transforms is None else gt.joint_transforms[:n],
-            local_rotations=None if gt.local_rotations is None else gt.local_rotations[:n],
-            root_translations=None if gt.root_translations is None else gt.root_translations[:n],
-        )
-    return cap, gt
+
+
+def _first_gt_frames(gt, n: int):
+    """The ground truth's first n frames (every per-frame field)."""
+    return replace(
+        gt,
+        vertices=gt.vertices[:n],
+        pixel_face=None if gt.pixel_face is None else gt.pixel_face[:n],
+        pixel_bary=None if gt.pixel_bary is None else gt.pixel_bary[:n],
+        joint_positions=None if gt.joint_positions is None else gt.joint_positions[:n],
+        joint_transforms=None if gt.joint_transforms is None else gt.joint_transforms[:n],
+        local_rotations=None if gt.local_rotations is None else gt.local_rotations[:n],
+        root_translations=None if gt.root_translations is None else gt.root_translations[:n],
+    )

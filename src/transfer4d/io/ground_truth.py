@@ -4,14 +4,16 @@ docs/conventions.md). Written compressed; bulk arrays as float32 / int32 so any 
 from __future__ import annotations
 
 import json
+import zipfile
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from transfer4d.artefacts import load_npz, save_npz
-from transfer4d.errors import InputError
+from transfer4d.artefacts import save_npz
+from transfer4d.errors import ArtefactError, InputError
 from transfer4d.kinematics import rebase_motion
-from transfer4d.records import GroundTruth, MotionSkeleton
+from transfer4d.records import FrameSubset, GroundTruth, MotionSkeleton
 
 GT_FILENAME = "gt.npz"
 _SKELETON_KEYS = (
@@ -23,6 +25,7 @@ _SKELETON_KEYS = (
     "root_translations",
     "skin_weights",
 )
+_PIXEL_KEYS = ("pixel_face", "pixel_bary")
 
 
 def save_ground_truth(path: str | Path, gt: GroundTruth) -> Path:
@@ -32,6 +35,8 @@ def save_ground_truth(path: str | Path, gt: GroundTruth) -> Path:
         "rest_vertices": gt.rest_vertices.astype(np.float32),
         "metadata_json": np.array(json.dumps(gt.metadata)),
     }
+    if isinstance(gt.pixel_face, FrameSubset):
+        raise ValueError("cannot save a ground truth whose pixel arrays hold only some frames")
     if gt.pixel_face is not None:
         arrays["pixel_face"] = gt.pixel_face.astype(np.int32)
         arrays["pixel_bary"] = gt.pixel_bary.astype(np.float32)
@@ -44,9 +49,33 @@ def save_ground_truth(path: str | Path, gt: GroundTruth) -> Path:
     return save_npz(path, arrays)
 
 
-def load_ground_truth(path: str | Path) -> GroundTruth:
-    """Load ``gt.npz``; float arrays come back float64 (pixel arrays stay compact: int32 / float32)."""
-    data = load_npz(path, required=("faces", "vertices"))
+def load_ground_truth(path: str | Path, *, pixel_frames: Sequence[int] | None = None) -> GroundTruth:
+    """Load ``gt.npz``; float arrays come back float64 (pixel arrays stay compact: int32 / float32).
+
+    pixel_frames : None reads the per-pixel truth of every frame (pixel_face (T, H, W), pixel_bary
+                   (T, H, W, 3)); a sequence of frame indices reads only those frames, streamed from the
+                   archive frame by frame (the full arrays never exist in memory), into ``records.FrameSubset``
+                   arrays of the same (T, ...) shape whose other frames raise ``FrameNotLoadedError``.
+                   Everything else is read in full.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ArtefactError(f"{path}: file not found")
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            keys = set(npz.files)
+            skip = set(_PIXEL_KEYS) if pixel_frames is not None else set()
+            data = {k: npz[k] for k in npz.files if k not in skip}
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise ArtefactError(f"{path}: not a readable .npz archive ({exc})") from None
+    missing = [k for k in ("faces", "vertices") if k not in keys]
+    if missing:
+        raise ArtefactError(f"{path}: missing keys {', '.join(missing)}")
+    if pixel_frames is not None and "pixel_face" in keys:
+        frames = sorted({int(t) for t in pixel_frames})
+        with zipfile.ZipFile(path) as archive:
+            for key in _PIXEL_KEYS:
+                data[key] = _read_frames(archive, key, frames, path)
     f64 = {k: np.asarray(v, dtype=np.float64) for k, v in data.items() if k in _SKELETON_KEYS}
     metadata = json.loads(str(data["metadata_json"])) if "metadata_json" in data else {}
     metadata["path"] = str(path)
@@ -70,12 +99,74 @@ def load_ground_truth(path: str | Path) -> GroundTruth:
     )
 
 
-def find_ground_truth(capture_path: str | Path) -> GroundTruth | None:
-    """The ``gt.npz`` beside a capture (inside a capture folder, or next to a depth stack), if any."""
+def _read_frames(archive: zipfile.ZipFile, key: str, frames: list[int], path: Path) -> FrameSubset:
+    """Frames ``frames`` (increasing) of the (T, ...) array ``key`` of an ``.npz``, read sequentially.
+
+    The member is decompressed as a stream: the bytes of frames before the last wanted one are read and
+    dropped through a small buffer, and reading stops after the last wanted frame.
+    """
+    fmt = np.lib.format
+    member = f"{key}.npy"
+    try:
+        with archive.open(member) as fh:
+            version = fmt.read_magic(fh)
+            if version == (1, 0):
+                shape, fortran_order, dtype = fmt.read_array_header_1_0(fh)
+            elif version == (2, 0):
+                shape, fortran_order, dtype = fmt.read_array_header_2_0(fh)
+            else:
+                raise ArtefactError(f"{path}: {key}: unsupported .npy format version {version}")
+            if fortran_order or dtype.hasobject or len(shape) < 1:
+                raise ArtefactError(f"{path}: {key}: expected a C-ordered (T, ...) numeric array")
+            T = int(shape[0])
+            bad = [t for t in frames if not 0 <= t < T]
+            if bad:
+                raise InputError(f"{path}: frame {bad[0]} asked for, but the ground truth has {T} frames")
+            frame_bytes = dtype.itemsize * int(np.prod(shape[1:], dtype=np.int64))
+            out = np.empty((len(frames),) + tuple(shape[1:]), dtype=dtype)
+            scratch = memoryview(bytearray(min(max(frame_bytes, 1), 1 << 22)))
+            position = 0  # frame the stream is at
+            for row, t in enumerate(frames):
+                _skip(fh, (t - position) * frame_bytes, scratch, path, key)
+                _fill(fh, memoryview(out[row].reshape(-1).view(np.uint8)), path, key)
+                position = t + 1
+    except KeyError:
+        raise ArtefactError(f"{path}: missing key {key}") from None
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise ArtefactError(f"{path}: {key}: not readable ({exc})") from None
+    if not out.dtype.isnative:
+        out = out.astype(out.dtype.newbyteorder("="))
+    return FrameSubset(out, frames, T)
+
+
+def _fill(fh, buf: memoryview, path: Path, key: str) -> None:
+    """Read exactly ``len(buf)`` bytes of ``fh`` into ``buf``."""
+    got = 0
+    while got < len(buf):
+        n = fh.readinto(buf[got:])
+        if not n:
+            raise ArtefactError(f"{path}: {key}: truncated array data")
+        got += n
+
+
+def _skip(fh, nbytes: int, scratch: memoryview, path: Path, key: str) -> None:
+    """Read and drop ``nbytes`` bytes of ``fh`` through ``scratch``."""
+    while nbytes > 0:
+        _fill(fh, scratch[: min(nbytes, len(scratch))], path, key)
+        nbytes -= min(nbytes, len(scratch))
+
+
+def find_ground_truth(
+    capture_path: str | Path, *, pixel_frames: Sequence[int] | None = None
+) -> GroundTruth | None:
+    """The ``gt.npz`` beside a capture (inside a capture folder, or next to a depth stack), if any.
+
+    pixel_frames : as in ``load_ground_truth`` (None: the per-pixel truth of every frame)
+    """
     capture_path = Path(capture_path)
     folder = capture_path if capture_path.is_dir() else capture_path.parent
     gt_path = folder / GT_FILENAME
-    return load_ground_truth(gt_path) if gt_path.is_file() else None
+    return load_ground_truth(gt_path, pixel_frames=pixel_frames) if gt_path.is_file() else None
 
 
 def motion_skeleton_from_gt(gt: GroundTruth, *, rest_frame: int = 0) -> MotionSkeleton:

@@ -83,7 +83,7 @@ def true_trajectory(
     """
     px = np.asarray(vertex_pixel, dtype=np.int64)
     face = np.asarray(pixel_face)[px[:, 0], px[:, 1]].astype(np.int64)
-    bary = np.asarray(pixel_bary, dtype=np.float64)[px[:, 0], px[:, 1]]
+    bary = np.asarray(pixel_bary)[px[:, 0], px[:, 1]].astype(np.float64)  # pick, then widen: (n, 3) only
     ok = face >= 0
     V = np.asarray(vertices_TV3, dtype=np.float64)
     tri = np.asarray(faces, dtype=np.int64)[np.where(ok, face, 0)]  # (n, 3)
@@ -103,11 +103,13 @@ def tracking_error(
     bbox_diag_m           : GT bounding-box diagonal for the relative error (None: from ``true_traj``)
     returns : dict track_err_mean_m, track_err_median_m, track_err_rel, bbox_diag_m, per_frame (T,) list
     """
-    a = np.asarray(trajectory, dtype=np.float64)
-    b = np.asarray(true_traj, dtype=np.float64)
+    a = np.asarray(trajectory)
+    b = np.asarray(true_traj)
     if a.shape != b.shape:
         raise ShapeError(f"trajectories must have the same shape, got {a.shape} and {b.shape}")
-    d = np.linalg.norm(a - b, axis=-1)  # (T, n)
+    d = np.empty(a.shape[:-1])  # (T, n); frame by frame: no (T, n, 3) difference array
+    for t in range(a.shape[0]):
+        d[t] = np.linalg.norm(a[t].astype(np.float64) - b[t], axis=-1)
     ok = np.isfinite(d)
     if bbox_diag_m is None:
         pts = b[np.isfinite(b).all(-1)]

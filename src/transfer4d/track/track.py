@@ -31,14 +31,28 @@ from transfer4d.track.target import TargetFrame
 
 log = logging.getLogger(__name__)
 
-__all__ = ["TrackOutput", "TrackSettings", "run_track", "segment_source", "track"]
+__all__ = [
+    "TrackOutput",
+    "TrackSettings",
+    "ground_truth_error",
+    "oracle_silhouette",
+    "resolve_source_frame",
+    "run_track",
+    "segment_source",
+    "silhouette_summary",
+    "track",
+]
+
+# ``source_frame="auto"``: at most this many frames are segmented on a regular grid (then refined)
+AUTO_SOURCE_GRID = 30
 
 
 @dataclass(frozen=True)
 class TrackSettings:
     """Options of the track stage (metres, pixels).
 
-    source_frame      : index of the frame whose depth becomes the source mesh
+    source_frame      : index of the frame whose depth becomes the source mesh, or "auto": the frame whose
+                        segmented object silhouette is largest (see ``resolve_source_frame``)
     near_m, far_m     : depth range for frames without a mask (None: auto from the source frame)
     remove_floor      : remove a dominant plane (RANSAC) from masks made by depth range
     erode_px          : mask border erosion (removes flying pixels)
@@ -68,7 +82,7 @@ class TrackSettings:
     seed              : random seed of point sampling
     """
 
-    source_frame: int = 0
+    source_frame: int | str = 0
     near_m: float | None = None
     far_m: float | None = None
     remove_floor: bool = False
@@ -93,6 +107,12 @@ class TrackSettings:
     seed: int = 0
 
     def __post_init__(self):
+        sf = self.source_frame
+        if isinstance(sf, str):
+            if sf != "auto":
+                raise InputError(f"--source-frame must be a frame index or 'auto', got {sf!r}")
+        elif isinstance(sf, bool) or not isinstance(sf, int | np.integer) or sf < 0:
+            raise InputError(f"--source-frame must be a frame index ≥ 0 or 'auto', got {sf!r}")
         if self.solver not in ("gn", "sgd"):
             raise InputError(f"--solver must be 'gn' or 'sgd', got {self.solver!r}")
         if not self.sigma_m > 0:
@@ -120,6 +140,8 @@ class TrackOutput:
 def segment_source(capture: Capture, settings: TrackSettings) -> np.ndarray:
     """(H, W) bool object mask of the source frame (capture mask where present, else depth range)."""
     s = settings.source_frame
+    if s == "auto":
+        s = resolve_source_frame(capture, settings)
     mask = None
     if capture.masks is not None and capture.mask_present[s]:
         mask = capture.masks[s]
@@ -132,6 +154,59 @@ def segment_source(capture: Capture, settings: TrackSettings) -> np.ndarray:
         remove_floor=settings.remove_floor and mask is None,
         erode_px=settings.erode_px,
     )
+
+
+def resolve_source_frame(capture: Capture, settings: TrackSettings) -> int:
+    """The source frame of ``settings``: its index, or for ``"auto"`` the frame whose object silhouette is largest.
+
+    A frame's silhouette is ``segment_source`` with that frame as the source (its mask where the capture has
+    one, else the depth range search; ~40 ms a frame at 640×576), counted in pixels. With more than
+    ``AUTO_SOURCE_GRID`` frames only a regular grid of at most that many frames is segmented, then the best
+    grid frame is refined by bisection (the frames half a grid step either side of the best so far, then a
+    quarter, … down to 1): exact for ≤ ``AUTO_SOURCE_GRID`` frames, otherwise the largest silhouette near the
+    grid's best (≤ 30 + 2·log2(T / 30) frames segmented). Ties go to the earliest frame; a frame that cannot be
+    segmented (no depth) counts as empty.
+
+    returns : int in [0, T)
+    """
+    if settings.source_frame != "auto":
+        return int(settings.source_frame)
+    T = capture.num_frames
+    t0 = time.perf_counter()
+    sizes: dict[int, int] = {}
+
+    def size(t: int) -> int:
+        if t not in sizes:
+            try:
+                sizes[t] = int(np.count_nonzero(segment_source(capture, replace(settings, source_frame=t))))
+            except InputError:
+                sizes[t] = 0
+        return sizes[t]
+
+    step = -(-T // AUTO_SOURCE_GRID)  # ceil
+    for t in range(0, T, step):
+        size(t)
+
+    def best_of(frames) -> int:
+        return max(frames, key=lambda t: (sizes[t], -t))
+
+    best = best_of(sizes)
+    half = step
+    while half > 1:
+        half = (half + 1) // 2
+        around = [t for t in (best - half, best, best + half) if 0 <= t < T]
+        for t in around:
+            size(t)
+        best = best_of(around)
+    log.info(
+        "source frame auto: frame %d (%d object pixels; %d of %d frames segmented in %.2f s)",
+        best,
+        sizes[best],
+        len(sizes),
+        T,
+        time.perf_counter() - t0,
+    )
+    return best
 
 
 def _segment_tracked(capture: Capture, t: int, previous_vertices: np.ndarray, settings: TrackSettings):
@@ -275,6 +350,11 @@ def run_track(
     returns  : TrackOutput
     """
     T = capture.num_frames
+    auto_source = settings.source_frame == "auto"
+    t_select = time.perf_counter()
+    if auto_source:
+        settings = replace(settings, source_frame=resolve_source_frame(capture, settings))
+    select_seconds = time.perf_counter() - t_select
     s = settings.source_frame
     if not 0 <= s < T:
         raise InputError(f"--source-frame {s} is out of range: the capture has {T} frames")
@@ -397,6 +477,7 @@ def run_track(
         "solver": settings.solver,
         "frames": int(T),
         "source_frame": int(s),
+        "source_frame_auto": bool(auto_source),
         "vertices": int(mesh.num_vertices),
         "faces": int(mesh.faces.shape[0]),
         "nodes": int(N),
@@ -409,10 +490,18 @@ def run_track(
         "retried_frames": retried,
         "distant_frames": distant_frames,
     }
+    if auto_source:
+        metrics["source_frame_select_s"] = float(select_seconds)
     if settings.metrics:
         metrics.update(silhouette_summary(track, capture, masks, poor_iou=settings.poor_iou))
-    if gt is not None:
-        metrics.update(ground_truth_error(track, gt))
+    if gt is not None and gt.pixel_face is not None:
+        truth = source_truth(track, gt)
+        metrics.update(ground_truth_error(track, gt, truth=truth))
+        if settings.metrics:
+            metrics.update(oracle_silhouette(track, capture, masks, truth=truth))
+            if metrics.get("iou_oracle_mean"):
+                metrics["iou_vs_oracle"] = float(metrics["iou_mean"] / metrics["iou_oracle_mean"])
+        del truth
     metrics["peak_rss_mb"] = float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
     log.info(
         "tracked %d frames (%d vertices, %d nodes) in %.1f s (%.3f s/frame)%s",
@@ -454,19 +543,36 @@ def silhouette_summary(track: Track, capture: Capture, masks: np.ndarray, *, poo
     }
 
 
-def ground_truth_error(track: Track, gt: GroundTruth) -> dict:
-    """track_err_* of a track against the ground truth (see ``transfer4d.metrics.tracking``)."""
-    from transfer4d.metrics.tracking import tracking_error, true_trajectory
+def source_truth(track: Track, gt: GroundTruth) -> tuple[np.ndarray, np.ndarray]:
+    """True trajectory of every tracked vertex: its source-frame pixel's GT face and barycentrics moved with
+    ``gt.vertices`` (uses the source frame's pixel correspondence only).
 
-    if gt.pixel_face is None:
-        return {}
+    returns : truth (T, V, 3) float64 metres (NaN rows where the pixel has no GT face), has_truth (V,) bool
+    """
+    from transfer4d.metrics.tracking import true_trajectory
+
     if gt.num_frames != track.trajectory.shape[0]:
         raise InputError(f"ground truth has {gt.num_frames} frames but the track has {track.trajectory.shape[0]}")
     s = track.source_frame
-    truth, ok = true_trajectory(track.vertex_pixel, gt.pixel_face[s], gt.pixel_bary[s], gt.faces, gt.vertices)
-    Vs = gt.vertices[s]
+    return true_trajectory(track.vertex_pixel, gt.pixel_face[s], gt.pixel_bary[s], gt.faces, gt.vertices)
+
+
+def ground_truth_error(
+    track: Track, gt: GroundTruth, *, truth: tuple[np.ndarray, np.ndarray] | None = None
+) -> dict:
+    """track_err_* of a track against the ground truth (see ``transfer4d.metrics.tracking``).
+
+    truth : ``source_truth(track, gt)`` if already computed
+    """
+    from transfer4d.metrics.tracking import tracking_error
+
+    if gt.pixel_face is None:
+        return {}
+    traj, ok = source_truth(track, gt) if truth is None else truth
+    Vs = gt.vertices[track.source_frame]
     diag = float(np.linalg.norm(Vs.max(axis=0) - Vs.min(axis=0)))
-    err = tracking_error(track.trajectory[:, ok], truth[:, ok], bbox_diag_m=diag)
+    # vertices without truth have NaN rows, which tracking_error skips: no (T, V, 3) subset copies
+    err = tracking_error(track.trajectory, traj, bbox_diag_m=diag)
     return {
         "track_err_mean_m": err["track_err_mean_m"],
         "track_err_median_m": err["track_err_median_m"],
@@ -474,6 +580,44 @@ def ground_truth_error(track: Track, gt: GroundTruth) -> dict:
         "bbox_diag_m": err["bbox_diag_m"],
         "track_err_per_frame_m": err["per_frame"],
         "gt_vertices_with_truth": int(ok.sum()),
+    }
+
+
+def oracle_silhouette(
+    track: Track, capture: Capture, masks: np.ndarray, *, truth: tuple[np.ndarray, np.ndarray]
+) -> dict:
+    """The silhouette IoU a perfect tracker of this source mesh would score (the ceiling of ``iou_mean``).
+
+    The tracked mesh is the source frame's incomplete depth mesh: surface hidden in the source frame is never
+    rendered, whatever the tracker does. Here the same mesh is moved with the TRUE motion (``truth``, from the
+    source frame's pixel correspondence; vertices without a GT point are dropped with their faces, as in
+    ``ground_truth.ground_truth_track``) and rendered into every frame, one frame at a time, against the same
+    masks the tracker was scored on.
+
+    masks   : (T, H, W) bool — the frames' object masks (``TrackOutput.masks``)
+    truth   : ``source_truth(track, gt)``
+    returns : iou_oracle_mean, iou_oracle_min, iou_oracle_per_frame (T,); {} if no vertex has truth
+    """
+    from transfer4d.metrics.tracking import render_sequence_masks, silhouette_iou
+
+    traj, ok = truth
+    if not ok.any():
+        log.warning("no tracked vertex has a ground-truth point: no oracle IoU")
+        return {}
+    remap = np.full(ok.size, -1, dtype=np.int64)
+    remap[ok] = np.arange(int(ok.sum()))
+    faces = remap[track.faces]
+    faces = faces[(faces >= 0).all(axis=1)]
+    H, W = capture.image_size
+    T = traj.shape[0]
+    iou = np.empty(T)
+    for t in range(T):  # one frame at a time: no (T, H, W) render buffers
+        _, rendered = render_sequence_masks(traj[t][ok][None], faces, capture.K, H, W)
+        iou[t] = silhouette_iou(rendered[0], masks[t])
+    return {
+        "iou_oracle_mean": float(iou.mean()),
+        "iou_oracle_min": float(iou.min()),
+        "iou_oracle_per_frame": iou.tolist(),
     }
 
 

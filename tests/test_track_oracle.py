@@ -1,0 +1,192 @@
+"""The IoU ceiling (``iou_oracle_*``), ``--source-frame auto``, and the track command reading only the
+source frame's per-pixel truth."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from transfer4d.cli import main
+from transfer4d.records import Capture, FrameSubset, GroundTruth
+from transfer4d.track.ground_truth import ground_truth_track
+from transfer4d.track.track import (
+    TrackSettings,
+    resolve_source_frame,
+    run_track,
+    segment_source,
+    silhouette_summary,
+)
+
+SIZE = (144, 160)
+
+
+def _rigid_capture(angles_deg, shifts_m) -> tuple[Capture, GroundTruth]:
+    """A creature moved rigidly: rotated about the camera's optical axis (through its centroid) and shifted,
+    so almost no surface hidden in frame 0 comes into view. Noise off."""
+    from transfer4d.synth.capture import make_synthetic_capture, render_sequence
+
+    capture, gt = make_synthetic_capture(
+        family="quadruped", motion="walk", frames=1, vertices=3000, image_size=SIZE, noise="none"
+    )
+    V0 = gt.vertices[0]
+    c = V0.mean(axis=0)
+    frames = []
+    for a, d in zip(np.deg2rad(angles_deg), shifts_m, strict=True):
+        R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        frames.append((V0 - c) @ R.T + c + np.asarray(d))
+    V = np.stack(frames)
+    rendered = render_sequence(V, gt.faces, capture.K, SIZE)
+    T = V.shape[0]
+    cap = Capture(depth_m=rendered.depth_m, K=capture.K, frame_names=tuple(f"f{t}" for t in range(T)))
+    truth = GroundTruth(
+        faces=gt.faces,
+        vertices=V,
+        rest_vertices=V0,
+        pixel_face=rendered.pixel_face,
+        pixel_bary=rendered.pixel_bary,
+    )
+    return cap, truth
+
+
+@pytest.fixture(scope="module")
+def rigid():
+    return _rigid_capture([0.0, 3.0, 6.0, 9.0], [(0, 0, 0), (0.01, 0, 0), (0.02, 0.005, 0), (0.03, 0.01, 0)])
+
+
+def test_oracle_equals_the_ground_truth_track_and_bounds_the_tracker(rigid):
+    capture, gt = rigid
+    out = run_track(capture, settings=TrackSettings(), gt=gt)
+    m = out.metrics
+    assert len(m["iou_oracle_per_frame"]) == capture.num_frames
+    # the oracle IS the IoU of the ground-truth track of the same source mesh, on the same masks
+    gt_track = ground_truth_track(capture, gt, source_frame=0, mask=out.masks[0])
+    gt_iou = silhouette_summary(gt_track, capture, out.masks)
+    np.testing.assert_allclose(m["iou_oracle_per_frame"], gt_iou["iou_per_frame"], atol=1e-9)
+    assert m["iou_oracle_mean"] == pytest.approx(gt_iou["iou_mean"], abs=1e-9)
+    assert m["iou_oracle_min"] == pytest.approx(min(gt_iou["iou_per_frame"]), abs=1e-9)
+    assert m["iou_oracle_per_frame"][0] == pytest.approx(m["iou_per_frame"][0])  # same mesh, source frame
+    assert m["iou_oracle_mean"] > 0.9  # rigid in-plane motion: almost nothing new comes into view
+    assert m["iou_vs_oracle"] == pytest.approx(m["iou_mean"] / m["iou_oracle_mean"])
+    assert 0.9 < m["iou_vs_oracle"] < 1.05
+    # only the source frame's pixel correspondence is used
+    s = FrameSubset(gt.pixel_face[:1], [0], capture.num_frames)
+    b = FrameSubset(gt.pixel_bary[:1], [0], capture.num_frames)
+    m1 = run_track(capture, settings=TrackSettings(), gt=replace(gt, pixel_face=s, pixel_bary=b)).metrics
+    assert m1["iou_oracle_per_frame"] == m["iou_oracle_per_frame"]
+    assert m1["track_err_per_frame_m"] == m["track_err_per_frame_m"]
+    # no silhouette metrics → no oracle either; the error metrics stay
+    m2 = run_track(capture, settings=TrackSettings(metrics=False), gt=gt).metrics
+    assert "iou_oracle_mean" not in m2 and "iou_vs_oracle" not in m2 and "track_err_rel" in m2
+
+
+def test_oracle_is_below_one_when_the_source_frame_hides_surface():
+    """Turning about a vertical axis brings the far side into view: the ceiling drops below 1."""
+    capture, gt = _rigid_capture([0.0, 0.0], [(0, 0, 0), (0, 0, 0)])
+    c = gt.vertices[0].mean(axis=0)
+    a = np.deg2rad(60.0)
+    R = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+    from transfer4d.synth.capture import render_sequence
+
+    V = np.stack([gt.vertices[0], (gt.vertices[0] - c) @ R.T + c])
+    r = render_sequence(V, gt.faces, capture.K, SIZE)
+    capture = replace(capture, depth_m=r.depth_m)
+    gt = replace(gt, vertices=V, pixel_face=r.pixel_face, pixel_bary=r.pixel_bary)
+    m = run_track(capture, settings=TrackSettings(), gt=gt).metrics
+    assert m["iou_oracle_per_frame"][0] > 0.95 and m["iou_oracle_per_frame"][1] < 0.95
+
+
+def test_auto_source_frame_is_the_largest_silhouette():
+    # the creature comes closer, then goes back: frame 2 is nearest, so largest
+    capture, _ = _rigid_capture([0.0] * 5, [(0, 0, 0), (0, 0, -0.2), (0, 0, -0.4), (0, 0, -0.3), (0, 0, 0)])
+    sizes = [int(segment_source(capture, TrackSettings(source_frame=t)).sum()) for t in range(5)]
+    assert int(np.argmax(sizes)) == 2 and sorted(sizes)[-2] < sizes[2]
+    assert resolve_source_frame(capture, TrackSettings(source_frame="auto")) == 2
+    assert resolve_source_frame(capture, TrackSettings(source_frame=3)) == 3
+    out = run_track(capture, settings=TrackSettings(source_frame="auto", metrics=False))
+    assert out.track.source_frame == 2 and out.metrics["source_frame"] == 2 and out.metrics["source_frame_auto"]
+
+
+def test_auto_source_frame_on_a_long_capture_uses_a_grid_and_refines():
+    """More frames than the grid: a growing-then-shrinking disc, largest at frame 47 (not a grid frame)."""
+    import transfer4d.track.track as tt
+
+    H, W, T = 48, 64, 100
+    rows, cols = np.mgrid[:H, :W]
+    radius = 20.0 - 0.3 * np.abs(np.arange(T) - 47)
+    depth = np.where(np.hypot(rows - H / 2, cols - W / 2)[None] < radius[:, None, None], 1.0, 3.0)
+    K = np.array([[60.0, 0, W / 2], [0, 60.0, H / 2], [0, 0, 1]])
+    capture = Capture(depth_m=depth.astype(np.float32), K=K, frame_names=tuple(f"f{t}" for t in range(T)))
+    calls = []
+    real = tt.segment_source
+
+    def counting(cap, settings):
+        calls.append(settings.source_frame)
+        return real(cap, settings)
+
+    tt.segment_source = counting
+    try:
+        best = resolve_source_frame(capture, TrackSettings(source_frame="auto", near_m=0.5, far_m=2.0))
+    finally:
+        tt.segment_source = real
+    assert best == 47 and 47 % -(-T // tt.AUTO_SOURCE_GRID) != 0
+    assert len(set(calls)) <= tt.AUTO_SOURCE_GRID + 2 * 2
+
+
+@pytest.mark.parametrize("value", ["foo", "-1", "1.5"])
+def test_bad_source_frame_settings(value):
+    from transfer4d.errors import InputError
+
+    with pytest.raises(InputError, match="--source-frame"):
+        TrackSettings(source_frame=value if value == "foo" else float(value))
+
+
+# --- the command ------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def capture_dir(tmp_path_factory):
+    from transfer4d.io.capture import write_capture_folder
+    from transfer4d.io.ground_truth import save_ground_truth
+
+    capture, gt = _rigid_capture([0.0, 2.0, 4.0], [(0, 0, 0), (0, 0, -0.15), (0.01, 0, -0.05)])
+    folder = tmp_path_factory.mktemp("cap")
+    write_capture_folder(folder, capture)
+    save_ground_truth(folder / "gt.npz", gt)
+    return folder
+
+
+def test_cli_track_reports_errors_and_oracle_with_auto_source(capture_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["track", str(capture_dir), "-o", str(out), "--source-frame", "auto", "--iterations", "4"]) == 0
+    assert "track error" in capsys.readouterr().out
+    m = json.loads((out / "track_metrics.json").read_text())
+    assert m["source_frame"] == 1 and m["source_frame_auto"] is True and m["source_frame_select_s"] >= 0
+    for key in ("track_err_mean_m", "track_err_rel", "iou_oracle_mean", "iou_oracle_min", "iou_vs_oracle"):
+        assert np.isfinite(m[key]), key
+    assert m["track_err_rel"] < 0.05 and m["iou_oracle_mean"] > 0.9
+    # --frames with a source frame beyond frame 0: the truth of that frame only, cut to the first frames
+    out2 = tmp_path / "out2"
+    args = ["track", str(capture_dir), "-o", str(out2), "--source-frame", "1", "--frames", "2", "--iterations", "4"]
+    assert main(args) == 0
+    m2 = json.loads((out2 / "track_metrics.json").read_text())
+    assert m2["frames"] == 2 and m2["source_frame_auto"] is False and len(m2["track_err_per_frame_m"]) == 2
+
+
+@pytest.mark.parametrize(
+    ("value", "message"), [("foo", "'auto'"), ("-1", "≥ 0"), ("7", "out of range"), ("2.5", "'auto'")]
+)
+def test_cli_bad_source_frame_is_one_line_exit_2(capture_dir, tmp_path, capsys, value, message):
+    assert main(["track", str(capture_dir), "-o", str(tmp_path / "x"), "--source-frame", value]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("t4d: error:") and "\n" not in err and message in err
+
+
+def test_run_passes_auto_through(tmp_path, capsys):
+    from transfer4d.pipeline import STAGES, resolve_settings, settings_to_args
+
+    settings = resolve_settings(STAGES["track"], {"source_frame": "auto"})
+    assert settings["source_frame"] == "auto"
+    args = settings_to_args(STAGES["track"], settings)
+    assert args[args.index("--source-frame") + 1] == "auto"
+    assert resolve_settings(STAGES["track"], {})["source_frame"] == 0
+    assert main(["run", str(tmp_path), "--target", "gt", "-o", str(tmp_path / "o"), "--source-frame", "x"]) == 2
+    assert capsys.readouterr().err.startswith("t4d: error: --source-frame")
