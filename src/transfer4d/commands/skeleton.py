@@ -33,14 +33,16 @@ def _load_track(path: Path):
     return load_track(path)
 
 
-def _gt_for(out: Path):
+def _gt_for(out: Path, source_frame: int):
+    """Ground truth of the capture OUT was made from, per-pixel truth of the source frame only (all the
+    skeleton metrics index), or None."""
     from transfer4d.io.ground_truth import find_ground_truth
 
     try:
         capture = recorded_capture_path(out)
     except ArtefactError:
         return None
-    return find_ground_truth(capture) if capture.exists() else None
+    return find_ground_truth(capture, pixel_frames=[source_frame]) if capture.exists() else None
 
 
 @click.command("skeleton")
@@ -93,13 +95,13 @@ def command(
         from transfer4d.io.ground_truth import find_ground_truth
 
         capture = read_capture(from_gt)
-        gt = find_ground_truth(from_gt)
+        if not 0 <= source_frame < capture.num_frames:
+            raise InputError(f"--source-frame {source_frame} outside 0..{capture.num_frames - 1}")
+        gt = find_ground_truth(from_gt, pixel_frames=[source_frame])
         if gt is None:
             raise InputError(
                 f"{from_gt}: no gt.npz beside the capture; --from-gt needs a `t4d synth` capture"
             )
-        if not 0 <= source_frame < capture.num_frames:
-            raise InputError(f"--source-frame {source_frame} outside 0..{capture.num_frames - 1}")
         track = _ground_truth_track(capture, gt, source_frame)
         save_track(out / "track.npz", track)
         record_capture_path(out, from_gt)
@@ -108,7 +110,7 @@ def command(
         if not track_path.is_file():
             raise InputError(f"{track_path}: not found; run `t4d track` first or pass --from-gt CAPTURE")
         track = _load_track(track_path)
-        gt = _gt_for(out)
+        gt = _gt_for(out, int(track.source_frame))
     settings = replace(
         SkeletonSettings(), baseline=not no_baseline, eps_split=eps_split, ssdr_iterations=iterations
     )

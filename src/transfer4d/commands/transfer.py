@@ -27,8 +27,9 @@ def _source_skeleton(out: Path, from_gt: Path | None, source_frame: int | None):
     """(MotionSkeleton, source frame index, capture path or None, GroundTruth of the capture or None)."""
     from transfer4d.io.ground_truth import find_ground_truth, motion_skeleton_from_gt
 
+    # transfer uses the GT meshes and skeleton, never the per-pixel truth: skip reading it (pixel_frames=[])
     if from_gt is not None:
-        gt = find_ground_truth(from_gt)
+        gt = find_ground_truth(from_gt, pixel_frames=[])
         if gt is None:
             raise InputError(
                 f"{from_gt}: no gt.npz beside the capture; --from-gt needs a `t4d synth` capture"
@@ -53,7 +54,7 @@ def _source_skeleton(out: Path, from_gt: Path | None, source_frame: int | None):
         capture = recorded_capture_path(out)
     except ArtefactError:
         capture = None
-    gt = find_ground_truth(capture) if capture is not None and capture.exists() else None
+    gt = find_ground_truth(capture, pixel_frames=[]) if capture is not None and capture.exists() else None
     return skeleton, frame, capture, gt
 
 
@@ -79,7 +80,7 @@ def _target(spec: str, capture_gt, source_frame: int):
     vertices, faces = read_mesh(path)
     beside = path.parent / "gt.npz"
     if beside.is_file():
-        gt = load_ground_truth(beside)
+        gt = load_ground_truth(beside, pixel_frames=[])
         if gt.vertices.shape[1] != vertices.shape[0]:
             log.warning(
                 "%s: %d vertices but %s has %d; no ground-truth metrics",
