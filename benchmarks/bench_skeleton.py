@@ -53,11 +53,11 @@ def run_case(family: str, motion: str, args) -> dict:
 
 
 def bear_scale(args) -> dict:
-    """Make a ≈70k-vertex track, then time the stage alone in a subprocess."""
+    """Make a ≈70k-vertex track (624×696 px: the bear fills the view), then time the stage alone in a subprocess."""
     from transfer4d.skeleton.skeleton import save_track
 
     track, gt = make_track(
-        "quadruped", "walk", frames=args.bear_frames, vertices=30000, image_size=(816, 912)
+        "quadruped", "walk", frames=args.bear_frames, vertices=30000, image_size=(624, 696)
     )
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "track.npz"

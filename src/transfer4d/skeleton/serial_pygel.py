@@ -50,18 +50,20 @@ def _plt_slot_offset(library: str, symbol: str) -> int:
 
     with open(library, "rb") as f:
         elf = ELFFile(f)
-        for section in elf.iter_sections():
-            if not isinstance(section, RelocationSection):
-                continue
-            symbols = elf.get_section(section["sh_link"])
-            for rel in section.iter_relocations():
-                if rel["r_info_sym"] and symbols.get_symbol(rel["r_info_sym"]).name == symbol:
-                    offset = int(rel["r_offset"])
-                    break
-            else:
-                continue
-            break
-        else:
+        offset = None
+        symbol_ids: dict[int, set[int]] = {}  # symbol table section → indices named ``symbol``
+        sections = [sec for sec in elf.iter_sections() if isinstance(sec, RelocationSection)]
+        sections.sort(key=lambda sec: not sec.name.endswith(".plt"))  # calls go through .rela.plt: look there first
+        for section in sections:
+            link = section["sh_link"]
+            if link not in symbol_ids:  # one pass over the names, then integer compares only
+                table = elf.get_section(link)
+                symbol_ids[link] = {i for i, sym in enumerate(table.iter_symbols()) if sym.name == symbol}
+            ids = symbol_ids[link]
+            offset = next((int(r["r_offset"]) for r in section.iter_relocations() if r["r_info_sym"] in ids), None)
+            if offset is not None:
+                break
+        if offset is None:
             raise LookupError(f"{library} has no relocation for {symbol}")
         for segment in elf.iter_segments():  # a read-only (full RELRO) slot would fault when written
             if segment["p_type"] == "PT_GNU_RELRO":
