@@ -9,7 +9,8 @@
   SGD setting on the same capture (its first ``--sgd-frames`` frames, for time) and GN on those same frames.
 - ``families``: every creature family × every motion, noise on; median IoU and track_err_rel.
 - ``moose``: ``/work/shared/data/moose_pair``, source frame cam1_0015 → cam1_0009 (no masks: depth range;
-  the target frame's mask is the whole moose: it is ~100 px right of the source's, see ``region_grow``).
+  the target frame's mask is the whole moose: it is ~100 px right of the source's, see ``region_grow``). The
+  target is a distant frame (``TrackSettings.distant_iou``): the issue's target is its IoU ≥ 0.9 (GN).
 
 Results are printed as a table and written as JSON (``--json``). Timings are wall-clock on whatever else the
 machine is doing: run on an idle machine for figures you quote.
@@ -58,6 +59,7 @@ def _summary(metrics: dict) -> dict:
         "poor_frames",
         "retried_frames",
         "distant_frames",
+        "distant_local_frames",
     )
     return {k: metrics[k] for k in keys if k in metrics}
 

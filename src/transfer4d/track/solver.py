@@ -16,7 +16,15 @@ Energy (per iteration, with correspondences (v', p, n) held fixed)::
 - backward pairs are point-to-plane only by default (``backward_point``); the point-to-point part is the
   forward pairs' ``λ_pt``;
 - coarse to fine: optional global rigid point-to-plane ICP first (``rigid_iterations``), and an optional
-  chamfer-like large-motion stage before that (``coarse_iterations``);
+  chamfer-like large-motion stage before that (``coarse_iterations``): a closed-form rigid chamfer ICP
+  (``coarse_rigid_iterations``), then non-rigid chamfer levels with the stiffness and the rejection distance
+  annealed from coarse to fine (``coarse_levels``), optionally on a coarser deformation graph
+  (``GraphRegistration(coarse_graph=...)``) whose result initialises the fine graph
+  (``transfer_node_transforms``);
+- optional silhouette terms (``silhouette_weight``, ``coverage_weight``): deformed source points that project
+  outside the target mask are pulled, in the image plane at their own depth, towards the nearest mask pixel;
+  mask pixels that no projected source vertex covers pull the nearest (in the image) vertex towards them. Both
+  are point-to-plane pairs whose "normal" is the pull direction, so they share the data kernel;
 - E_arap runs over both directions of every graph edge;
 - the 6N×6N normal equations JᵀJ δ = −Jᵀr are accumulated by a numba kernel straight into 6×6 blocks of a
   *fixed* block-sparsity pattern (all node pairs that share a vertex, graph edges, the diagonal), built once
@@ -34,17 +42,18 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
 
 from transfer4d.errors import InputError
-from transfer4d.kinematics import axis_angle_to_matrix
+from transfer4d.kinematics import axis_angle_to_matrix, kabsch
 from transfer4d.track.deformation_graph import DeformationGraph, deform_points, deform_points_and_normals
 from transfer4d.track.target import TargetFrame
 
 log = logging.getLogger(__name__)
 
-__all__ = ["GNSettings", "GraphRegistration", "RegistrationInfo"]
+__all__ = ["GNSettings", "GraphRegistration", "RegistrationInfo", "transfer_node_transforms"]
 
 
 @dataclass(frozen=True)
@@ -73,7 +82,20 @@ class GNSettings:
                           directions with weight 1, rejection only beyond ``coarse_max_distance_m``, no
                           normal test, no robust kernel, ARAP × ``coarse_arap`` and strong LM damping (0.1)
                           so that each step stays small and correspondences are re-estimated often
-    coarse_arap         : ARAP weight of the large-motion stage relative to ``lambda_arap``
+    coarse_arap         : ARAP weight of the large-motion stage relative to ``lambda_arap`` (of its first level)
+    coarse_levels       : the large-motion stage's iterations are split over this many levels whose ARAP weight
+                          and rejection distance fall geometrically from ``coarse_arap`` × ``lambda_arap`` and
+                          ``coarse_max_distance_m`` (first level) to ``lambda_arap`` and ``max_distance_m`` (last):
+                          the stiffness annealing of non-rigid ICP (1 = one level at the first level's values)
+    coarse_rigid_iterations : closed-form rigid chamfer ICP iterations (Kabsch on nearest pairs in both
+                          directions, no rejection) run before the large-motion stage's non-rigid levels
+    coarse_points       : points sampled per iteration in the large-motion stage (0 = ``points``)
+    silhouette_weight   : weight of the silhouette term relative to the data term (0 = off): a sampled source
+                          point projecting outside the target mask is pulled towards the nearest mask pixel (back-
+                          projected at the point's depth), weight λ_data · w / points per point
+    coverage_weight     : weight of the coverage term (0 = off): up to ``points`` mask pixels that no projected
+                          source vertex covers each pull the nearest projected vertex towards them (at its depth),
+                          weight λ_data · w / points per pixel; both terms act in the image plane only
     """
 
     iterations: int = 8
@@ -95,6 +117,11 @@ class GNSettings:
     coarse_iterations: int = 0
     coarse_max_distance_m: float = 1.0
     coarse_arap: float = 0.1
+    coarse_levels: int = 1
+    coarse_rigid_iterations: int = 0
+    coarse_points: int = 0
+    silhouette_weight: float = 0.0
+    coverage_weight: float = 0.0
 
     def __post_init__(self):
         if self.association not in ("nearest", "projective"):
@@ -103,6 +130,10 @@ class GNSettings:
             raise InputError(f"linear_solver must be 'cg' or 'cholesky', got {self.linear_solver!r}")
         if self.iterations < 1 or self.points < 1:
             raise InputError("iterations and points must be ≥ 1")
+        if self.coarse_levels < 1:
+            raise InputError(f"coarse_levels must be ≥ 1, got {self.coarse_levels}")
+        if self.silhouette_weight < 0 or self.coverage_weight < 0:
+            raise InputError("silhouette_weight and coverage_weight must be ≥ 0")
 
 
 @dataclass(frozen=True)
@@ -111,7 +142,7 @@ class RegistrationInfo:
 
     iterations : GN iterations run
     energy     : (iterations + 1,) energy history (fixed-correspondence energies after each step)
-    inliers    : correspondences kept in the last iteration
+    inliers    : correspondences kept in the last iteration (silhouette / coverage pulls included)
     rmse_m     : RMS point-to-plane residual of the inliers in the last iteration, metres
     seconds    : wall time
     """
@@ -334,13 +365,23 @@ class GraphRegistration:
     """
 
     def __init__(
-        self, vertices, normals, graph: DeformationGraph, settings: GNSettings = GNSettings(), *, seed=0
+        self,
+        vertices,
+        normals,
+        graph: DeformationGraph,
+        settings: GNSettings = GNSettings(),
+        *,
+        seed=0,
+        coarse_graph: DeformationGraph | None = None,
     ):
         self.V = np.ascontiguousarray(vertices, dtype=np.float64)
         self.normals = np.ascontiguousarray(normals, dtype=np.float64)
         self.graph = graph
         self.settings = settings
         self.rng = np.random.default_rng(seed)
+        self.coarse_graph = coarse_graph
+        self._coarse_reg: GraphRegistration | None = None
+        self._mask_cache: tuple | None = None
         self.nodes = np.ascontiguousarray(graph.vertex_nodes, dtype=np.int64)
         self.weights = np.ascontiguousarray(graph.vertex_weights, dtype=np.float64)
         self.G = np.ascontiguousarray(graph.node_positions, dtype=np.float64)
@@ -438,28 +479,84 @@ class GraphRegistration:
         f_vid, f_p, f_n = vid[ok], target.points[ti[ok]], target.normals[ti[ok]]
         f_w = np.full(f_vid.size, s.lambda_data / max(vid.size, 1))
         f_pw = np.full(f_vid.size, s.lambda_point)
-        if s.backward_weight <= 0:
-            return f_vid, f_p, f_n, f_w, f_pw
-        # backward: target samples → nearest deformed source sample
-        tid = self._sample(s.points, target.num_points)
-        pool = self._sample(2 * s.points, self.V.shape[0])
-        vp, npool = deform_points_and_normals(
-            self.V[pool], self.normals[pool], self.nodes[pool], self.weights[pool], self.G, R, T
-        )
-        d, si = cKDTree(vp).query(target.points[tid], k=1, distance_upper_bound=s.max_distance_m)
-        okb = np.isfinite(d)
-        si = np.where(okb, si, 0)
-        okb &= np.einsum("ij,ij->i", npool[si], target.normals[tid]) > cos_max
-        b_vid, b_p, b_n = pool[si[okb]], target.points[tid[okb]], target.normals[tid[okb]]
-        b_w = np.full(b_vid.size, s.lambda_data * s.backward_weight / max(tid.size, 1))
-        b_pw = np.full(b_vid.size, s.backward_point)
-        return (
-            np.concatenate([f_vid, b_vid]),
-            np.concatenate([f_p, b_p]),
-            np.concatenate([f_n, b_n]),
-            np.concatenate([f_w, b_w]),
-            np.concatenate([f_pw, b_pw]),
-        )
+        parts = [(f_vid, f_p, f_n, f_w, f_pw)]
+        if s.backward_weight > 0:
+            # backward: target samples → nearest deformed source sample
+            tid = self._sample(s.points, target.num_points)
+            pool = self._sample(2 * s.points, self.V.shape[0])
+            vp, npool = deform_points_and_normals(
+                self.V[pool], self.normals[pool], self.nodes[pool], self.weights[pool], self.G, R, T
+            )
+            d, si = cKDTree(vp).query(target.points[tid], k=1, distance_upper_bound=s.max_distance_m)
+            okb = np.isfinite(d)
+            si = np.where(okb, si, 0)
+            okb &= np.einsum("ij,ij->i", npool[si], target.normals[tid]) > cos_max
+            b_vid, b_p, b_n = pool[si[okb]], target.points[tid[okb]], target.normals[tid[okb]]
+            b_w = np.full(b_vid.size, s.lambda_data * s.backward_weight / max(tid.size, 1))
+            b_pw = np.full(b_vid.size, s.backward_point)
+            parts.append((b_vid, b_p, b_n, b_w, b_pw))
+        if s.silhouette_weight > 0:
+            parts.append(self._silhouette_pairs(target, vid, vs))
+        if s.coverage_weight > 0:
+            parts.append(self._coverage_pairs(target, R, T))
+        if len(parts) == 1:
+            return parts[0]
+        return tuple(np.concatenate(column) for column in zip(*parts, strict=True))
+
+    def _nearest_mask_pixel(self, target: TargetFrame) -> tuple[np.ndarray, np.ndarray]:
+        """(H, W) row and column of the nearest target-mask pixel of every pixel (cached per target)."""
+        if self._mask_cache is None or self._mask_cache[0] is not target:
+            _, (rows, cols) = ndimage.distance_transform_edt(~target.mask, return_indices=True)
+            self._mask_cache = (target, rows, cols)
+        return self._mask_cache[1], self._mask_cache[2]
+
+    def _silhouette_pairs(self, target: TargetFrame, vid: np.ndarray, vs: np.ndarray):
+        """Silhouette term: sampled points ``vid`` (deformed: ``vs``) projecting outside the mask → pulls."""
+        s = self.settings
+        H, W = target.mask.shape
+        row, col, z = _pixels(vs, target.K)
+        rr = np.clip(row, 0, H - 1)
+        cc = np.clip(col, 0, W - 1)
+        outside = (z > 0) & ~(target.mask[rr, cc] & (rr == row) & (cc == col))
+        near_r, near_c = self._nearest_mask_pixel(target)
+        i = np.flatnonzero(outside)
+        p, n, ok = _image_plane_pull(vs[i], near_r[rr[i], cc[i]], near_c[rr[i], cc[i]], target.K)
+        w = np.full(int(ok.sum()), s.lambda_data * s.silhouette_weight / max(vid.size, 1))
+        return vid[i[ok]], p[ok], n[ok], w, np.zeros(w.size)
+
+    def _coverage_pairs(self, target: TargetFrame, R, T):
+        """Coverage term: mask pixels that no projected vertex covers → pulls on the nearest projected vertex."""
+        s = self.settings
+        H, W = target.mask.shape
+        v = deform_points(self.V, self.nodes, self.weights, self.G, R, T)
+        row, col, z = _pixels(v, target.K)
+        on = (z > 0) & (row >= 0) & (row < H) & (col >= 0) & (col < W)
+        empty = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0))
+        if not on.any():
+            return empty
+        # work on the bounding box of the mask and the projected vertices (one pixel margin)
+        mr, mc = np.nonzero(target.mask)
+        r0 = max(min(int(mr.min()), int(row[on].min())) - 1, 0)
+        c0 = max(min(int(mc.min()), int(col[on].min())) - 1, 0)
+        r1 = min(max(int(mr.max()), int(row[on].max())) + 2, H)
+        c1 = min(max(int(mc.max()), int(col[on].max())) + 2, W)
+        vertex_at = np.full((r1 - r0, c1 - c0), -1, dtype=np.int64)
+        idx = np.flatnonzero(on)
+        vertex_at[row[idx] - r0, col[idx] - c0] = idx
+        splat = vertex_at >= 0
+        # a stretched mesh leaves one-pixel gaps between its projected vertices: they count as covered
+        covered = ndimage.binary_closing(splat, structure=np.ones((3, 3), dtype=bool))
+        pr, pc = np.nonzero(target.mask[r0:r1, c0:c1] & ~covered)
+        if pr.size == 0:
+            return empty
+        if pr.size > s.points:
+            pick = self.rng.choice(pr.size, size=s.points, replace=False)
+            pr, pc = pr[pick], pc[pick]
+        _, (nr, nc) = ndimage.distance_transform_edt(~splat, return_indices=True)
+        vi = vertex_at[nr[pr, pc], nc[pr, pc]]
+        p, n, ok = _image_plane_pull(v[vi], pr + r0, pc + c0, target.K)
+        w = np.full(int(ok.sum()), s.lambda_data * s.coverage_weight / s.points)
+        return vi[ok], p[ok], n[ok], w, np.zeros(w.size)
 
     def _energy(self, vid, p, n, cw, pw, R, T) -> float:
         s = self.settings
@@ -560,14 +657,38 @@ class GraphRegistration:
                 break
         return R, T
 
+    def _rigid_chamfer(self, target: TargetFrame, R, T, iterations: int):
+        """Closed-form rigid chamfer ICP (large-motion stage): Kabsch on the nearest pairs in both directions
+        between ``points`` deformed source samples and as many target samples, no rejection; the rigid motion
+        x ↦ Q x + d is applied on top of the current deformation of every node."""
+        s = self.settings
+        vid = self._sample(s.points, self.V.shape[0])
+        P = deform_points(self.V[vid], self.nodes[vid], self.weights[vid], self.G, R, T)
+        Y = target.points[self._sample(s.points, target.num_points)]
+        if P.shape[0] < 3 or Y.shape[0] < 3:
+            return R, T
+        tree = cKDTree(Y)
+        Q, d = np.eye(3), np.zeros(3)
+        pairs_prev = None
+        for _ in range(iterations):
+            X = P @ Q.T + d
+            _, fwd = tree.query(X, k=1)
+            _, bwd = cKDTree(X).query(Y, k=1)
+            pairs = np.concatenate([fwd, bwd])
+            if pairs_prev is not None and np.array_equal(pairs, pairs_prev):
+                break  # converged: same pairs, same closed-form solution
+            pairs_prev = pairs
+            Q, d = kabsch(np.concatenate([P, P[bwd]]), np.concatenate([Y[fwd], Y]))
+        return Q[None] @ R, (self.G + T) @ Q.T + d - self.G
+
     def coarse_settings(self) -> GNSettings:
-        """The settings of the large-motion stage (see ``GNSettings.coarse_iterations``)."""
+        """The settings of the large-motion stage's first level (see ``GNSettings.coarse_iterations``)."""
         from dataclasses import replace
 
         s = self.settings
         return replace(
             s,
-            iterations=s.coarse_iterations,
+            iterations=max(s.coarse_iterations, 1),
             max_distance_m=s.coarse_max_distance_m,
             lambda_arap=s.coarse_arap * s.lambda_arap,
             lambda_point=1.0,
@@ -578,8 +699,62 @@ class GraphRegistration:
             damping=0.1,
             rigid_iterations=0,
             coarse_iterations=0,
+            coarse_levels=1,
+            coarse_rigid_iterations=0,
+            points=s.coarse_points if s.coarse_points > 0 else s.points,
+            silhouette_weight=0.0,
+            coverage_weight=0.0,
             tol=0.0,
         )
+
+    def coarse_schedule(self) -> list[GNSettings]:
+        """The large-motion stage's levels (see ``GNSettings.coarse_levels``): settings per level."""
+        from dataclasses import replace
+
+        s = self.settings
+        first = self.coarse_settings()
+        L = s.coarse_levels
+        counts = np.diff(np.round(np.linspace(0, s.coarse_iterations, L + 1)).astype(int))
+        levels = []
+        for level, count in enumerate(counts):
+            if count < 1:
+                continue
+            f = level / (L - 1) if L > 1 else 0.0
+            levels.append(
+                replace(
+                    first,
+                    iterations=int(count),
+                    lambda_arap=first.lambda_arap ** (1 - f) * s.lambda_arap**f,
+                    max_distance_m=first.max_distance_m ** (1 - f) * s.max_distance_m**f,
+                )
+            )
+        return levels
+
+    def _large_motion(self, target: TargetFrame, R, T):
+        """The large-motion stage: rigid chamfer ICP, then the annealed chamfer levels, on the coarse graph when
+        there is one (its result carried over to this graph)."""
+        s = self.settings
+        reg = self
+        if self.coarse_graph is not None:
+            if self._coarse_reg is None:
+                self._coarse_reg = GraphRegistration(self.V, self.normals, self.coarse_graph, s)
+            reg = self._coarse_reg
+            reg.rng = self.rng
+            R, T = transfer_node_transforms(self.graph, R, T, self.coarse_graph)
+        schedule = self.coarse_schedule()
+        saved = reg.settings
+        try:
+            reg.settings = schedule[0] if schedule else self.coarse_settings()
+            if s.coarse_rigid_iterations > 0:
+                R, T = reg._rigid_chamfer(target, R, T, s.coarse_rigid_iterations)
+            for level in schedule:
+                reg.settings = level
+                R, T, _ = reg._fit(target, R, T)
+        finally:
+            reg.settings = saved
+        if reg is not self:
+            R, T = transfer_node_transforms(self.coarse_graph, R, T, self.graph)
+        return R, T
 
     # -------- public
 
@@ -592,19 +767,22 @@ class GraphRegistration:
         returns      : rotations (N, 3, 3), translations (N, 3), RegistrationInfo
         """
         t0 = time.perf_counter()
-        s = self.settings
         R = np.array(rotations, dtype=np.float64, copy=True)
         T = np.array(translations, dtype=np.float64, copy=True)
         if target.num_points == 0:
             log.warning("empty target frame: transforms kept from the previous frame")
             return R, T, RegistrationInfo(0, np.zeros(1), 0, float("nan"), time.perf_counter() - t0)
-        if s.coarse_iterations > 0:
-            fine = self.settings
-            self.settings = self.coarse_settings()
-            try:
-                R, T, _ = self.register(target, R, T)
-            finally:
-                self.settings = fine
+        if self.settings.coarse_iterations > 0 or self.settings.coarse_rigid_iterations > 0:
+            R, T = self._large_motion(target, R, T)
+        R, T, (it, history, inliers, rmse) = self._fit(target, R, T)
+        return R, T, RegistrationInfo(it, history, inliers, rmse, time.perf_counter() - t0)
+
+    def _fit(self, target: TargetFrame, R, T):
+        """Rigid ICP (``rigid_iterations``), then the LM iterations with the current settings.
+
+        returns R, T, (iterations, energy history, inliers, rmse_m)
+        """
+        s = self.settings
         R, T = self._rigid_align(target, R, T)
         history = []
         mu = s.damping
@@ -638,7 +816,63 @@ class GraphRegistration:
             if np.abs(delta).max() < s.tol:
                 break
         rmse = float(np.sqrt(sq / max(inliers, 1)))
-        return R, T, RegistrationInfo(it, np.asarray(history), int(inliers), rmse, time.perf_counter() - t0)
+        return R, T, (it, np.asarray(history), int(inliers), rmse)
+
+
+def transfer_node_transforms(
+    source: DeformationGraph, rotations: np.ndarray, translations: np.ndarray, target: DeformationGraph
+) -> tuple[np.ndarray, np.ndarray]:
+    """Node transforms of graph ``target`` that reproduce the deformation of graph ``source`` (same mesh).
+
+    Each target node, sitting on mesh vertex ``target.node_vertex[j]``, gets the translation that moves it where
+    the source graph's deformation moves that vertex, and the rotation nearest (SVD) to the skinning-weighted
+    blend of the source rotations: coarse-to-fine initialisation (a coarse graph's fit seeds the fine graph).
+
+    rotations (Ns, 3, 3), translations (Ns, 3) metres : source graph transforms
+    returns : rotations (Nt, 3, 3), translations (Nt, 3)
+    """
+    vid = np.asarray(target.node_vertex, dtype=np.int64)
+    G = np.asarray(target.node_positions, dtype=np.float64)
+    nodes = source.vertex_nodes[vid]
+    w = source.vertex_weights[vid]
+    Tt = deform_points(G, nodes, w, source.node_positions, rotations, translations) - G
+    M = np.einsum("nk,nkab->nab", w, np.asarray(rotations)[np.where(nodes >= 0, nodes, 0)])
+    U, _, Vt = np.linalg.svd(M)
+    Rt = U @ Vt
+    flip = np.linalg.det(Rt) < 0
+    if flip.any():
+        U[flip, :, 2] *= -1
+        Rt[flip] = U[flip] @ Vt[flip]
+    return Rt, Tt
+
+
+def _pixels(points: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest pixel (row, column) int64 and depth z of (n, 3) camera-frame points (z ≤ 0: row = col = −1)."""
+    z = points[:, 2]
+    good = z > 0
+    inv = np.divide(1.0, z, out=np.zeros_like(z), where=good)
+    col = np.rint((K[0, 0] * points[:, 0] + K[0, 1] * points[:, 1]) * inv + K[0, 2])
+    row = np.rint(K[1, 1] * points[:, 1] * inv + K[1, 2])
+    col = np.where(good, np.clip(col, -1, 1 << 30), -1).astype(np.int64)
+    row = np.where(good, np.clip(row, -1, 1 << 30), -1).astype(np.int64)
+    return row, col, z
+
+
+def _image_plane_pull(points: np.ndarray, rows: np.ndarray, cols: np.ndarray, K: np.ndarray):
+    """Goal points (pixels back-projected at each point's own depth) and unit pull directions.
+
+    points (n, 3) metres, rows/cols (n,) pixel indices → goal (n, 3), direction (n, 3), ok (n,) bool
+    (False where the point already projects there).
+    """
+    z = points[:, 2]
+    y = (rows - K[1, 2]) / K[1, 1]
+    x = (cols - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    goal = np.stack([x * z, y * z, z], axis=1)
+    d = goal - points
+    length = np.linalg.norm(d, axis=1)
+    ok = length > 1e-9
+    n = np.divide(d, length[:, None], out=np.zeros_like(d), where=ok[:, None])
+    return goal, n, ok
 
 
 def _pcg(A, b: np.ndarray, Minv: np.ndarray, maxiter: int, rtol: float = 1e-6) -> np.ndarray:

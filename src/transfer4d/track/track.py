@@ -5,8 +5,11 @@ erosion) → triangulate it (``depth_mesh``) → embedded deformation graph (``d
 other frame, outwards from the source frame, register the graph to that frame's object points starting from
 a constant-velocity prediction from the two neighbouring frames' results (``solver.GraphRegistration``,
 Gauss–Newton/LM, or ``sgd.SGDRegistration``, the published reference optimiser). A frame whose quick
-silhouette check fails is registered again with a large-motion stage and the better fit kept. Frames without a
-mask are segmented by a depth range and image region around the object as tracked in the neighbouring frame.
+silhouette check fails is registered again with a large-motion stage and the better fit kept; a frame whose
+silhouette barely overlaps its starting pose ("distant": frames far apart) is fitted twice, globally (rigid
+chamfer ICP, stiffness-annealed chamfer levels on a coarser graph, silhouette terms) and locally, and the better
+fit kept. Frames without a mask are segmented by a depth range and image region around the object as tracked in
+the neighbouring frame.
 Pure function: no I/O.
 """
 
@@ -76,8 +79,16 @@ class TrackSettings:
                         lag of ICP-type trackers along weakly observed directions (sliding along a body)
     large_motion      : (gn) register every frame with the large-motion settings (for frames far apart)
     distant_iou       : (gn) a frame whose silhouette overlaps its initial pose's (quick check) less than
-                        this is registered with ``distant_frame_settings`` at once (frames far apart; no flag
-                        needed); 0 = off
+                        this is registered with ``distant_frame_settings`` (and ``local_distant_settings``, see
+                        ``distant_local``) at once (frames far apart; no flag needed); 0 = off
+    coarse_sigma_factor : (gn) distant frames run their large-motion stage on a coarser deformation graph
+                        (node spacing ``coarse_sigma_factor`` × ``sigma_m``, built on the first such frame) whose
+                        fit initialises the fine graph; ≤ 1 = on the fine graph itself
+    distant_local     : (gn) register a distant frame a second time with ``local_distant_settings`` (a stiff
+                        chamfer stage from the initial pose, no rigid jump) and keep whichever fit has the better
+                        quick silhouette check: the global fit can reach a far pose, but where the start was
+                        closer than the silhouettes suggest (thin legs off their predicted place, surface not in
+                        the source mesh) its rigid chamfer jump can land worse than a local fit
     metrics           : render the tracked mesh into every frame for IoU/DIC (off: faster, no IoU)
     seed              : random seed of point sampling
     """
@@ -103,6 +114,8 @@ class TrackSettings:
     large_motion: bool = False
     coarse_iterations: int = 40
     distant_iou: float = 0.5
+    coarse_sigma_factor: float = 2.0
+    distant_local: bool = True
     metrics: bool = True
     seed: int = 0
 
@@ -267,18 +280,42 @@ def large_motion_settings(gn: GNSettings, coarse_iterations: int) -> GNSettings:
     )
 
 
-def distant_frame_settings(gn: GNSettings, coarse_iterations: int = 100) -> GNSettings:
-    """GN settings for a frame far from its initialisation (silhouettes barely overlap, e.g. a pair of frames
-    of a video far apart): the large-motion settings with a longer coarse stage, a stiff graph in that
-    stage (ARAP 10 × the refinement's) and a longer refinement (60 iterations).
-
-    With a soft graph the nearest-point pulls of the chamfer stage fold a limb onto its neighbour (a moose's
-    far hind leg onto the near one) before the body has moved into place; a stiff one moves the body first
-    and leaves the limbs to the refinement. Used only for such frames: on frame-to-frame motion the longer,
-    softer fit is no better and its track error is worse.
+def local_distant_settings(gn: GNSettings, coarse_iterations: int = 100) -> GNSettings:
+    """GN settings of the local fit of a distant frame (``TrackSettings.distant_local``): the large-motion
+    settings with a longer coarse stage, a stiff graph in that stage (ARAP 10 × the refinement's) and a longer
+    refinement (60 iterations); no rigid jump, no annealing, no silhouette terms.
     """
     lm = large_motion_settings(gn, coarse_iterations)
     return replace(lm, coarse_arap=10.0, iterations=max(lm.iterations, 60))
+
+
+def distant_frame_settings(gn: GNSettings, coarse_iterations: int = 100) -> GNSettings:
+    """GN settings of the global fit of a distant frame (silhouettes barely overlap at the start, e.g. a pair of
+    frames of a video far apart): the large-motion settings with an annealed coarse stage and silhouette terms in
+    the refinement.
+
+    Coarse stage (``gn.points // 4`` samples per iteration): a closed-form rigid chamfer ICP (40 iterations),
+    then ``coarse_iterations`` chamfer iterations over 5 levels whose ARAP weight falls from the default
+    tracker's (``gn.lambda_arap``) to the refinement's (× 0.03) and whose rejection distance falls from 1 m to
+    the refinement's 0.1 m; ``run_track`` runs it on the coarse graph of ``TrackSettings.coarse_sigma_factor``.
+    Without the rigid start the nearest-point pulls fold a limb onto its neighbour (a moose's far hind leg onto
+    the near one) while the body is still moving into place; a stiff graph first moves the body and leaves the
+    limbs to the softer levels. The refinement (30 iterations) adds the silhouette (weight 2) and coverage
+    (weight 8) terms: source points that project off the mask are pulled back in, and mask pixels that nothing
+    covers (thin legs, antlers) pull the nearest vertex out. Coverage assumes the source mesh can cover the
+    frame's silhouette; where it cannot (surface the source frame did not see) it stretches the mesh, which is
+    why ``run_track`` also runs ``local_distant_settings`` and keeps the better fit.
+    """
+    lm = large_motion_settings(gn, coarse_iterations)
+    return replace(
+        lm,
+        coarse_rigid_iterations=40,
+        coarse_levels=5,
+        coarse_arap=gn.lambda_arap / lm.lambda_arap,
+        coarse_points=max(gn.points // 4, 500),
+        silhouette_weight=2.0,
+        coverage_weight=8.0,
+    )
 
 
 def _project(points: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -388,6 +425,8 @@ def run_track(
     distant_frames: list[int] = []
     quick = np.ones(T)  # quick silhouette check per tracked frame (the source frame counts as 1)
     q2 = 0.0
+    coarse_graph: DeformationGraph | None = None  # built on the first distant frame
+    local_kept: list[int] = []  # distant frames whose local fit was kept
     # the reference optimiser starts every frame from the previous one, as published
     predict = settings.predict_motion and settings.solver == "gn"
     done = 1
@@ -413,13 +452,33 @@ def run_track(
         if distant:
             log.info("frame %d: silhouette overlap at start %.3f: registered as a distant frame", t, q0)
             distant_frames.append(int(t))
-            far = GraphRegistration(
-                mesh.vertices, mesh.normals, graph, distant_frame_settings(settings.gn), seed=settings.seed + t
-            )
-            R, Tr, info = far.register(target, R0, T0)
+            if coarse_graph is None and settings.coarse_sigma_factor > 1:
+                coarse_graph = build_deformation_graph(
+                    mesh.vertices, mesh.faces, sigma_m=settings.coarse_sigma_factor * settings.sigma_m
+                )
+            hypotheses = [(distant_frame_settings(settings.gn), coarse_graph)]
+            if settings.distant_local:
+                hypotheses.append((local_distant_settings(settings.gn), None))
+            scores = []
+            for k, (gn_h, coarse_h) in enumerate(hypotheses):
+                far = GraphRegistration(
+                    mesh.vertices, mesh.normals, graph, gn_h, seed=settings.seed + t, coarse_graph=coarse_h
+                )
+                R_h, Tr_h, info_h = far.register(target, R0, T0)
+                moved_h = deform_points(
+                    mesh.vertices, graph.vertex_nodes, graph.vertex_weights, graph.node_positions, R_h, Tr_h
+                )
+                scores.append(quick_iou(moved_h, masks[t], capture.K))
+                if scores[-1] >= max(scores):
+                    R, Tr, info, moved, chosen = R_h, Tr_h, info_h, moved_h, k
+            if chosen == 1:
+                local_kept.append(int(t))
+            log.info("frame %d: distant-frame fits (global, local) quick IoU %s", t, np.round(scores, 3).tolist())
         else:
             R, Tr, info = reg.register(target, R0, T0)
-        moved = deform_points(mesh.vertices, graph.vertex_nodes, graph.vertex_weights, graph.node_positions, R, Tr)
+            moved = deform_points(
+                mesh.vertices, graph.vertex_nodes, graph.vertex_weights, graph.node_positions, R, Tr
+            )
         retry_ok = not settings.large_motion and not distant and settings.coarse_iterations > 0
         if settings.solver == "gn" and settings.retry_poor and retry_ok:
             q = quick_iou(moved, masks[t], capture.K)
@@ -489,6 +548,7 @@ def run_track(
         "rmse_m_per_frame": [None if not np.isfinite(r) else float(r) for r in rmse],
         "retried_frames": retried,
         "distant_frames": distant_frames,
+        "distant_local_frames": local_kept,
     }
     if auto_source:
         metrics["source_frame_select_s"] = float(select_seconds)
