@@ -128,12 +128,8 @@ def command(
     if overrides:
         settings = replace(settings, **{solver: replace(getattr(settings, solver), **overrides)})
     select_s = time.perf_counter()
-    if auto_source:
-        settings = replace(settings, source_frame=resolve_source_frame(capture, settings))
+    settings = replace(settings, source_frame=resolve_source_frame(capture, settings))  # checks the range
     select_s = time.perf_counter() - select_s
-    T = capture.num_frames
-    if not 0 <= settings.source_frame < T:
-        raise InputError(f"--source-frame {settings.source_frame} is out of range: the capture has {T} frames")
     # the error metrics need the per-pixel truth of the source frame only: read just that frame of it
     gt = find_ground_truth(capture_path, pixel_frames=[settings.source_frame])
     if gt is not None and max_frames is not None:

@@ -182,9 +182,11 @@ def resolve_source_frame(capture: Capture, settings: TrackSettings) -> int:
 
     returns : int in [0, T)
     """
-    if settings.source_frame != "auto":
-        return int(settings.source_frame)
     T = capture.num_frames
+    if settings.source_frame != "auto":
+        if not 0 <= settings.source_frame < T:
+            raise InputError(f"--source-frame {settings.source_frame} is out of range: the capture has {T} frames")
+        return int(settings.source_frame)
     t0 = time.perf_counter()
     sizes: dict[int, int] = {}
 
@@ -389,12 +391,9 @@ def run_track(
     T = capture.num_frames
     auto_source = settings.source_frame == "auto"
     t_select = time.perf_counter()
-    if auto_source:
-        settings = replace(settings, source_frame=resolve_source_frame(capture, settings))
+    settings = replace(settings, source_frame=resolve_source_frame(capture, settings))  # checks the range
     select_seconds = time.perf_counter() - t_select
     s = settings.source_frame
-    if not 0 <= s < T:
-        raise InputError(f"--source-frame {s} is out of range: the capture has {T} frames")
     t_start = time.perf_counter()
     source_mask = segment_source(capture, settings)
     mesh: DepthMesh = build_depth_mesh(
