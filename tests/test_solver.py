@@ -104,7 +104,7 @@ def test_frame_registered_to_itself_gives_identity(case):
     V0, F, mesh, graph = case
     depth, mask = render_depth(V0 + CENTRE, F)
     target = TargetFrame.from_depth(depth, mask, K)
-    R, T, info, moved = _register(mesh, graph, target, iterations=3, linear_solver="cholesky")
+    R, T, info, moved = _register(mesh, graph, target, iterations=3, points=4000, linear_solver="cholesky")
     assert np.abs(T).max() < 1e-3
     assert np.abs(R - np.eye(3)).max() < 1e-2
     assert np.abs(moved - mesh.vertices).max() < 1e-3
@@ -115,7 +115,7 @@ def test_cg_and_cholesky_agree(case):
     V0, F, mesh, graph = case
     depth, mask = render_depth(bend(V0, 0.05) + CENTRE, F)
     target = TargetFrame.from_depth(depth, mask, K)
-    reg = GraphRegistration(mesh.vertices, mesh.normals, graph, GNSettings(cg_iterations=400))
+    reg = GraphRegistration(mesh.vertices, mesh.normals, graph, GNSettings(points=4000, cg_iterations=400))
     N = graph.num_nodes
     R0, T0 = np.tile(np.eye(3), (N, 1, 1)), np.zeros((N, 3))
     corr = reg._correspondences(target, R0, T0)
@@ -130,6 +130,50 @@ def test_cg_and_cholesky_agree(case):
     data = blocks.reshape(-1)[reg.csr_perm]
     A = csr_matrix((data, reg.csr_indices, reg.csr_indptr), shape=(6 * N, 6 * N))
     assert abs(A - A.T).max() < 1e-12 * abs(A).max()
+
+
+def _residuals(reg, corr, R, T):
+    """Stacked weighted residuals r (energy = r·r away from the Huber kink), from the model alone."""
+    vid, p, n, cw, pw = corr
+    v = deform_points(reg.V[vid], reg.nodes[vid], reg.weights[vid], reg.G, R, T)
+    e = v - p
+    plane = np.sqrt(cw) * np.einsum("ij,ij->i", e, n)
+    point = np.sqrt(cw * pw)[:, None] * e
+    i, j = reg.directed_edges.T
+    G = reg.G
+    arap = np.einsum("nab,nb->na", R[i], G[j] - G[i]) + G[i] + T[i] - G[j] - T[j]
+    return np.concatenate([plane, point.ravel(), np.sqrt(reg._arap_weight()) * arap.ravel()])
+
+
+def test_assembled_normal_equations_match_a_numerical_jacobian(case):
+    """The data kernel's closed-form 6×6 blocks (written one-sided, then symmetrised) equal JᵀJ and −Jᵀr of a
+    finite-difference Jacobian of the residuals in the solver's own tangent parametrisation."""
+    V0, F, mesh, graph = case
+    depth, mask = render_depth(bend(V0, 0.08) + CENTRE, F)
+    target = TargetFrame.from_depth(depth, mask, K)
+    reg = GraphRegistration(mesh.vertices, mesh.normals, graph, GNSettings(points=300, huber_m=10.0))
+    N = graph.num_nodes
+    rng = np.random.default_rng(3)
+    R = axis_angle_to_matrix(rng.normal(scale=0.05, size=(N, 3)))
+    T = rng.normal(scale=0.005, size=(N, 3))
+    corr = reg._correspondences(target, R, T)
+    assert corr[0].size > 100 and np.any(corr[4] > 0)
+    blocks, rhs, energy, _ = reg._assemble(*corr, R, T)
+    from scipy.sparse import bsr_matrix
+
+    H = bsr_matrix((blocks, reg.bsr_indices, reg.bsr_indptr), shape=(6 * N, 6 * N)).toarray()
+    r0 = _residuals(reg, corr, R, T)
+    assert energy == pytest.approx(r0 @ r0, rel=1e-9)
+    h = 1e-6
+    J = np.empty((r0.size, 6 * N))
+    for col in range(6 * N):
+        delta = np.zeros((N, 6))
+        delta.flat[col] = h
+        R1 = axis_angle_to_matrix(delta[:, :3]) @ R
+        J[:, col] = (_residuals(reg, corr, R1, T + delta[:, 3:]) - r0) / h
+    JtJ = J.T @ J
+    np.testing.assert_allclose(H, JtJ, atol=1e-5 * np.abs(JtJ).max())
+    np.testing.assert_allclose(rhs.ravel(), -J.T @ r0, atol=1e-5 * np.abs(J.T @ r0).max())
 
 
 def test_projective_association_works(case):

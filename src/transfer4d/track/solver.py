@@ -28,7 +28,8 @@ Energy (per iteration, with correspondences (v', p, n) held fixed)::
 - E_arap runs over both directions of every graph edge;
 - the 6N×6N normal equations JᵀJ δ = −Jᵀr are accumulated by a numba kernel straight into 6×6 blocks of a
   *fixed* block-sparsity pattern (all node pairs that share a vertex, graph edges, the diagonal), built once
-  per mesh; the CSR index arrays are reused every iteration, only the values change;
+  per mesh; the blocks are in row-major key order, so they are the data of a block-sparse (BSR) matrix whose
+  index arrays are reused every iteration, only the values change;
 - the linear system is solved by block-Jacobi preconditioned conjugate gradients (default; inexact steps are
   fine inside GN) or by a sparse Cholesky factorisation (cholespy); LM damping μ·(diag(H) + ε) with
   step acceptance on the fixed-correspondence energy.
@@ -43,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 from scipy import ndimage
-from scipy.sparse import csr_matrix
+from scipy.sparse import bsr_matrix
 from scipy.spatial import cKDTree
 
 from transfer4d.errors import InputError
@@ -100,7 +101,7 @@ class GNSettings:
 
     iterations: int = 8
     rigid_iterations: int = 3
-    points: int = 4000
+    points: int = 2000
     lambda_data: float = 1.0
     lambda_arap: float = 1.0
     lambda_point: float = 0.1
@@ -163,13 +164,18 @@ def _accumulate_data(vid, p, n, cw, pw, V, nodes, weights, G, R, T, vert_block, 
 
     vid (C,) source vertex, p (C,3) target point, n (C,3) target normal, cw (C,) weight (incl. λ and 1/C),
     pw (C,) relative point-to-point weight.
+    Only the block of each node pair (k ≤ m in the vertex's node order) is written, as H_km; the caller adds
+    the transposes (``_symmetrize``), which halves the scattered writes.
+    With a_k = R_k (v − g_k), c_k = a_k × n and S_k = [a_k]×, the plane row of node k is w_k [c_k, n] and its
+    point rows w_k [−S_k, I], so
+    H_km = w_k w_m (s_pl [c_k; n][c_m; n]ᵀ + s_pt [[(a_k·a_m) I − a_m a_kᵀ, S_k], [−S_m, I]]).
     Returns (energy, sum of squared point-to-plane residuals, count).
     """
     C = vid.shape[0]
     energy = 0.0
     sq = 0.0
-    J = np.zeros((4, 4, 6))  # [k, row(0 plane, 1..3 point), 6]
     a = np.zeros((4, 3))
+    cr = np.zeros((4, 3))
     for c in range(C):
         i = vid[c]
         vx = 0.0
@@ -207,65 +213,74 @@ def _accumulate_data(vid, p, n, cw, pw, V, nodes, weights, G, R, T, vert_block, 
         psi = 1.0 if ar <= huber else huber / ar
         s_pl = cw[c] * psi
         s_pt = cw[c] * psi * lam_pt
+        e2 = ex * ex + ey * ey + ez * ez
         if ar <= huber:
-            energy += cw[c] * (r_pl * r_pl + lam_pt * (ex * ex + ey * ey + ez * ez))
+            energy += cw[c] * (r_pl * r_pl + lam_pt * e2)
         else:
-            energy += cw[c] * (
-                2.0 * huber * ar - huber * huber + lam_pt * psi * (ex * ex + ey * ey + ez * ez)
-            )
+            energy += cw[c] * (2.0 * huber * ar - huber * huber + lam_pt * psi * e2)
         sq += r_pl * r_pl
         for k in range(4):
-            w = weights[i, k]
-            ax = a[k, 0]
-            ay = a[k, 1]
-            az = a[k, 2]
-            # plane row: w [a × n, n]
-            J[k, 0, 0] = w * (ay * nz - az * ny)
-            J[k, 0, 1] = w * (az * nx - ax * nz)
-            J[k, 0, 2] = w * (ax * ny - ay * nx)
-            J[k, 0, 3] = w * nx
-            J[k, 0, 4] = w * ny
-            J[k, 0, 5] = w * nz
-            # point rows: w [−[a]×, I]; −[a]× = [[0, az, −ay], [−az, 0, ax], [ay, −ax, 0]]
-            J[k, 1, 0] = 0.0
-            J[k, 1, 1] = w * az
-            J[k, 1, 2] = -w * ay
-            J[k, 2, 0] = -w * az
-            J[k, 2, 1] = 0.0
-            J[k, 2, 2] = w * ax
-            J[k, 3, 0] = w * ay
-            J[k, 3, 1] = -w * ax
-            J[k, 3, 2] = 0.0
-            for q in range(1, 4):
-                for s in range(3, 6):
-                    J[k, q, s] = w if (s - 3) == (q - 1) else 0.0
-        res1 = ex
-        res2 = ey
-        res3 = ez
+            cr[k, 0] = a[k, 1] * nz - a[k, 2] * ny
+            cr[k, 1] = a[k, 2] * nx - a[k, 0] * nz
+            cr[k, 2] = a[k, 0] * ny - a[k, 1] * nx
         for k in range(4):
             jk = nodes[i, k]
-            if jk < 0 or weights[i, k] == 0.0:
+            wk = weights[i, k]
+            if jk < 0 or wk == 0.0:
                 continue
-            for u in range(6):
-                rhs[jk, u] -= s_pl * J[k, 0, u] * r_pl + s_pt * (
-                    J[k, 1, u] * res1 + J[k, 2, u] * res2 + J[k, 3, u] * res3
-                )
-            for m in range(k, 4):  # upper triangle of node pairs; (m, k) gets the transpose
+            # gradient: w_k (s_pl r_pl [c_k; n] + s_pt [a_k × e; e])
+            gp = wk * s_pl * r_pl
+            gq = wk * s_pt
+            rhs[jk, 0] -= gp * cr[k, 0] + gq * (a[k, 1] * ez - a[k, 2] * ey)
+            rhs[jk, 1] -= gp * cr[k, 1] + gq * (a[k, 2] * ex - a[k, 0] * ez)
+            rhs[jk, 2] -= gp * cr[k, 2] + gq * (a[k, 0] * ey - a[k, 1] * ex)
+            rhs[jk, 3] -= gp * nx + gq * ex
+            rhs[jk, 4] -= gp * ny + gq * ey
+            rhs[jk, 5] -= gp * nz + gq * ez
+            for m in range(k, 4):
                 jm = nodes[i, m]
-                if jm < 0 or weights[i, m] == 0.0:
+                wm = weights[i, m]
+                if jm < 0 or wm == 0.0:
                     continue
-                b = vert_block[i, k, m]
-                bt = vert_block[i, m, k]
+                H = blocks[vert_block[i, k, m]]
+                sp = wk * wm * s_pl
+                sq_ = wk * wm * s_pt
+                pk = (cr[k, 0], cr[k, 1], cr[k, 2], nx, ny, nz)
+                pm = (cr[m, 0], cr[m, 1], cr[m, 2], nx, ny, nz)
                 for u in range(6):
-                    pu = s_pl * J[k, 0, u]
-                    q1 = s_pt * J[k, 1, u]
-                    q2 = s_pt * J[k, 2, u]
-                    q3 = s_pt * J[k, 3, u]
+                    spu = sp * pk[u]
                     for v in range(6):
-                        h = pu * J[m, 0, v] + q1 * J[m, 1, v] + q2 * J[m, 2, v] + q3 * J[m, 3, v]
-                        blocks[b, u, v] += h
-                        if m != k:
-                            blocks[bt, v, u] += h
+                        H[u, v] += spu * pm[v]
+                akx, aky, akz = a[k, 0], a[k, 1], a[k, 2]
+                amx, amy, amz = a[m, 0], a[m, 1], a[m, 2]
+                dot = akx * amx + aky * amy + akz * amz
+                # top-left (a_k·a_m) I − a_m a_kᵀ
+                H[0, 0] += sq_ * (dot - amx * akx)
+                H[0, 1] -= sq_ * amx * aky
+                H[0, 2] -= sq_ * amx * akz
+                H[1, 0] -= sq_ * amy * akx
+                H[1, 1] += sq_ * (dot - amy * aky)
+                H[1, 2] -= sq_ * amy * akz
+                H[2, 0] -= sq_ * amz * akx
+                H[2, 1] -= sq_ * amz * aky
+                H[2, 2] += sq_ * (dot - amz * akz)
+                # top-right S_k = [[0, −akz, aky], [akz, 0, −akx], [−aky, akx, 0]]
+                H[0, 4] -= sq_ * akz
+                H[0, 5] += sq_ * aky
+                H[1, 3] += sq_ * akz
+                H[1, 5] -= sq_ * akx
+                H[2, 3] -= sq_ * aky
+                H[2, 4] += sq_ * akx
+                # bottom-left −S_m
+                H[3, 1] += sq_ * amz
+                H[3, 2] -= sq_ * amy
+                H[4, 0] -= sq_ * amz
+                H[4, 2] += sq_ * amx
+                H[5, 0] += sq_ * amy
+                H[5, 1] -= sq_ * amx
+                H[3, 3] += sq_
+                H[4, 4] += sq_
+                H[5, 5] += sq_
     return energy, sq, C
 
 
@@ -430,6 +445,10 @@ class GraphRegistration:
         )
         self.diag_block = np.searchsorted(keys, np.arange(N) * N + np.arange(N))
         br, bc = np.divmod(keys, N)
+        self.block_transpose = np.searchsorted(keys, bc * N + br)  # the pattern is symmetric
+        # block-sparse (BSR) layout: keys are sorted row-major, so the blocks are already in BSR order
+        self.bsr_indices = bc.astype(np.int32)
+        self.bsr_indptr = np.searchsorted(br, np.arange(N + 1)).astype(np.int32)
         # CSR of the 6N × 6N matrix from the (nb, 6, 6) blocks: rows 6·br+u, cols 6·bc+v
         u = np.arange(6)
         rows = (6 * br[:, None, None] + u[None, :, None]) + 0 * u[None, None, :]
@@ -448,7 +467,8 @@ class GraphRegistration:
     def _sample(self, count: int, total: int) -> np.ndarray:
         if count >= total:
             return np.arange(total)
-        return self.rng.choice(total, size=count, replace=False)
+        # sorted: neighbouring samples are neighbouring pixels, which keeps the k-d tree queries cache-friendly
+        return np.sort(self.rng.choice(total, size=count, replace=False))
 
     def _correspondences(self, target: TargetFrame, R, T):
         s = self.settings
@@ -592,33 +612,49 @@ class GraphRegistration:
             blocks,
             rhs,
         )
+        blocks = self._symmetrize(blocks)
         e_arap = _accumulate_arap(
             self.directed_edges, self.G, R, T, self._arap_weight(), self.edge_block, blocks, rhs
         )
         return blocks, rhs, e_data + e_arap, sq
 
+    def _symmetrize(self, upper: np.ndarray) -> np.ndarray:
+        """Full blocks from the data kernel's one-sided ones: H_ab = P_ab + P_baᵀ off the diagonal."""
+        full = upper + upper[self.block_transpose].transpose(0, 2, 1)
+        full[self.diag_block] = upper[self.diag_block]
+        return full
+
     def _solve(self, blocks: np.ndarray, rhs: np.ndarray, mu: float) -> np.ndarray:
+        """LM step: solve (H + μ (diag H + ε)) δ = rhs; blocks (num_blocks, 6, 6), rhs (N, 6) → δ (N, 6)."""
         s = self.settings
         N = self.N
         diag = blocks[self.diag_block]  # (N, 6, 6)
         dvals = np.einsum("nii->ni", diag)
         scale = float(np.mean(dvals)) if dvals.size else 1.0
-        damp = mu * (dvals + 1e-6 * scale) + 1e-12
-        blocks = blocks.copy()
-        idx = np.arange(6)
-        blocks[self.diag_block[:, None], idx[None, :], idx[None, :]] += damp
-        data = blocks.reshape(-1)[self.csr_perm]
+        damp = mu * (dvals + 1e-6 * scale) + 1e-12  # (N, 6)
         b = rhs.reshape(-1)
         if s.linear_solver == "cholesky":
             from cholespy import CholeskySolverD, MatrixType
 
+            damped = blocks.copy()
+            idx = np.arange(6)
+            damped[self.diag_block[:, None], idx[None, :], idx[None, :]] += damp
+            data = damped.reshape(-1)[self.csr_perm]
             solver = CholeskySolverD(6 * N, self.coo_rows, self.csr_indices, data, MatrixType.COO)
             x = np.zeros(6 * N)
             solver.solve(b, x)
             return x.reshape(N, 6)
-        A = csr_matrix((data, self.csr_indices, self.csr_indptr), shape=(6 * N, 6 * N))
-        Minv = np.linalg.inv(blocks[self.diag_block])  # block-Jacobi preconditioner
-        return _pcg(A, b, Minv, s.cg_iterations).reshape(N, 6)
+        # the damping stays out of the matrix (a diagonal added in the product): no copy of the blocks per trial μ
+        A = bsr_matrix((blocks, self.bsr_indices, self.bsr_indptr), shape=(6 * N, 6 * N), copy=False)
+        damp_flat = damp.reshape(-1)
+        diag = diag.copy()
+        diag[:, np.arange(6), np.arange(6)] += damp
+        Minv = np.linalg.inv(diag)  # block-Jacobi preconditioner
+
+        def matvec(x):
+            return A @ x + damp_flat * x
+
+        return _pcg(matvec, b, Minv, s.cg_iterations).reshape(N, 6)
 
     def _rigid_align(self, target: TargetFrame, R, T):
         """Global rigid ICP on the deformed source (coarse stage): x ↦ Q(x − c) + c + d on all nodes."""
@@ -875,11 +911,11 @@ def _image_plane_pull(points: np.ndarray, rows: np.ndarray, cols: np.ndarray, K:
     return goal, n, ok
 
 
-def _pcg(A, b: np.ndarray, Minv: np.ndarray, maxiter: int, rtol: float = 1e-6) -> np.ndarray:
-    """Block-Jacobi (6×6) preconditioned conjugate gradients. A (n, n) csr, b (n,), Minv (n/6, 6, 6)."""
+def _pcg(matvec, b: np.ndarray, Minv: np.ndarray, maxiter: int, rtol: float = 1e-6) -> np.ndarray:
+    """Block-Jacobi (6×6) preconditioned conjugate gradients. matvec: x ↦ A x (n,), b (n,), Minv (n/6, 6, 6)."""
 
     def precond(r):
-        return np.einsum("nij,nj->ni", Minv, r.reshape(-1, 6)).reshape(-1)
+        return np.matmul(Minv, r.reshape(-1, 6, 1)).reshape(-1)
 
     x = np.zeros_like(b)
     r = b.copy()
@@ -890,7 +926,7 @@ def _pcg(A, b: np.ndarray, Minv: np.ndarray, maxiter: int, rtol: float = 1e-6) -
     if b_norm == 0:
         return x
     for _ in range(maxiter):
-        Ad = A @ d
+        Ad = matvec(d)
         dAd = d @ Ad
         if dAd <= 0:
             break

@@ -296,7 +296,7 @@ def distant_frame_settings(gn: GNSettings, coarse_iterations: int = 100) -> GNSe
     frames of a video far apart): the large-motion settings with an annealed coarse stage and silhouette terms in
     the refinement.
 
-    Coarse stage (``gn.points // 4`` samples per iteration): a closed-form rigid chamfer ICP (40 iterations),
+    Coarse stage (``gn.points // 2`` samples per iteration): a closed-form rigid chamfer ICP (40 iterations),
     then ``coarse_iterations`` chamfer iterations over 5 levels whose ARAP weight falls from the default
     tracker's (``gn.lambda_arap``) to the refinement's (× 0.03) and whose rejection distance falls from 1 m to
     the refinement's 0.1 m; ``run_track`` runs it on the coarse graph of ``TrackSettings.coarse_sigma_factor``.
@@ -314,7 +314,7 @@ def distant_frame_settings(gn: GNSettings, coarse_iterations: int = 100) -> GNSe
         coarse_rigid_iterations=40,
         coarse_levels=5,
         coarse_arap=gn.lambda_arap / lm.lambda_arap,
-        coarse_points=max(gn.points // 4, 500),
+        coarse_points=max(gn.points // 2, 500),
         silhouette_weight=2.0,
         coverage_weight=8.0,
     )
