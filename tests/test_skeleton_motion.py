@@ -42,6 +42,24 @@ def test_tree_of_a_split_tube(tube_case):
     assert len(np.unique(left)) == 1 and len(np.unique(right)) == 1 and left[0] != right[0]
 
 
+def test_split_node_vertices_go_with_the_piece_the_split_cost_gave_them():
+    """Regression: a short limb cut off a long curve at a node with many vertices. The split cost counts the
+    cut node in the piece after it (path[r..]); labelling its vertices by distance instead gave most of them to
+    the short limb's bone, so a bear's tail bone was mostly rump."""
+    n_nodes = 12
+    positions = np.stack([np.arange(n_nodes) * 0.05, np.zeros(n_nodes), np.zeros(n_nodes)], axis=1)
+    counts = np.full(n_nodes, 10)
+    counts[4] = 200  # the cut node: a big lump of body surface at the limb's base
+    node = np.repeat(np.arange(n_nodes), counts)
+    rng = np.random.default_rng(0)
+    V = positions[node] + rng.normal(scale=0.02, size=(len(node), 3))
+    tree = build_joint_tree(positions, [np.arange(n_nodes)], [[4]], node, V)
+    limb = np.unique(tree.vertex_bone[node < 4])
+    body = np.unique(tree.vertex_bone[node > 4])
+    assert len(limb) == 1 and len(body) == 1 and limb[0] != body[0]
+    assert np.all(tree.vertex_bone[node == 4] == body[0])
+
+
 def test_skeletal_motion_of_a_bending_tube(tube_case):
     V, F, traj, elbow, tree = tube_case
     fit = ssdr(V, traj, F, tree.vertex_bone, iterations=6)

@@ -26,8 +26,9 @@ class JointTree:
     joint_positions : (J, 3) float64 — rest positions (metres)
     joint_parents   : (J,) int64 — −1 for the root (joint 0); parents precede children
     bone_joints     : (B, 2) int64 — (parent joint, child joint) of each bone; bone b ends at joint b + 1
-    bone_nodes      : tuple of B (L_b,) int64 arrays — curve nodes owned by each bone (its interior and its
-                      child-end node; functional nodes are shared and labelled per vertex)
+    bone_nodes      : tuple of B (L_b,) int64 arrays — curve nodes of each bone (its interior and its
+                      child-end node); the vertices of a split node go to the bone after it along its curve,
+                      functional nodes are shared and labelled per vertex (nearest bone)
     vertex_bone     : (V,) int64 — bone label of each vertex
     """
 
@@ -79,7 +80,7 @@ def build_joint_tree(
             lo, hi = idx[s], idx[s + 1]
             if hi == lo:
                 continue
-            segments.append((int(path[lo]), int(path[hi]), path[lo : hi + 1]))
+            segments.append((int(path[lo]), int(path[hi]), path[lo : hi + 1], s > 0))
     joint_nodes = sorted({s[0] for s in segments} | {s[1] for s in segments})
     jindex = {n: i for i, n in enumerate(joint_nodes)}
     J = len(joint_nodes)
@@ -97,10 +98,13 @@ def build_joint_tree(
     joint_node = np.asarray(joint_nodes, dtype=np.int64)[order]
     # Bone b ends at joint b+1 (each non-root joint has exactly one parent bone).
     seg_of_child = {}
-    for s, (na, nb, nodes) in enumerate(segments):
+    split_node_bone = {}  # split node → the bone of the piece after it along its curve
+    for s, (na, nb, nodes, starts_at_split) in enumerate(segments):
         ja, jb = new_of_old[jindex[na]], new_of_old[jindex[nb]]
         child = jb if parents[jb] == ja else ja
         seg_of_child[int(child)] = (s, nodes if child == jb else nodes[::-1])
+        if starts_at_split:
+            split_node_bone[int(na)] = int(child) - 1
     bone_joints = np.stack([parents[1:], np.arange(1, J)], axis=1).astype(np.int64)
     bone_nodes = tuple(seg_of_child[j][1][1:] for j in range(1, J))  # exclude the parent-end node
     # Vertex labels: nodes owned by exactly one bone label their vertices; shared nodes (joints) per vertex.
@@ -109,6 +113,11 @@ def build_joint_tree(
     for bi, nodes in enumerate(bone_nodes):
         interior = nodes[:-1]
         node_bone[interior] = bi
+    # A split node's vertices go with the piece after it, as the split cost (``split.split_curve``: the pieces
+    # path[..r−1] and path[r..]) counted them; labelling them by distance instead gave a short limb's bone the
+    # cut node's vertices too (a bear's tail bone was then mostly rump).
+    for node, bi in split_node_bone.items():
+        node_bone[node] = bi
     vertex_bone = node_bone[lab]
     X = np.asarray(vertices, dtype=np.float64)
     jpos = P[joint_node]
