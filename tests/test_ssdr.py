@@ -94,3 +94,41 @@ def test_shape_mismatch_raises(bend):
     V, F, N, traj, W, elbow = bend
     with pytest.raises(ShapeError):
         ssdr(V, traj[:, :-1], F, np.zeros(len(V), dtype=np.int64))
+
+
+def _model_residual(X, Y_vt, idx, w, S):
+    from transfer4d.skeleton.ssdr import predict
+
+    return float(((predict(X, idx, w, S).transpose(1, 0, 2) - Y_vt) ** 2).sum())
+
+
+def test_transform_sweep_is_exact_blockwise_descent():
+    """One Gauss–Seidel sweep: every bone's transform stays rigid, the residual never grows, and the true
+    transforms are a fixed point when the model is exact."""
+    from transfer4d.skeleton.ssdr import update_transforms
+
+    rng = np.random.default_rng(0)
+    V, T, B, K = 600, 12, 5, 4
+    X = rng.normal(size=(V, 3))
+    idx = np.stack([rng.permutation(B)[:K] for _ in range(V)])
+    w = rng.random((V, K))
+    w[:, 3] = 0.0
+    w /= w.sum(axis=1, keepdims=True)
+    true = np.zeros((T, B, 3, 4))
+    true[..., :3] = axis_angle_to_matrix(rng.normal(scale=0.3, size=(T, B, 3)))
+    true[..., 3] = rng.normal(scale=0.1, size=(T, B, 3))
+    from transfer4d.skeleton.ssdr import predict
+
+    Y_vt = np.ascontiguousarray(predict(X, idx, w, true).transpose(1, 0, 2))
+    np.testing.assert_allclose(update_transforms(X, Y_vt, idx, w, true), true, atol=1e-9)
+    noisy = Y_vt + rng.normal(scale=0.02, size=Y_vt.shape)
+    S = true.copy()
+    S[..., 3] += rng.normal(scale=0.05, size=(T, B, 3))
+    before = _model_residual(X, noisy, idx, w, S)
+    S1 = update_transforms(X, noisy, idx, w, S)
+    R = S1[..., :3]
+    np.testing.assert_allclose(R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
+    assert np.all(np.linalg.det(R) > 0)
+    after = _model_residual(X, noisy, idx, w, S1)
+    assert after < before
+    assert _model_residual(X, noisy, idx, w, update_transforms(X, noisy, idx, w, S1)) <= after + 1e-12

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 
 from transfer4d.errors import ShapeError
 
@@ -72,9 +73,7 @@ def _weighted_kabsch(X: np.ndarray, Y: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.concatenate([R, t[:, :, None]], axis=2)
 
 
-def label_transforms(
-    rest: np.ndarray, trajectory: np.ndarray, labels: np.ndarray, num_bones: int
-) -> np.ndarray:
+def label_transforms(rest: np.ndarray, trajectory: np.ndarray, labels: np.ndarray, num_bones: int) -> np.ndarray:
     """One Kabsch fit per label and frame. rest (V, 3), trajectory (V, T, 3) vertex-major, labels (V,)
     → (T, B, 3, 4)."""
     T = trajectory.shape[1]
@@ -94,9 +93,7 @@ def predict(rest: np.ndarray, idx: np.ndarray, w: np.ndarray, S: np.ndarray) -> 
     return _predict_dense(rest, dense_weights(idx, w, S.shape[1]), S)
 
 
-def _predict_dense(
-    rest: np.ndarray, W: np.ndarray, S: np.ndarray, *, vertex_major: bool = False
-) -> np.ndarray:
+def _predict_dense(rest: np.ndarray, W: np.ndarray, S: np.ndarray, *, vertex_major: bool = False) -> np.ndarray:
     """AM (T, V, 3) — or (V, T, 3) with ``vertex_major`` — from dense weights W (V, B) and S (T, B, 3, 4):
     blend the 3×4 matrices (one GEMM), then apply them."""
     T, B = S.shape[:2]
@@ -117,9 +114,7 @@ def bone_candidates(
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     la, lb = labels[e[:, 0]], labels[e[:, 1]]
     cross = la != lb
-    A = sp.coo_matrix(
-        (np.ones(int(cross.sum())), (la[cross], lb[cross])), shape=(num_bones, num_bones)
-    ).toarray()
+    A = sp.coo_matrix((np.ones(int(cross.sum())), (la[cross], lb[cross])), shape=(num_bones, num_bones)).toarray()
     A = A + A.T
     if extra_adjacency is not None:
         A = A + np.asarray(extra_adjacency, dtype=np.float64) * (A.max() + 1.0)
@@ -251,29 +246,119 @@ def dense_weights(idx: np.ndarray, w: np.ndarray, num_bones: int) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------- transforms
-def update_transforms(
-    rest: np.ndarray, trajectory: np.ndarray, idx: np.ndarray, w: np.ndarray, S: np.ndarray
-):
+@njit(cache=True)
+def _predict_sparse(rest, idx, w, S, out):
+    """AM vertex-major into out (n, T, 3): Σ_k w_vk S_{idx_vk}^t x̃_v. rest (n, 3), idx/w (n, K), S (T, B, 3, 4)."""
+    n, K = idx.shape
+    T = S.shape[0]
+    for v in range(n):
+        x0, x1, x2 = rest[v, 0], rest[v, 1], rest[v, 2]
+        for t in range(T):
+            a0 = 0.0
+            a1 = 0.0
+            a2 = 0.0
+            for k in range(K):
+                wk = w[v, k]
+                if wk == 0.0:
+                    continue
+                M = S[t, idx[v, k]]
+                a0 += wk * (M[0, 0] * x0 + M[0, 1] * x1 + M[0, 2] * x2 + M[0, 3])
+                a1 += wk * (M[1, 0] * x0 + M[1, 1] * x1 + M[1, 2] * x2 + M[1, 3])
+                a2 += wk * (M[2, 0] * x0 + M[2, 1] * x1 + M[2, 2] * x2 + M[2, 3])
+            out[v, t, 0] = a0
+            out[v, t, 1] = a1
+            out[v, t, 2] = a2
+
+
+@njit(cache=True)
+def _bone_moments(verts, wts, rest, Y, AM, Sb):
+    """Moments of bone b's weighted Kabsch problem, without gathering its vertices.
+
+    The fit is of x_v to r_v / W_v with weights W_v², where r_v = y_v − AM_v + W_v S_b x̃_v is the residual
+    with bone b's own part added back. Returns Σ W², Σ W² x (3,), Σ W r (T, 3), Σ W x rᵀ (T, 3, 3).
+    verts/wts (n,) the bone's vertices and weights W_v; rest (V, 3); Y, AM (V, T, 3); Sb (T, 3, 4).
+    """
+    T = Y.shape[1]
+    sw2 = 0.0
+    sx = np.zeros(3)
+    sy = np.zeros((T, 3))
+    sxy = np.zeros((T, 3, 3))
+    for i in range(verts.shape[0]):
+        v = verts[i]
+        W = wts[i]
+        x0, x1, x2 = rest[v, 0], rest[v, 1], rest[v, 2]
+        sw2 += W * W
+        sx[0] += W * W * x0
+        sx[1] += W * W * x1
+        sx[2] += W * W * x2
+        for t in range(T):
+            M = Sb[t]
+            for a in range(3):
+                own = M[a, 0] * x0 + M[a, 1] * x1 + M[a, 2] * x2 + M[a, 3]
+                r = Y[v, t, a] - AM[v, t, a] + W * own
+                sy[t, a] += W * r
+                sxy[t, 0, a] += W * x0 * r
+                sxy[t, 1, a] += W * x1 * r
+                sxy[t, 2, a] += W * x2 * r
+    return sw2, sx, sy, sxy
+
+
+@njit(cache=True)
+def _bone_update(verts, wts, rest, AM, S_old, S_new):
+    """AM_v += W_v (S_new − S_old) x̃_v for the bone's vertices."""
+    T = AM.shape[1]
+    for i in range(verts.shape[0]):
+        v = verts[i]
+        W = wts[i]
+        x0, x1, x2 = rest[v, 0], rest[v, 1], rest[v, 2]
+        for t in range(T):
+            for a in range(3):
+                d0 = S_new[t, a, 0] - S_old[t, a, 0]
+                d1 = S_new[t, a, 1] - S_old[t, a, 1]
+                d2 = S_new[t, a, 2] - S_old[t, a, 2]
+                d3 = S_new[t, a, 3] - S_old[t, a, 3]
+                AM[v, t, a] += W * (d0 * x0 + d1 * x1 + d2 * x2 + d3)
+
+
+def _kabsch_from_moments(sw2: float, sx: np.ndarray, sy: np.ndarray, sxy: np.ndarray) -> np.ndarray:
+    """Rigid 3×4 per frame from weighted moments (see ``_bone_moments``) → (T, 3, 4)."""
+    ws = max(sw2, 1e-300)
+    xb = sx / ws
+    yb = sy / ws  # (T, 3)
+    H = sxy - xb[None, :, None] * sy[:, None, :]  # Σ W (x − x̄) rᵀ
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
+    d = np.where(d == 0, 1.0, d)
+    D = np.broadcast_to(np.eye(3), H.shape).copy()
+    D[:, 2, 2] = d
+    R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
+    t = yb - R @ xb
+    return np.concatenate([R, t[:, :, None]], axis=2)
+
+
+def update_transforms(rest: np.ndarray, trajectory: np.ndarray, idx: np.ndarray, w: np.ndarray, S: np.ndarray):
     """One Gauss–Seidel sweep over bones (see module docstring).
 
     rest (V, 3), trajectory (V, T, 3) vertex-major, idx/w (V, K), S (T, B, 3, 4) → new S (T, B, 3, 4).
+    Bone b's fit sees the residual of the current model with its own part added back; the model AM is
+    updated after each bone (numba kernels over the bone's vertices, no gathered copies).
     """
-    S = S.copy()
-    Xh = _homogeneous(rest)
+    S = np.ascontiguousarray(S, dtype=np.float64).copy()
+    rest = np.ascontiguousarray(rest, dtype=np.float64)
+    Y = np.ascontiguousarray(trajectory, dtype=np.float64)
     B = S.shape[1]
     W = dense_weights(idx, w, B)
-    AM = _predict_dense(rest, W, S, vertex_major=True)  # (V, T, 3)
+    AM = np.empty_like(Y)
+    _predict_sparse(rest, np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(w, dtype=np.float64), S, AM)
     for b in range(B):
         vs = np.flatnonzero(W[:, b] > 1e-3)
         if len(vs) < 3:
             continue
-        wv = W[vs, b][:, None, None]
-        Xv = Xh[vs]
-        own_old = (Xv @ S[:, b].reshape(-1, 4).T).reshape(len(vs), -1, 3)  # (n, T, 3), one GEMM
-        resid = trajectory[vs] - AM[vs] + wv * own_old
-        new = _weighted_kabsch(rest[vs], resid / wv, W[vs, b] ** 2)
+        wts = W[vs, b]
+        old = np.ascontiguousarray(S[:, b])
+        new = _kabsch_from_moments(*_bone_moments(vs, wts, rest, Y, AM, old))
         S[:, b] = new
-        AM[vs] += wv * ((Xv @ new.reshape(-1, 4).T).reshape(len(vs), -1, 3) - own_old)
+        _bone_update(vs, wts, rest, AM, old, np.ascontiguousarray(new))
     return S
 
 
@@ -346,9 +431,7 @@ def ssdr(
     for it in range(iterations):
         prior_s, lam_s = None, 0.0
         if not sampled:  # Laplacian prior from the neighbours' current weights (stale when sampling: skip)
-            prior_s = np.take_along_axis(
-                mean_op @ dense_weights(idx, w, B), np.maximum(candidates, 0), axis=1
-            )
+            prior_s = np.take_along_axis(mean_op @ dense_weights(idx, w, B), np.maximum(candidates, 0), axis=1)
             lam_s = lam
         idx_s, w_s = solve_weights(
             Xs, Ys, S, candidates[sample], max_influences=max_influences, prior=prior_s, smoothness=lam_s
@@ -375,9 +458,7 @@ def ssdr(
     return SSDRResult(weights=dense_weights(idx, w, B), transforms=M, rmse_m=rmse)
 
 
-def motion_cluster_labels(
-    rest: np.ndarray, trajectory: np.ndarray, num_bones: int, *, seed: int = 0
-) -> np.ndarray:
+def motion_cluster_labels(rest: np.ndarray, trajectory: np.ndarray, num_bones: int, *, seed: int = 0) -> np.ndarray:
     """Skeleton-free initial labels for the plain-SSDR baseline: k-means on rest positions and displacements.
 
     rest (V, 3), trajectory (T, V, 3) → (V,) labels in 0..num_bones−1.
@@ -386,9 +467,7 @@ def motion_cluster_labels(
 
     T = trajectory.shape[0]
     frames = np.linspace(0, T - 1, min(T, 10)).round().astype(int)
-    feat = np.concatenate(
-        [rest, (trajectory[frames] - rest[None]).transpose(1, 0, 2).reshape(len(rest), -1)], axis=1
-    )
+    feat = np.concatenate([rest, (trajectory[frames] - rest[None]).transpose(1, 0, 2).reshape(len(rest), -1)], axis=1)
     feat = (feat - feat.mean(axis=0)) / max(float(feat.std()), 1e-12)
     rng = np.random.default_rng(seed)
     sub = rng.choice(len(rest), size=min(len(rest), 20000), replace=False)
