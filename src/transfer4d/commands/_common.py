@@ -34,6 +34,14 @@ class SourceFrameType(click.ParamType):
 SOURCE_FRAME = SourceFrameType()
 
 
+def out_option(help: str, *, default: Path | None = None):
+    """The commands' ``-o/--out`` output-folder option (required unless a default is given)."""
+    extra = {"default": default, "show_default": True} if default is not None else {"required": True}
+    return click.option(
+        "-o", "--out", "out", type=click.Path(file_okay=False, path_type=Path), help=help, **extra
+    )
+
+
 def capture_options(func):
     """``--intrinsics FILE`` and ``--depth-scale S`` for commands that read a capture."""
     func = click.option(

@@ -18,6 +18,7 @@ from pathlib import Path
 import click
 
 from transfer4d.artefacts import read_json, write_json
+from transfer4d.commands._common import out_option
 from transfer4d.errors import ArtefactError, InputError
 
 
@@ -75,14 +76,7 @@ def machine_description() -> str:
     is_flag=True,
     help="Do not run anything: rebuild the report from BENCH/seq/*/bench_row.json.",
 )
-@click.option(
-    "-o",
-    "--out",
-    "out",
-    type=click.Path(file_okay=False, path_type=Path),
-    required=True,
-    help="Benchmark folder (results.csv, summary.md, report.html, seq/<name>/).",
-)
+@out_option("Benchmark folder (results.csv, summary.md, report.html, seq/<name>/).")
 def command(suite_name, anime_dir, anime_frames, jobs, only, report_only, out) -> None:
     """Run the benchmark suite and write BENCH/results.csv, BENCH/summary.md and BENCH/report.html."""
     from transfer4d.bench.report import write_report

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import click
 
+from transfer4d.commands._common import out_option
 from transfer4d.commands.run import execute_run, print_summary
 
 DEMO = {
@@ -57,15 +58,7 @@ def _capture_is_current(capture: Path) -> bool:
 
 
 @click.command("demo")
-@click.option(
-    "-o",
-    "--out",
-    "out",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("demo-output"),
-    show_default=True,
-    help="Output folder.",
-)
+@out_option("Output folder.", default=Path("demo-output"))
 @click.option(
     "--from",
     "from_stage",

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from transfer4d.commands._common import SOURCE_FRAME
+from transfer4d.commands._common import SOURCE_FRAME, out_option
 from transfer4d.errors import InputError
 from transfer4d.pipeline import STAGE_ORDER, RunConfig, run_pipeline, summary_rows
 
@@ -75,14 +75,7 @@ def execute_run(
 @click.option(
     "--target", default=None, help="Target mesh (OBJ/PLY/OFF/STL/GLB/GLTF) or 'gt' (self-transfer)."
 )
-@click.option(
-    "-o",
-    "--out",
-    "out",
-    type=click.Path(file_okay=False, path_type=Path),
-    required=True,
-    help="Output folder for every stage's artefacts, result.glb and index.html.",
-)
+@out_option("Output folder for every stage's artefacts, result.glb and index.html.")
 @click.option(
     "--config",
     "config_file",

@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from transfer4d.commands._common import atomic_directory
+from transfer4d.commands._common import atomic_directory, out_option
 from transfer4d.errors import InputError
 from transfer4d.io.capture import write_capture_folder
 from transfer4d.io.ground_truth import GT_FILENAME, load_ground_truth, save_ground_truth
@@ -51,14 +51,7 @@ def _write_target(out: Path, target_of: Path, preset: str, vertices: int | None,
 
 
 @click.command("synth")
-@click.option(
-    "-o",
-    "--out",
-    "out",
-    type=click.Path(file_okay=False, path_type=Path),
-    required=True,
-    help="Output capture folder.",
-)
+@out_option("Output capture folder.")
 @click.option(
     "--creature",
     default="quadruped",

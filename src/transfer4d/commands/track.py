@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 
 from transfer4d.artefacts import record_capture_path, write_json
-from transfer4d.commands._common import SOURCE_FRAME, capture_options
+from transfer4d.commands._common import SOURCE_FRAME, capture_options, out_option
 from transfer4d.errors import InputError
 from transfer4d.progress import progress_bar
 
@@ -19,14 +19,7 @@ log = logging.getLogger(__name__)
 
 @click.command("track")
 @click.argument("capture_path", metavar="CAPTURE", type=click.Path(exists=True, path_type=Path))
-@click.option(
-    "-o",
-    "--out",
-    "out",
-    type=click.Path(file_okay=False, path_type=Path),
-    required=True,
-    help="Output folder (track.npz, track_metrics.json, capture.json).",
-)
+@out_option("Output folder (track.npz, track_metrics.json, capture.json).")
 @capture_options
 @click.option(
     "--solver",
