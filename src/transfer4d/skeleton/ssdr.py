@@ -53,6 +53,19 @@ def _homogeneous(X: np.ndarray) -> np.ndarray:
     return np.concatenate([X, np.ones((len(X), 1))], axis=1)
 
 
+def _rigid_from_covariance(H: np.ndarray, xb: np.ndarray, yb: np.ndarray) -> np.ndarray:
+    """Kabsch: 3×4 [R | t] per frame from the cross-covariance H (T, 3, 3) = Σ w (x − x̄) yᵀ and the weighted
+    means x̄ (3,), ȳ (T, 3), with det R = +1 → (T, 3, 4)."""
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
+    d = np.where(d == 0, 1.0, d)
+    D = np.broadcast_to(np.eye(3), H.shape).copy()
+    D[:, 2, 2] = d
+    R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
+    t = yb - R @ xb
+    return np.concatenate([R, t[:, :, None]], axis=2)
+
+
 def _weighted_kabsch(X: np.ndarray, Y: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Rigid 3×4 [R | t] per frame with Y ≈ R X + t. X (n, 3), Y (n, T, 3) vertex-major, w (n,) → (T, 3,
     4)."""
@@ -63,14 +76,7 @@ def _weighted_kabsch(X: np.ndarray, Y: np.ndarray, w: np.ndarray) -> np.ndarray:
     yb = (w @ Yf).reshape(T, 3) / ws
     # Σ w (x − x̄) yᵀ = Σ w (x − x̄)(y − ȳ)ᵀ, one GEMM for all frames.
     H = (((X - xb) * w[:, None]).T @ Yf).reshape(3, T, 3).transpose(1, 0, 2)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
-    d = np.where(d == 0, 1.0, d)
-    D = np.broadcast_to(np.eye(3), H.shape).copy()
-    D[:, 2, 2] = d
-    R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
-    t = yb - R @ xb
-    return np.concatenate([R, t[:, :, None]], axis=2)
+    return _rigid_from_covariance(H, xb, yb)
 
 
 def label_transforms(rest: np.ndarray, trajectory: np.ndarray, labels: np.ndarray, num_bones: int) -> np.ndarray:
@@ -326,14 +332,7 @@ def _kabsch_from_moments(sw2: float, sx: np.ndarray, sy: np.ndarray, sxy: np.nda
     xb = sx / ws
     yb = sy / ws  # (T, 3)
     H = sxy - xb[None, :, None] * sy[:, None, :]  # Σ W (x − x̄) rᵀ
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
-    d = np.where(d == 0, 1.0, d)
-    D = np.broadcast_to(np.eye(3), H.shape).copy()
-    D[:, 2, 2] = d
-    R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
-    t = yb - R @ xb
-    return np.concatenate([R, t[:, :, None]], axis=2)
+    return _rigid_from_covariance(H, xb, yb)
 
 
 def update_transforms(rest: np.ndarray, trajectory: np.ndarray, idx: np.ndarray, w: np.ndarray, S: np.ndarray):
