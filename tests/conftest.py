@@ -23,6 +23,16 @@ def write_depth_folder(folder: Path, frames: np.ndarray, *, names=None, K=K_SMAL
     return folder
 
 
+def write_capture_with_truth(folder: Path, capture, gt) -> Path:
+    """Write a synthetic capture folder with its gt.npz beside it, as `t4d synth` does."""
+    from transfer4d.io.capture import write_capture_folder
+    from transfer4d.io.ground_truth import GT_FILENAME, save_ground_truth
+
+    write_capture_folder(folder, capture)
+    save_ground_truth(folder / GT_FILENAME, gt)
+    return folder
+
+
 @pytest.fixture
 def small_capture_dir(tmp_path) -> Path:
     """3 frames of 24×32 px: a box at 1.5 m on a 0 background."""

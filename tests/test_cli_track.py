@@ -5,11 +5,10 @@ import json
 import numpy as np
 import pytest
 
+from conftest import write_capture_with_truth
 from test_track import every_nth_frame
 from transfer4d.artefacts import load_npz, recorded_capture_path
 from transfer4d.cli import main
-from transfer4d.io.capture import write_capture_folder
-from transfer4d.io.ground_truth import save_ground_truth
 
 
 @pytest.fixture(scope="module")
@@ -20,10 +19,7 @@ def capture_dir(tmp_path_factory):
         family="quadruped", motion="walk", frames=7, vertices=5000, image_size=(144, 160), noise="none"
     )
     capture, gt = every_nth_frame(capture, gt, 2)
-    folder = tmp_path_factory.mktemp("cap")
-    write_capture_folder(folder, capture)
-    save_ground_truth(folder / "gt.npz", gt)
-    return folder
+    return write_capture_with_truth(tmp_path_factory.mktemp("cap"), capture, gt)
 
 
 def test_cli_track_writes_artefacts(capture_dir, tmp_path, capsys):

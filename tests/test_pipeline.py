@@ -4,10 +4,9 @@ import json
 
 import pytest
 
+from conftest import write_capture_with_truth
 from transfer4d.cli import main
 from transfer4d.errors import InputError
-from transfer4d.io.capture import write_capture_folder
-from transfer4d.io.ground_truth import save_ground_truth
 from transfer4d.pipeline import STAGES, RunConfig, resolve_settings, run_pipeline, settings_to_args
 from transfer4d.synth.capture import make_synthetic_capture
 
@@ -16,8 +15,7 @@ from transfer4d.synth.capture import make_synthetic_capture
 def tiny_capture(tmp_path_factory):
     root = tmp_path_factory.mktemp("run")
     capture, gt = make_synthetic_capture(frames=4, vertices=5000, image_size=(144, 160), noise="none")
-    write_capture_folder(root / "cap", capture)
-    save_ground_truth(root / "cap" / "gt.npz", gt)
+    write_capture_with_truth(root / "cap", capture, gt)
     return root
 
 

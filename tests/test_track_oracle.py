@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from conftest import write_capture_with_truth
 from transfer4d.cli import main
 from transfer4d.records import Capture, FrameSubset, GroundTruth
 from transfer4d.track.ground_truth import ground_truth_track
@@ -144,14 +145,8 @@ def test_bad_source_frame_settings(value):
 # --- the command ------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def capture_dir(tmp_path_factory):
-    from transfer4d.io.capture import write_capture_folder
-    from transfer4d.io.ground_truth import save_ground_truth
-
     capture, gt = _rigid_capture([0.0, 2.0, 4.0], [(0, 0, 0), (0, 0, -0.15), (0.01, 0, -0.05)])
-    folder = tmp_path_factory.mktemp("cap")
-    write_capture_folder(folder, capture)
-    save_ground_truth(folder / "gt.npz", gt)
-    return folder
+    return write_capture_with_truth(tmp_path_factory.mktemp("cap"), capture, gt)
 
 
 def test_cli_track_reports_errors_and_oracle_with_auto_source(capture_dir, tmp_path, capsys):
