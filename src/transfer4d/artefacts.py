@@ -61,17 +61,23 @@ def save_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], *, compr
     return path
 
 
-def load_npz(path: str | os.PathLike, required: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
-    """Read an artefact; raise ``ArtefactError`` naming the file if it is missing or lacks a key."""
+def load_npz(
+    path: str | os.PathLike, required: tuple[str, ...] = (), *, skip: tuple[str, ...] = ()
+) -> dict[str, np.ndarray]:
+    """Read an artefact; raise ``ArtefactError`` naming the file if it is missing or lacks a key.
+
+    skip : keys not to read (a caller that streams them itself); a required key is checked even if skipped
+    """
     path = Path(path)
     if not path.is_file():
         raise ArtefactError(f"{path}: file not found")
     try:
         with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError) as exc:
+            present = set(data.files)
+            arrays = {k: data[k] for k in data.files if k not in skip}
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
         raise ArtefactError(f"{path}: not a readable .npz archive ({exc})") from None
-    missing = [k for k in required if k not in arrays]
+    missing = [k for k in required if k not in present]
     if missing:
         raise ArtefactError(f"{path}: missing keys {', '.join(missing)}")
     return arrays

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from transfer4d.artefacts import save_npz
+from transfer4d.artefacts import load_npz, save_npz
 from transfer4d.errors import ArtefactError, InputError
 from transfer4d.kinematics import rebase_motion
 from transfer4d.records import FrameSubset, GroundTruth, MotionSkeleton
@@ -59,23 +59,13 @@ def load_ground_truth(path: str | Path, *, pixel_frames: Sequence[int] | None = 
                    Everything else is read in full.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ArtefactError(f"{path}: file not found")
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            keys = set(npz.files)
-            skip = set(_PIXEL_KEYS) if pixel_frames is not None else set()
-            data = {k: npz[k] for k in npz.files if k not in skip}
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise ArtefactError(f"{path}: not a readable .npz archive ({exc})") from None
-    missing = [k for k in ("faces", "vertices") if k not in keys]
-    if missing:
-        raise ArtefactError(f"{path}: missing keys {', '.join(missing)}")
-    if pixel_frames is not None and "pixel_face" in keys:
+    data = load_npz(path, required=("faces", "vertices"), skip=_PIXEL_KEYS if pixel_frames is not None else ())
+    if pixel_frames is not None:
         frames = sorted({int(t) for t in pixel_frames})
         with zipfile.ZipFile(path) as archive:
-            for key in _PIXEL_KEYS:
-                data[key] = _read_frames(archive, key, frames, path)
+            if "pixel_face.npy" in archive.namelist():
+                for key in _PIXEL_KEYS:
+                    data[key] = _read_frames(archive, key, frames, path)
     f64 = {k: np.asarray(v, dtype=np.float64) for k, v in data.items() if k in _SKELETON_KEYS}
     metadata = json.loads(str(data["metadata_json"])) if "metadata_json" in data else {}
     metadata["path"] = str(path)

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -719,8 +719,6 @@ class GraphRegistration:
 
     def coarse_settings(self) -> GNSettings:
         """The settings of the large-motion stage's first level (see ``GNSettings.coarse_iterations``)."""
-        from dataclasses import replace
-
         s = self.settings
         return replace(
             s,
@@ -745,8 +743,6 @@ class GraphRegistration:
 
     def coarse_schedule(self) -> list[GNSettings]:
         """The large-motion stage's levels (see ``GNSettings.coarse_levels``): settings per level."""
-        from dataclasses import replace
-
         s = self.settings
         first = self.coarse_settings()
         L = s.coarse_levels
