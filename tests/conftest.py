@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
-MOOSE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "moose_pair"
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+MOOSE = SHARED_DATA / "moose_pair"
+# A user's plain clone has no ../shared beside it: tests of the shared data skip there, saying why.
+requires_moose = pytest.mark.skipif(
+    not (MOOSE / "depth").is_dir(), reason=f"{MOOSE} not present (shared data beside the checkout)"
+)
 K_SMALL = np.array([[60.0, 0.0, 16.0], [0.0, 60.0, 12.0], [0.0, 0.0, 1.0]])
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from conftest import MOOSE, write_depth_folder
+from conftest import MOOSE, requires_moose, write_depth_folder
 from transfer4d.camera import backproject_image, project
 from transfer4d.errors import InputError
 from transfer4d.io.capture import read_capture, write_capture_folder
@@ -25,6 +25,7 @@ def test_depth_scale(small_capture_dir):
     assert np.isclose(cap.depth_m.max(), 0.15)
 
 
+@requires_moose
 def test_moose_pair_loads_and_backprojects():
     cap = read_capture(MOOSE)
     assert cap.num_frames == 2 and cap.image_size == (500, 512)

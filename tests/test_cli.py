@@ -4,7 +4,7 @@ import sys
 import numpy as np
 from PIL import Image
 
-from conftest import MOOSE, write_depth_folder
+from conftest import MOOSE, requires_moose, write_depth_folder
 from transfer4d import __version__
 from transfer4d.cli import COMMANDS, main
 
@@ -22,6 +22,7 @@ def test_every_command_has_help(capsys):
     assert "Usage" in out
 
 
+@requires_moose
 def test_info_on_moose(capsys):
     assert main(["info", str(MOOSE)]) == 0
     out = capsys.readouterr().out

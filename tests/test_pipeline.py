@@ -2,6 +2,7 @@
 
 import json
 
+import click
 import pytest
 
 from conftest import write_capture_with_truth
@@ -78,3 +79,30 @@ def test_run_errors(tiny_capture, tmp_path, capsys):
     bad.write_text("[nonsense\n")
     assert main(["run", "--config", str(bad), "-o", str(tmp_path / "o")]) == 2
     assert "invalid TOML" in capsys.readouterr().err
+
+
+def test_interrupted_rerun_is_never_taken_for_unchanged(tiny_capture, monkeypatch):
+    """A rerun with other settings, interrupted after skeleton.npz is replaced but before its metrics are
+    written, must not let the original command skip skeleton and transfer (their files would mix two runs)."""
+    import transfer4d.commands.skeleton as skeleton_command
+
+    out = tiny_capture / "out_interrupted"
+    config = RunConfig(
+        capture=tiny_capture / "cap", target="gt", out=out, stages={"skeleton": {"no_baseline": True}}
+    )
+    assert [o.status for o in run_pipeline(config)] == ["ran", "ran", "ran"]
+
+    def interrupted(path, obj):
+        raise KeyboardInterrupt
+
+    other = RunConfig(
+        capture=config.capture, target="gt", out=out,
+        stages={"skeleton": {"no_baseline": True, "eps_split": 0.35}},
+    )
+    with monkeypatch.context() as patch:
+        patch.setattr(skeleton_command, "write_json", interrupted)
+        with pytest.raises(click.exceptions.Abort):  # click's form of the Ctrl-C
+            run_pipeline(other)
+    (out / ".result.glb.a1b2c3d4.tmp").write_bytes(b"left by kill -9")
+    assert [o.status for o in run_pipeline(config)] == ["skipped", "ran", "ran"]
+    assert not list(out.glob(".*.tmp"))

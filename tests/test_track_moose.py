@@ -2,12 +2,11 @@
 with the head lowered and the hind legs spread, is registered as a distant frame to silhouette IoU ≥ 0.9.
 Skipped where the data folder is absent (~8 s)."""
 
-import pytest
 
-from conftest import MOOSE
+from conftest import MOOSE, requires_moose
 from transfer4d.track.track import TrackSettings, run_track
 
-pytestmark = pytest.mark.skipif(not (MOOSE / "depth").is_dir(), reason=f"{MOOSE} not present")
+pytestmark = requires_moose
 
 
 def test_moose_pair_is_tracked_to_iou_0_9():

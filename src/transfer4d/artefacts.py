@@ -44,6 +44,19 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
+def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Delete the temporaries that ``atomic_path`` leaves only when its process is killed (``kill -9``).
+
+    Only names of its own form (``.NAME.XXXXXXXX.tmp``) are removed; returns what was removed.
+    """
+    removed = []
+    for tmp in Path(folder).glob(".*.tmp"):
+        if tmp.is_file() and tmp.name.count(".") >= 3:
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp)
+    return removed
+
+
 def save_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], *, compress: bool = True) -> Path:
     """Write ``arrays`` (plus ``schema_version``) to ``path`` atomically, as a standard ``.npz``.
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import click
 
 from transfer4d import __version__
-from transfer4d.artefacts import read_json, write_json
+from transfer4d.artefacts import read_json, remove_stale_temporaries, write_json
 from transfer4d.errors import ArtefactError, InputError
 
 log = logging.getLogger(__name__)
@@ -242,6 +242,8 @@ def run_pipeline(
         raise InputError(f"{config.capture}: no such capture")
     out = config.out
     out.mkdir(parents=True, exist_ok=True)
+    for stale in remove_stale_temporaries(out):
+        log.info("removed %s (left by an interrupted run)", stale.name)
     resolved = {name: resolve_settings(STAGES[name], config.stages.get(name, {})) for name in STAGE_ORDER}
     write_config_toml(out / "config.toml", config, resolved)
     forced = STAGE_ORDER.index(from_stage) if from_stage else len(STAGE_ORDER)
@@ -263,6 +265,10 @@ def run_pipeline(
             upstream = digest
             continue
         forced = min(forced, index)  # everything after a rerun stage reruns too
+        # The settings hash is the stage's commit mark: drop it (here and downstream) before any artefact is
+        # replaced and write it back only once all of them are, so an interrupted rerun is never "unchanged".
+        for later in STAGE_ORDER[index:]:
+            (out / f"{later}_metrics.json").unlink(missing_ok=True)
         args = _plumbing_args(name, config) + settings_to_args(spec, resolved[name])
         log.info("t4d %s %s", name, " ".join(args))
         t0 = time.perf_counter()
