@@ -49,7 +49,7 @@ def test_same_rest_reproduces_the_source():
     assert np.allclose(out.local_rotations, src.local_rotations)
 
 
-def test_differently_posed_longer_target_follows_bone_directions():
+def test_absolute_mode_differently_posed_longer_target_follows_bone_directions():
     src = _motion()
     # target: arms bent down at rest, spine 1.5× longer; the motion must still point every bone where the
     # source's bone points at every frame
@@ -59,7 +59,7 @@ def test_differently_posed_longer_target_follows_bone_directions():
     tgt[3] = tgt[2] + [-0.25, 0.3, 0.0]
     tgt[4] = tgt[1] + [0.2, 0.2, -0.1]
     tgt[5] = tgt[4] + [0.3, 0.25, 0.0]
-    out = retarget_motion(src, tgt, size_ratio=1.3, max_correction_deg=None)
+    out = retarget_motion(src, tgt, size_ratio=1.3, mode="absolute", max_correction_deg=None)
     kids = np.arange(1, 6)
     d_src = src.joint_positions[:, kids] - src.joint_positions[:, PARENTS[kids]]
     d_out = out.joint_positions[:, kids] - out.joint_positions[:, PARENTS[kids]]
@@ -118,9 +118,44 @@ def test_large_rest_difference_is_copied_not_corrected():
     tgt[3] = tgt[2] + [0.0, -0.3, 0.0]  # left hand bone: 90° off the source's (which points along −x)
     A = rest_alignment(PARENTS, REST, tgt, max_correction_deg=50.0)
     assert np.allclose(A[2], A[1])  # joint 2 keeps its parent's alignment (here: identity)
-    out = retarget_motion(src, tgt, max_correction_deg=50.0)
+    out = retarget_motion(src, tgt, mode="absolute", max_correction_deg=50.0)
     assert np.allclose(out.local_rotations[:, 2], src.local_rotations[:, 2])  # copied
-    bent = retarget_motion(src, tgt, max_correction_deg=None)
+    bent = retarget_motion(src, tgt, mode="absolute", max_correction_deg=None)
     d = bent.joint_positions[:, 3] - bent.joint_positions[:, 2]
     d_src = src.joint_positions[:, 3] - src.joint_positions[:, 2]
     assert np.allclose(np.cross(d, d_src), 0.0, atol=1e-9)  # with no limit it is straightened to the source
+
+
+def _posed_target():
+    tgt = REST.copy()
+    tgt[1] = [0.0, -0.75, 0.0]
+    tgt[2] = tgt[1] + [-0.2, 0.2, 0.1]
+    tgt[3] = tgt[2] + [-0.25, 0.3, 0.0]
+    tgt[4] = tgt[1] + [0.2, 0.2, -0.1]
+    tgt[5] = tgt[4] + [0.3, 0.25, 0.0]
+    return tgt
+
+
+def test_delta_mode_rest_frame_reproduces_the_bind_pose():
+    """At the source's rest frame (identity rotations) the default retargeting leaves the differently posed
+    target exactly in its bind pose, up to the root motion; later frames apply the source's rotations."""
+    src = _motion()
+    rest_motion = MotionSkeleton(
+        joint_names=src.joint_names,
+        joint_parents=src.joint_parents,
+        rest_joint_positions=src.rest_joint_positions,
+        local_rotations=np.concatenate([np.tile(np.eye(3), (1, 6, 1, 1)), src.local_rotations]),
+        root_translations=np.concatenate([REST[:1], src.root_translations]),
+        joint_positions=np.concatenate([REST[None], src.joint_positions]),
+    )
+    tgt = _posed_target()
+    out = retarget_motion(rest_motion, tgt, size_ratio=1.3)
+    assert np.allclose(out.joint_positions[0], tgt)
+    V = np.random.default_rng(3).normal(scale=0.3, size=(40, 3))
+    W = np.random.default_rng(4).random((40, 6))
+    W /= W.sum(1, keepdims=True)
+    assert np.allclose(deform(out, V, W)[0], V)
+    assert np.allclose(out.local_rotations, rest_motion.local_rotations)  # the source's rotations, unchanged
+    assert not np.allclose(retarget_motion(rest_motion, tgt, mode="absolute").joint_positions[0], tgt)
+    with pytest.raises(ValueError, match="mode"):
+        retarget_motion(rest_motion, tgt, mode="copy")

@@ -150,6 +150,14 @@ def _target(spec: str, capture_gt, source_frame: int):
     help="Multiply the target's coordinates by this (default: 1, or automatic if wildly off in size).",
 )
 @click.option(
+    "--retarget",
+    type=click.Choice(["delta", "absolute"]),
+    default="delta",
+    show_default=True,
+    help="delta: the target keeps its own rest shape and takes the source's rotations from its rest pose; "
+    "absolute: the target's bones are turned to point where the source's do (its rest pose is lost).",
+)
+@click.option(
     "--fps", type=float, default=None, help="Frame rate of the animation (default: the capture's, or 30)."
 )
 def command(
@@ -166,12 +174,13 @@ def command(
     rotate: str | None,
     up: str | None,
     unit_scale: float | None,
+    retarget: str,
     fps: float | None,
 ) -> None:
     """Embed the captured skeleton into a target mesh, skin it, retarget the motion, export glTF + BVH."""
     from transfer4d.io.bvh import write_bvh
     from transfer4d.io.mesh_io import write_mesh_sequence
-    from transfer4d.metrics.transfer import transfer_metrics
+    from transfer4d.metrics.transfer import STRETCH_WARN, transfer_metrics
     from transfer4d.progress import progress_bar
     from transfer4d.transfer.prepare import parse_axis, parse_rotation
     from transfer4d.transfer.transfer import TransferSettings, transfer
@@ -186,6 +195,7 @@ def command(
         rotate=parse_rotation(rotate) if rotate else None,
         up=parse_axis(up) if up else None,
         unit_scale=unit_scale,
+        retarget=retarget,
     )
     out.mkdir(parents=True, exist_ok=True)
     skeleton, frame, capture, capture_gt = _source_skeleton(out, from_gt, source_frame)
@@ -220,8 +230,14 @@ def command(
                 T,
             )
         pred, gt = pred[:T], np.asarray(gt_vertices)[:T, kept]
+    plausibility = result.plausibility()
     metrics = transfer_metrics(
-        embedded=result.embedding.embedded, seconds=seconds, pred=pred, gt=gt, protocol=protocol
+        embedded=result.embedding.embedded,
+        seconds=seconds,
+        pred=pred,
+        gt=gt,
+        protocol=protocol,
+        plausibility=plausibility,
     )
     metrics.update(
         {
@@ -231,6 +247,7 @@ def command(
             "source_frame": frame,
             "joints": len(skeleton.joint_names),
             "frames": int(result.vertices.shape[0]),
+            "retarget": retarget,
             "report": result.report(),
         }
     )
@@ -244,5 +261,17 @@ def command(
     fallback = result.heat.fallback_vertices
     if fallback:
         line += f"; {fallback} vertices used the nearest-bone fallback"
+    line += f"; stretch p99 {plausibility['stretch_p99_worst']:.2f}× (worst frame)"
+    if plausibility["stretch_p99_worst"] > STRETCH_WARN:
+        joints = ", ".join(f"{n} ({c} vertices)" for n, c in plausibility["stretch_worst_joints"].items())
+        log.warning(
+            "%s: the animated target is stretched %.2f× (p99 of edge length, frame %d; max %.1f×); "
+            "most spiked vertices follow %s",
+            name,
+            plausibility["stretch_p99_worst"],
+            plausibility["stretch_worst_frame"],
+            plausibility["stretch_max"],
+            joints or "no single joint",
+        )
     total = sum(seconds.values())
     click.echo(f"{line}; {total:.1f} s → {', '.join(str(p) for p in written)}, {out}/transfer_metrics.json")

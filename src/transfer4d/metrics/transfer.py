@@ -5,12 +5,17 @@
   the ground truth's bounding-box diagonal (at its first frame).
 - ``lpe_rel``: the same after a per-frame rigid (rotation + translation, no scale) Procrustes alignment of the
   prediction onto the ground truth — the local pose error.
+- plausibility, without ground truth: ``edge_stretch`` — per frame, the 99th percentile of each mesh edge's
+  stretch factor ``exp(|log(l_t / l_rest)|)`` (1 = unchanged; 2 = twice or half as long) against the bind pose.
+  Skinning bends a limb with ~1.1–1.4× at the joint; a bone dragged off its part of the body gives spikes of
+  many times.
 """
 
 from __future__ import annotations
 
 import resource
 import sys
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -61,6 +66,101 @@ def local_pose_error(pred: np.ndarray, gt: np.ndarray, *, diagonal: float | None
     return relative_vertex_error(aligned, G, diagonal=diagonal)
 
 
+def mesh_edges(faces: np.ndarray) -> np.ndarray:
+    """(E, 2) int64 unique undirected edges (i < j) of (F, 3) triangles."""
+    F = np.asarray(faces, dtype=np.int64)
+    edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    return np.unique(edges, axis=0)
+
+
+@dataclass(frozen=True)
+class EdgeStretch:
+    """How far an animated mesh's edges stray from their bind-pose lengths.
+
+    p99_per_frame  : (T,) 99th percentile of the stretch factor exp(|log(l_t / l_rest)|), ≥ 1
+    max_per_frame  : (T,) largest stretch factor per frame
+    worst_frame    : frame of the largest p99
+    vertex_stretch : (V,) largest stretch of any edge at each vertex in the worst frame (1 = untouched)
+    """
+
+    p99_per_frame: np.ndarray
+    max_per_frame: np.ndarray
+    worst_frame: int
+    vertex_stretch: np.ndarray
+
+    @property
+    def p99_worst(self) -> float:
+        return float(self.p99_per_frame[self.worst_frame])
+
+    @property
+    def max(self) -> float:
+        return float(self.max_per_frame.max())
+
+
+def edge_stretch(
+    rest_vertices: np.ndarray, faces: np.ndarray, animated: np.ndarray, *, chunk_frames: int = 16
+) -> EdgeStretch:
+    """Edge-length stretch of ``animated`` against ``rest_vertices`` (the bind pose).
+
+    rest_vertices : (V, 3) metres
+    faces         : (F, 3) int
+    animated      : (T, V, 3) metres, same vertex order
+    Edges shorter than 1e-3 × the median rest length (degenerate slivers) are left out: their ratio means
+    nothing. Frames are processed in chunks, so memory stays O(chunk × E).
+    """
+    X = np.asarray(rest_vertices, dtype=np.float64)
+    Y = np.asarray(animated, dtype=np.float64)
+    if Y.ndim != 3 or Y.shape[1:] != X.shape:
+        raise ShapeError(f"animated {Y.shape} must be (T, V={X.shape[0]}, 3)")
+    E = mesh_edges(faces)
+    rest = np.linalg.norm(X[E[:, 1]] - X[E[:, 0]], axis=1)
+    keep = rest > 1e-3 * max(float(np.median(rest)), 1e-300) if rest.size else rest.astype(bool)
+    E, rest = E[keep], rest[keep]
+    T = Y.shape[0]
+    p99, worst = np.ones(T), np.ones(T)
+    for t0 in range(0, T, chunk_frames):
+        Yc = Y[t0 : t0 + chunk_frames]
+        length = np.linalg.norm(Yc[:, E[:, 1]] - Yc[:, E[:, 0]], axis=2)
+        factor = np.exp(np.abs(np.log(np.maximum(length, 1e-300) / rest)))
+        if factor.shape[1]:
+            p99[t0 : t0 + chunk_frames] = np.percentile(factor, 99, axis=1)
+            worst[t0 : t0 + chunk_frames] = factor.max(axis=1)
+    worst_frame = int(np.argmax(p99)) if T else 0
+    vertex_stretch = np.ones(X.shape[0])
+    if T and E.shape[0]:
+        length = np.linalg.norm(Y[worst_frame, E[:, 1]] - Y[worst_frame, E[:, 0]], axis=1)
+        factor = np.exp(np.abs(np.log(np.maximum(length, 1e-300) / rest)))
+        np.maximum.at(vertex_stretch, E[:, 0], factor)
+        np.maximum.at(vertex_stretch, E[:, 1], factor)
+    return EdgeStretch(p99, worst, worst_frame, vertex_stretch)
+
+
+STRETCH_WARN = 1.5  # worst-frame p99 above this: the result is likely visibly mangled somewhere
+SPIKE_FACTOR = 2.0  # an edge at twice (or half) its rest length marks its vertices as spiked
+
+
+def stretch_metrics(stretch: EdgeStretch, dominant_joint: np.ndarray, joint_names) -> dict:
+    """The plausibility part of ``transfer_metrics.json``.
+
+    dominant_joint : (V,) int — the joint with each vertex's largest skin weight
+    joint_names    : names by joint index
+    ``stretch_worst_joints``: the joints that dominate most spiked vertices (stretch > ``SPIKE_FACTOR``) of
+    the worst frame, with their counts — where to look when the result is mangled.
+    """
+    spiked = stretch.vertex_stretch > SPIKE_FACTOR
+    counts = np.bincount(np.asarray(dominant_joint)[spiked], minlength=len(joint_names))
+    order = np.argsort(-counts, kind="stable")
+    return {
+        "stretch_p99_worst": stretch.p99_worst,
+        "stretch_max": stretch.max,
+        "stretch_worst_frame": stretch.worst_frame,
+        "stretch_p99_median": float(np.median(stretch.p99_per_frame)),
+        "stretch_p99_per_frame": [float(x) for x in stretch.p99_per_frame],
+        "stretched_vertices_pct": 100.0 * float(spiked.mean()) if spiked.size else 0.0,
+        "stretch_worst_joints": {str(joint_names[j]): int(counts[j]) for j in order[:5] if counts[j] > 0},
+    }
+
+
 def summarise(per_frame: np.ndarray) -> dict:
     """mean / median / max of a per-frame error."""
     x = np.asarray(per_frame, dtype=np.float64)
@@ -80,6 +180,7 @@ def transfer_metrics(
     pred: np.ndarray | None = None,
     gt: np.ndarray | None = None,
     protocol: str | None = None,
+    plausibility: dict | None = None,
 ) -> dict:
     """The ``transfer_metrics.json`` content.
 
@@ -87,8 +188,10 @@ def transfer_metrics(
     seconds  : step → wall seconds
     pred, gt : (T, V, 3) retargeted and ground-truth target vertices (same order), or None (no ground truth)
     protocol : "self" | "cross" | None, recorded as given
+    plausibility : ``stretch_metrics`` of the animated target, or None
     """
     out: dict = {"joints_embedded_pct": joints_embedded_pct(embedded), "seconds": dict(seconds)}
+    out.update(plausibility or {})
     if pred is not None and gt is not None:
         re = relative_vertex_error(pred, gt)
         lpe = local_pose_error(pred, gt)

@@ -1,13 +1,23 @@
 """Retargeting: drive the embedded target skeleton with the source motion, then skin the target mesh.
 
-The target's rest pose is generally not the source's (a spread leg, a lowered head), so the source's local
-rotations are not copied blindly. Per joint j the rest alignment ``A_j`` takes the target's rest bone frame
-to the source's: start from the parent's alignment, then apply the smallest rotation bringing the (aligned)
-target bone direction onto the source bone direction (one child), or the best rotation for all child
-directions (several children, Kabsch); the twist therefore comes from the parent's frame. At frame t the
-target's world rotation is ``G_src[t, j] @ A_j``: every single-child bone points where the source's bone
-points at t. Local rotations follow from the world ones; the root translation is the source's displacement
-scaled by the size ratio."""
+Two modes (``retarget_motion(mode=...)``):
+
+- ``"delta"`` (default): the target's world bone rotations are the source's rotations *from its rest pose*
+  (joint frames are axis-aligned at rest, so these are the source's own world rotations): the target keeps its
+  own rest shape and at the source's rest frame it equals its bind pose exactly (up to the root motion). Why the
+  default: the target's rest pose is the artist's, and a bone direction the embedding got slightly wrong only
+  shifts where a motion starts from, instead of re-posing the mesh from frame 0 (the absolute copy below turned
+  a head or tail of a real target through up to ``max_correction_deg`` before any motion, folding the skin).
+- ``"absolute"``: per joint j the rest alignment ``A_j`` takes the target's rest bone frame to the source's:
+  start from the parent's alignment, then apply the smallest rotation bringing the (aligned) target bone
+  direction onto the source bone direction (one child), or the best rotation for all child directions (several
+  children, Kabsch); the twist therefore comes from the parent's frame. At frame t the target's world rotation
+  is ``G_src[t, j] @ A_j``: every single-child bone points where the source's bone points at t — the source's
+  pose is copied, the target's rest pose is lost. Useful when the two rest poses differ in pose, not anatomy
+  (a T-pose target driven by an A-pose capture).
+
+Local rotations follow from the world ones; the root translation is the source's displacement scaled by the
+size ratio."""
 
 from __future__ import annotations
 
@@ -21,6 +31,8 @@ from transfer4d.kinematics import (
     world_rotations_from_local,
 )
 from transfer4d.records import MotionSkeleton
+
+RETARGET_MODES = ("delta", "absolute")
 
 
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -103,9 +115,14 @@ def retarget_motion(
     target_rest_joint_positions: np.ndarray,
     *,
     size_ratio: float = 1.0,
+    mode: str = "delta",
     max_correction_deg: float | None = 50.0,
 ) -> MotionSkeleton:
     """The source motion on the target skeleton (rest = ``target_rest_joint_positions``, same frame).
+
+    mode               : "delta" (rotations from the source's rest applied to the target's rest) or
+                         "absolute" (the source's bone directions copied); see the module docstring
+    max_correction_deg : "absolute" only: see ``rest_alignment``
 
     returns : MotionSkeleton with the source's names and topology, the target's rest joints, local rotations
               (T, J, 3, 3), root translations scaled by ``size_ratio`` about the rest root, joint
@@ -117,12 +134,17 @@ def retarget_motion(
             f"target rest joints {target_rest.shape} differ from the source's "
             f"{source.rest_joint_positions.shape}"
         )
+    if mode not in RETARGET_MODES:
+        raise ValueError(f"retarget mode must be one of {RETARGET_MODES}, got {mode!r}")
     parents = np.asarray(source.joint_parents, dtype=np.int64)
-    A = rest_alignment(
-        parents, source.rest_joint_positions, target_rest, max_correction_deg=max_correction_deg
-    )
-    G = world_rotations_from_local(parents, source.local_rotations) @ A[None]
-    local = local_from_world_rotations(parents, G)
+    if mode == "delta":
+        local = np.array(source.local_rotations, dtype=np.float64, copy=True)
+    else:
+        A = rest_alignment(
+            parents, source.rest_joint_positions, target_rest, max_correction_deg=max_correction_deg
+        )
+        G = world_rotations_from_local(parents, source.local_rotations) @ A[None]
+        local = local_from_world_rotations(parents, G)
     root = target_rest[0] + size_ratio * (source.root_translations - source.rest_joint_positions[0])
     world = forward_kinematics(parents, target_rest, local, root)
     return MotionSkeleton(

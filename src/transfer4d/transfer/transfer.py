@@ -44,8 +44,10 @@ class TransferSettings:
     max_influences : joints per vertex in the exported skin
     orientation_candidates : how many of the best rigid alignments to embed before choosing
     rigid_weight   : weight of the rigid alignment cost when choosing among embedded candidates
-    max_correction_deg : rest-pose differences per bone up to this are corrected (bone directions
-                     follow the source); larger ones count as anatomy: rotations copied (None: always correct)
+    retarget       : "delta" (the target keeps its rest shape; rotations from the source's rest are
+                     applied to it) or "absolute" (the source's bone directions are copied)
+    max_correction_deg : "absolute" only: rest-pose differences per bone up to this are corrected (bone
+                     directions follow the source); larger ones count as anatomy (None: always correct)
     """
 
     keep_largest: bool = False
@@ -58,6 +60,7 @@ class TransferSettings:
     max_influences: int = 4
     orientation_candidates: int = 6
     rigid_weight: float = 0.25
+    retarget: str = "delta"
     max_correction_deg: float | None = 50.0
 
 
@@ -116,6 +119,15 @@ class TransferResult:
             skin_weights=self.skin_weights,
             fps=fps,
         )
+
+    def plausibility(self) -> dict:
+        """Edge stretch of the animated target against its bind pose (``metrics.transfer.stretch_metrics``)."""
+        from transfer4d.metrics.transfer import edge_stretch, stretch_metrics
+
+        stretch = edge_stretch(self.rest_vertices, self.faces, self.vertices)
+        rows = np.arange(self.skin_joints.shape[0])
+        dominant = self.skin_joints[rows, np.argmax(self.skin_weights, axis=1)]
+        return stretch_metrics(stretch, dominant, self.motion.joint_names)
 
     def report(self) -> dict:
         names = self.motion.joint_names
@@ -227,6 +239,7 @@ def transfer(
         source,
         embedding.rest_joint_positions,
         size_ratio=embedding.size_ratio,
+        mode=settings.retarget,
         max_correction_deg=settings.max_correction_deg,
     )
     dense = dense_from_influences(skin_joints, skin_weights, len(source.joint_names))

@@ -1,0 +1,94 @@
+"""Plausibility of an animated target: edge stretch against the bind pose, on a hand-made skinned bar."""
+
+import numpy as np
+import pytest
+
+from transfer4d.errors import ShapeError
+from transfer4d.kinematics import axis_angle_to_matrix, forward_kinematics
+from transfer4d.metrics.transfer import edge_stretch, mesh_edges, stretch_metrics
+from transfer4d.records import MotionSkeleton
+from transfer4d.transfer.retarget import deform
+
+PARENTS = np.array([-1, 0, 1])
+REST = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [1.0, 0.0, 0.0]])
+
+
+def _bar(n=41, radius=0.05, sides=8):
+    """A closed square-ish tube along x from 0 to 1: (V, 3) vertices, (F, 3) faces, (V, 3) smooth LBS weights
+    over the 3 joints (the leaf gets none)."""
+    x = np.linspace(0.0, 1.0, n)
+    a = np.linspace(0.0, 2 * np.pi, sides, endpoint=False)
+    V = np.stack(
+        [np.repeat(x, sides), radius * np.tile(np.cos(a), n), radius * np.tile(np.sin(a), n)], axis=1
+    )
+    faces = []
+    for i in range(n - 1):
+        for k in range(sides):
+            p, q = i * sides + k, i * sides + (k + 1) % sides
+            faces += [[p, q, q + sides], [p, q + sides, p + sides]]
+    w1 = np.clip((V[:, 0] - 0.4) / 0.2, 0.0, 1.0)  # blend over 0.4–0.6 m around the middle joint
+    W = np.stack([1.0 - w1, w1, np.zeros_like(w1)], axis=1)
+    return V, np.array(faces), W
+
+
+def _motion(angles_deg, root_offset=(0.0, 0.0, 0.0)):
+    T = len(angles_deg)
+    local = np.tile(np.eye(3), (T, 3, 1, 1))
+    local[:, 1] = axis_angle_to_matrix(np.radians(angles_deg)[:, None] * np.array([0.0, 0.0, 1.0]))
+    root = np.tile(REST[0] + np.asarray(root_offset), (T, 1))
+    world = forward_kinematics(PARENTS, REST, local, root)
+    return MotionSkeleton(
+        joint_names=("root", "mid", "tip"),
+        joint_parents=PARENTS,
+        rest_joint_positions=REST,
+        local_rotations=local,
+        root_translations=root,
+        joint_positions=world[..., :3, 3],
+    )
+
+
+def test_mesh_edges_are_unique_and_sorted():
+    E = mesh_edges(np.array([[0, 1, 2], [2, 1, 3]]))
+    assert E.tolist() == [[0, 1], [0, 2], [1, 2], [1, 3], [2, 3]]
+
+
+def test_rigid_motion_and_rest_give_exactly_one():
+    V, F, W = _bar()
+    moved = deform(_motion([0.0, 0.0], root_offset=(0.3, -0.1, 2.0)), V, W)
+    s = edge_stretch(V, F, moved)
+    assert np.allclose(s.p99_per_frame, 1.0) and s.max == pytest.approx(1.0)
+    assert np.allclose(s.vertex_stretch, 1.0)
+
+
+def test_a_bend_stays_near_one_and_a_dragged_bone_is_large():
+    V, F, W = _bar()
+    bent = deform(_motion([0.0, 30.0, 60.0]), V, W)
+    s = edge_stretch(V, F, bent)
+    # LBS bend: mild compression on the inner side of the joint only (1.14× at 30°, 1.37× at 60°)
+    assert s.worst_frame == 2 and 1.0 < s.p99_per_frame[1] < 1.2 and s.p99_worst < 1.5
+    # a bone dragged away: the vertices it dominates are moved 0.3 m off the bar, the rest stay
+    dragged = V.copy()[None].repeat(2, axis=0)
+    dragged[1] += (W[:, 1:2] > 0.5) * np.array([0.0, 0.3, 0.0])
+    d = edge_stretch(V, F, dragged)
+    assert d.worst_frame == 1 and d.p99_worst > 3.0 and d.max > d.p99_worst
+    assert d.p99_per_frame[0] == pytest.approx(1.0)
+    # the spiked vertices are the blend region's, dominated by the joints around it
+    dominant = np.argmax(W, axis=1)
+    m = stretch_metrics(d, dominant, ("root", "mid", "tip"))
+    assert m["stretch_p99_worst"] == pytest.approx(d.p99_worst) and m["stretch_worst_frame"] == 1
+    assert set(m["stretch_worst_joints"]) <= {"root", "mid"} and m["stretch_worst_joints"]
+    spiked = d.vertex_stretch > 2.0
+    assert spiked.any() and np.all((V[spiked, 0] > 0.45) & (V[spiked, 0] < 0.55))  # at the cut
+    assert m["stretched_vertices_pct"] == pytest.approx(100.0 * spiked.mean())
+
+
+def test_shrinking_counts_like_stretching():
+    V, F, _ = _bar()
+    s = edge_stretch(V, F, (0.5 * V)[None])
+    assert s.p99_worst == pytest.approx(2.0)
+
+
+def test_shape_mismatch_is_an_error():
+    V, F, _ = _bar()
+    with pytest.raises(ShapeError):
+        edge_stretch(V, F, V[None, :-1])
