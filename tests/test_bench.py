@@ -93,6 +93,7 @@ def test_tiny_suite_end_to_end_with_a_failing_sequence(tmp_path, monkeypatch):
         "iou_mean", "dic_mean", "track_err_rel", "re_rel", "re_rel_ssdr_only", "p2p_rel", "joints",
         "self_pje", "self_lpe_rel", "cross_pje", "cross_re_rel", "cross_lpe_rel", "gtskel_cross_pje",
         "sgd_time_ratio", "sgd_err_ratio", "track_s", "skeleton_s", "embed_s", "peak_rss_mb",
+        "cross_stretch_p99", "cross_stretch_max", "self_stretch_p99",
     )  # fmt: skip
     for column in expected:
         assert column in header, column
@@ -103,6 +104,7 @@ def test_tiny_suite_end_to_end_with_a_failing_sequence(tmp_path, monkeypatch):
     assert 0.5 < float(good["iou_oracle_mean"]) <= 1.0  # the IoU ceiling (perfect tracker of the same mesh)
     assert float(good["iou_vs_oracle"]) == pytest.approx(float(good["iou_mean"]) / float(good["iou_oracle_mean"]))
     assert float(good["joints"]) >= 2 and 0.0 <= float(good["cross_pje"]) <= 100.0
+    assert 1.0 <= float(good["cross_stretch_p99"]) <= float(good["cross_stretch_max"])
     assert float(good["track_s"]) > 0 and float(good["peak_rss_mb"]) > 50
     assert broken["status"] == "failed" and "synth" in broken["error"]
     summary = (bench / "summary.md").read_text()

@@ -125,3 +125,32 @@ def test_metrics_hand_computed():
     assert "re_rel" not in transfer_metrics(embedded=np.ones(2, bool), seconds={})
     with pytest.raises(ShapeError):
         relative_vertex_error(gt[:, :10], gt)
+
+
+def test_a_joint_the_target_cannot_host_is_folded_into_its_parent(capture, monkeypatch):
+    """An embedding that leaves a joint outside: the exported skeleton drops it, its parent drives its part."""
+    from dataclasses import replace
+
+    import transfer4d.transfer.transfer as stage
+
+    gt, src = capture
+    inner = int(np.flatnonzero(np.bincount(src.joint_parents[1:], minlength=len(src.joint_names)) == 1)[1])
+    real = stage.embed_skeleton
+
+    def leaves_one_out(*args, **kwargs):
+        e = real(*args, **kwargs)
+        embedded = e.embedded.copy()
+        embedded[inner] = False
+        return replace(e, embedded=embedded, report={**e.report, "not_embedded": [inner]})
+
+    monkeypatch.setattr(stage, "embed_skeleton", leaves_one_out)
+    result = transfer(src, gt.vertices[0], gt.faces)
+    name = src.joint_names[inner]
+    assert name not in result.motion.joint_names and inner not in result.kept_joints
+    assert len(result.motion.joint_names) == len(src.joint_names) - 1
+    report = result.report()["embedding"]
+    assert report["not_embedded_names"] == [name] and report["merged_into_ancestor"] == 1
+    assert result.skin_joints.max() < len(result.motion.joint_names)
+    assert np.allclose(result.vertices[0], result.rest_vertices)  # rest frame = bind pose still
+    kept_only = transfer(src, gt.vertices[0], gt.faces, settings=TransferSettings(merge_unembedded=False))
+    assert name in kept_only.motion.joint_names

@@ -173,3 +173,43 @@ def rebase_motion(
         local_from_world_rotations(joint_parents, G_rebased),
         np.array(joint_positions[:, 0], dtype=np.float64),
     )
+
+
+def merge_joints(skeleton, keep: np.ndarray):
+    """The skeleton without the joints not in ``keep``, each folded into its nearest kept ancestor.
+
+    skeleton : ``records.MotionSkeleton``
+    keep     : (J,) bool; the root is always kept
+    returns  : (MotionSkeleton over the kept joints in their order, (J_kept,) original indices). Kept joints keep
+               their world rotations at every frame; a kept joint below a removed one hangs from the kept
+               ancestor, so the removed joint's own turning is no longer applied to it (its motion is folded into
+               the ancestor's), and its world position follows from forward kinematics.
+    """
+    from transfer4d.records import MotionSkeleton
+
+    parents = np.asarray(skeleton.joint_parents, dtype=np.int64)
+    keep = np.asarray(keep, dtype=bool).copy()
+    keep[0] = True
+    kept = np.flatnonzero(keep)
+    new_index = -np.ones(parents.shape[0], dtype=np.int64)
+    new_index[kept] = np.arange(kept.size)
+    new_parents = -np.ones(kept.size, dtype=np.int64)
+    for n, j in enumerate(kept[1:], start=1):
+        a = parents[j]
+        while not keep[a]:
+            a = parents[a]
+        new_parents[n] = new_index[a]
+    world = world_rotations_from_local(parents, skeleton.local_rotations)[:, kept]
+    local = local_from_world_rotations(new_parents, world)
+    rest = np.asarray(skeleton.rest_joint_positions, dtype=np.float64)[kept]
+    root = np.asarray(skeleton.root_translations, dtype=np.float64)
+    positions = forward_kinematics(new_parents, rest, local, root)[..., :3, 3]
+    merged = MotionSkeleton(
+        joint_names=tuple(skeleton.joint_names[j] for j in kept),
+        joint_parents=new_parents,
+        rest_joint_positions=rest,
+        local_rotations=local,
+        root_translations=root.copy(),
+        joint_positions=positions,
+    )
+    return merged, kept

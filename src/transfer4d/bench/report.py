@@ -75,11 +75,14 @@ AGGREGATE = (
     ("self_pje", "self-transfer PJE %", ".1f"),
     ("self_re_rel", "self-transfer RE", ".3f"),
     ("self_lpe_rel", "self-transfer LPE", ".3f"),
+    ("self_stretch_p99", "self-transfer edge stretch p99, worst frame (×)", ".2f"),
     ("cross_pje", "cross-creature PJE %", ".1f"),
     ("cross_re_rel", "cross-creature RE", ".3f"),
     ("cross_lpe_rel", "cross-creature LPE", ".3f"),
+    ("cross_stretch_p99", "cross-creature edge stretch p99, worst frame (×)", ".2f"),
     ("gtskel_cross_pje", "GT skeleton → cross target PJE % (upper bound)", ".1f"),
     ("gtskel_cross_lpe_rel", "GT skeleton → cross target LPE", ".3f"),
+    ("gtskel_cross_stretch_p99", "GT skeleton → cross target stretch p99 (×)", ".2f"),
     ("peak_rss_mb", "peak memory per sequence (MB)", ".0f"),
 )
 
@@ -113,6 +116,7 @@ PER_SEQUENCE = (
     ("self_lpe_rel", "self LPE", ".3f"),
     ("cross_pje", "cross PJE", ".0f"),
     ("cross_lpe_rel", "cross LPE", ".3f"),
+    ("cross_stretch_p99", "cross str×", ".2f"),
     ("gtskel_cross_pje", "GT-skel PJE", ".0f"),
     ("track_s", "track s", ".1f"),
     ("skeleton_s", "skel s", ".1f"),

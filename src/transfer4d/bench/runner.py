@@ -106,6 +106,8 @@ def _transfer_fields(prefix: str, m: dict | None) -> dict:
         f"{prefix}_pje": _f(m, "joints_embedded_pct"),
         f"{prefix}_re_rel": _f(m, "re_rel"),
         f"{prefix}_lpe_rel": _f(m, "lpe_rel"),
+        f"{prefix}_stretch_p99": _f(m, "stretch_p99_worst"),
+        f"{prefix}_stretch_max": _f(m, "stretch_max"),
         f"{prefix}_s": float(sum(seconds.values())) if isinstance(seconds, dict) and seconds else None,
     }
 

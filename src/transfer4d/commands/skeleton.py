@@ -65,6 +65,14 @@ def _gt_for(out: Path, source_frame: int):
     "--eps-split", type=float, default=0.2, show_default=True, help="Motion-based split threshold ε."
 )
 @click.option("--iterations", type=int, default=10, show_default=True, help="SSDR iterations.")
+@click.option(
+    "--simplify/--no-simplify",
+    default=False,
+    show_default=True,
+    help="Fold the joints the motion does not need into their parents (skeletal RMS within 10% or "
+    "0.1% of the diagonal). Fewer joints and less stretch on a target, but fewer of them embedded: "
+    "off by default until that is solved.",
+)
 def command(
     out: Path,
     from_gt: Path | None,
@@ -73,6 +81,7 @@ def command(
     no_baseline: bool,
     eps_split: float,
     iterations: int,
+    simplify: bool,
 ) -> None:
     """Motion skeleton, skinning and skeletal motion from OUT/track.npz."""
     from transfer4d.io.bvh import write_bvh
@@ -112,7 +121,11 @@ def command(
         track = _load_track(track_path)
         gt = _gt_for(out, int(track.source_frame))
     settings = replace(
-        SkeletonSettings(), baseline=not no_baseline, eps_split=eps_split, ssdr_iterations=iterations
+        SkeletonSettings(),
+        baseline=not no_baseline,
+        eps_split=eps_split,
+        ssdr_iterations=iterations,
+        simplify=simplify,
     )
     with progress_bar("skeleton") as bar:
         result = skeletonize(track, settings=settings, progress=bar)

@@ -158,6 +158,13 @@ def _target(spec: str, capture_gt, source_frame: int):
     "absolute: the target's bones are turned to point where the source's do (its rest pose is lost).",
 )
 @click.option(
+    "--merge-unembedded/--no-merge-unembedded",
+    default=True,
+    show_default=True,
+    help="Fold joints the target cannot host into their nearest embedded ancestor (else they stay where "
+    "the embedding left them, possibly outside the mesh).",
+)
+@click.option(
     "--fps", type=float, default=None, help="Frame rate of the animation (default: the capture's, or 30)."
 )
 def command(
@@ -175,6 +182,7 @@ def command(
     up: str | None,
     unit_scale: float | None,
     retarget: str,
+    merge_unembedded: bool,
     fps: float | None,
 ) -> None:
     """Embed the captured skeleton into a target mesh, skin it, retarget the motion, export glTF + BVH."""
@@ -196,6 +204,7 @@ def command(
         up=parse_axis(up) if up else None,
         unit_scale=unit_scale,
         retarget=retarget,
+        merge_unembedded=merge_unembedded,
     )
     out.mkdir(parents=True, exist_ok=True)
     skeleton, frame, capture, capture_gt = _source_skeleton(out, from_gt, source_frame)

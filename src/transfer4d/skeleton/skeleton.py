@@ -63,6 +63,9 @@ class SkeletonSettings:
     ssdr_smoothness: float = 1e-4
     ssdr_sample_vertices: int = 5000  # bone transforms are fitted on a stratified sample of this many
     baseline: bool = True  # also run plain SSDR (no skeleton) with the same number of bones
+    simplify: bool = False  # fold joints the motion does not need into their parents (``simplify.py``)
+    simplify_relative_budget: float = 0.1  # skeletal RMS may grow by this fraction…
+    simplify_diagonal_budget: float = 0.001  # …or by this × the diagonal, whichever is larger
     seed: int = 0
 
 
@@ -78,6 +81,7 @@ class SkeletonResult:
     baseline: SSDRResult | None
     seconds: dict = field(default_factory=dict)
     reproducible: bool = False  # the curve skeleton ran seeded on one thread (``serial_pygel``)
+    simplify_report: dict = field(default_factory=dict)  # joints folded and why (``simplify.py``)
 
     @property
     def skeleton(self) -> MotionSkeleton:
@@ -165,6 +169,11 @@ def skeletonize(
     t = time.perf_counter()
     motion = skeletal_motion(tree, fit.weights, fit.transforms, X, Y, source_frame=src)
     seconds["motion"] = time.perf_counter() - t
+    simplify_report: dict = {}
+    if s.simplify:
+        t = time.perf_counter()
+        motion, simplify_report = _simplified(motion, X, Y, s)
+        seconds["simplify"] = time.perf_counter() - t
     tick()
     seconds["total"] = time.perf_counter() - t0
     seconds["total_cpu"] = time.process_time() - cpu0  # CPU seconds of this process (all threads)
@@ -186,7 +195,26 @@ def skeletonize(
     return SkeletonResult(
         motion=motion, tree=tree, curve=curve, raw_node_positions=cleaned.node_positions,
         ssdr=fit, baseline=baseline, seconds=seconds, reproducible=raw.reproducible,
+        simplify_report=simplify_report,
     )  # fmt: skip
+
+
+def _simplified(motion: SkeletalMotion, X: np.ndarray, Y: np.ndarray, s: SkeletonSettings):
+    """The motion skeleton with the joints it does not need folded into their parents, and the report."""
+    from transfer4d.skeleton.simplify import simplify_skeleton
+
+    out = simplify_skeleton(
+        motion.skeleton, motion.joint_skin_weights, X, Y, relative_budget=s.simplify_relative_budget,
+        diagonal_budget=s.simplify_diagonal_budget, seed=s.seed,
+    )  # fmt: skip
+    folded = SkeletalMotion(
+        skeleton=out.skeleton,
+        bone_joint=out.owner[motion.bone_joint],
+        tree_joint=motion.tree_joint[out.kept],
+        is_helper=motion.is_helper[out.kept],
+        joint_skin_weights=out.skin_weights,
+    )
+    return folded, out.report
 
 
 # ------------------------------------------------------------------------------------------------ artefacts
@@ -290,6 +318,9 @@ def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
         out["re_rel_ssdr_only"] = result.baseline.rmse_m / diag
     out["joints"] = len(ms.joint_names)
     out["joint_helpers"] = int(result.motion.is_helper.sum())
+    if result.simplify_report:
+        out["simplify"] = result.simplify_report
+        out["joints_folded"] = len(result.simplify_report["joints_folded"])
     out["bones"] = result.tree.num_bones
     out["vertices"] = int(X.shape[0])
     out["frames"] = int(Y.shape[0])

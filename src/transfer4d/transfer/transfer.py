@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from transfer4d.kinematics import merge_joints
 from transfer4d.records import MotionSkeleton
 from transfer4d.transfer.bone_heat import (
     BoneHeatResult,
@@ -46,6 +47,8 @@ class TransferSettings:
     rigid_weight   : weight of the rigid alignment cost when choosing among embedded candidates
     retarget       : "delta" (the target keeps its rest shape; rotations from the source's rest are
                      applied to it) or "absolute" (the source's bone directions are copied)
+    merge_unembedded : fold joints that could not be embedded into their nearest embedded ancestor (the
+                     exported skeleton then has only embedded joints); False keeps them where they ended
     max_correction_deg : "absolute" only: rest-pose differences per bone up to this are corrected (bone
                      directions follow the source); larger ones count as anatomy (None: always correct)
     """
@@ -61,6 +64,7 @@ class TransferSettings:
     orientation_candidates: int = 6
     rigid_weight: float = 0.25
     retarget: str = "delta"
+    merge_unembedded: bool = True
     max_correction_deg: float | None = 50.0
 
 
@@ -74,7 +78,9 @@ class TransferResult:
     heat         : bone-heat weights and fallback counts
     skin_joints  : (V, k) int64 — exported influences
     skin_weights : (V, k) float64 — rows sum to 1
-    motion       : the target's MotionSkeleton (rest = embedded joints)
+    motion       : the target's MotionSkeleton (rest = embedded joints; joints that could not be embedded
+                   folded into their nearest embedded ancestor unless ``merge_unembedded`` is off)
+    kept_joints  : (J_kept,) int64 — source joint index of each of ``motion``'s joints
     vertices     : (T, V, 3) float64 — retargeted mesh per frame (prepared vertex order)
     seconds      : wall time per step
     """
@@ -86,6 +92,7 @@ class TransferResult:
     skin_joints: np.ndarray
     skin_weights: np.ndarray
     motion: MotionSkeleton
+    kept_joints: np.ndarray
     vertices: np.ndarray
     seconds: dict = field(default_factory=dict)
 
@@ -130,14 +137,10 @@ class TransferResult:
         return stretch_metrics(stretch, dominant, self.motion.joint_names)
 
     def report(self) -> dict:
-        names = self.motion.joint_names
         return {
             "target": self.prepared.report,
             "alignment": {k: v for k, v in self.aligned.report.items()},
-            "embedding": {
-                **self.embedding.report,
-                "not_embedded_names": [names[j] for j in self.embedding.report["not_embedded"]],
-            },
+            "embedding": dict(self.embedding.report),
             "weights": {
                 "invisible_vertices": self.heat.invisible_vertices,
                 "fallback_components": self.heat.fallback_components,
@@ -223,12 +226,24 @@ def transfer(
         )
     tick("embed", t0)
 
+    # A joint the target cannot host is folded into its nearest embedded ancestor rather than left floating
+    # outside the mesh, where bone heat would still hand it the vertices that see it.
+    driven, kept = source, np.arange(len(source.joint_names))
+    missing = [source.joint_names[j] for j in embedding.report["not_embedded"]]
+    embedding.report["not_embedded_names"] = missing
+    if settings.merge_unembedded and missing:
+        driven, kept = merge_joints(source, embedding.embedded)
+        log.info("merged %d joints the target cannot host into their ancestors: %s", len(missing),
+                 ", ".join(missing))  # fmt: skip
+    embedding.report["merged_into_ancestor"] = len(missing) if driven is not source else 0
+    target_rest = embedding.rest_joint_positions[kept]
+
     t0 = time.perf_counter()
     heat = bone_heat_weights(
         aligned.vertices,
         aligned.faces,
-        embedding.rest_joint_positions,
-        source.joint_parents,
+        target_rest,
+        driven.joint_parents,
         heat_constant=settings.heat_constant,
     )
     skin_joints, skin_weights = limit_influences(heat.weights, settings.max_influences)
@@ -236,13 +251,13 @@ def transfer(
 
     t0 = time.perf_counter()
     motion = retarget_motion(
-        source,
-        embedding.rest_joint_positions,
+        driven,
+        target_rest,
         size_ratio=embedding.size_ratio,
         mode=settings.retarget,
         max_correction_deg=settings.max_correction_deg,
     )
-    dense = dense_from_influences(skin_joints, skin_weights, len(source.joint_names))
+    dense = dense_from_influences(skin_joints, skin_weights, len(driven.joint_names))
     vertices = deform(motion, aligned.vertices, dense)
     tick("retarget", t0)
     log.info("transfer: %s", ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()))
@@ -254,6 +269,7 @@ def transfer(
         skin_joints=skin_joints,
         skin_weights=skin_weights,
         motion=motion,
+        kept_joints=kept,
         vertices=vertices,
         seconds=seconds,
     )
