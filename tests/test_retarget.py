@@ -49,16 +49,21 @@ def test_same_rest_reproduces_the_source():
     assert np.allclose(out.local_rotations, src.local_rotations)
 
 
-def test_absolute_mode_differently_posed_longer_target_follows_bone_directions():
-    src = _motion()
-    # target: arms bent down at rest, spine 1.5× longer; the motion must still point every bone where the
-    # source's bone points at every frame
+def _posed_target():
     tgt = REST.copy()
     tgt[1] = [0.0, -0.75, 0.0]
     tgt[2] = tgt[1] + [-0.2, 0.2, 0.1]
     tgt[3] = tgt[2] + [-0.25, 0.3, 0.0]
     tgt[4] = tgt[1] + [0.2, 0.2, -0.1]
     tgt[5] = tgt[4] + [0.3, 0.25, 0.0]
+    return tgt
+
+
+def test_absolute_mode_differently_posed_longer_target_follows_bone_directions():
+    src = _motion()
+    # target: arms bent down at rest, spine 1.5× longer; the motion must still point every bone where the
+    # source's bone points at every frame
+    tgt = _posed_target()
     out = retarget_motion(src, tgt, size_ratio=1.3, mode="absolute", max_correction_deg=None)
     kids = np.arange(1, 6)
     d_src = src.joint_positions[:, kids] - src.joint_positions[:, PARENTS[kids]]
@@ -124,16 +129,6 @@ def test_large_rest_difference_is_copied_not_corrected():
     d = bent.joint_positions[:, 3] - bent.joint_positions[:, 2]
     d_src = src.joint_positions[:, 3] - src.joint_positions[:, 2]
     assert np.allclose(np.cross(d, d_src), 0.0, atol=1e-9)  # with no limit it is straightened to the source
-
-
-def _posed_target():
-    tgt = REST.copy()
-    tgt[1] = [0.0, -0.75, 0.0]
-    tgt[2] = tgt[1] + [-0.2, 0.2, 0.1]
-    tgt[3] = tgt[2] + [-0.25, 0.3, 0.0]
-    tgt[4] = tgt[1] + [0.2, 0.2, -0.1]
-    tgt[5] = tgt[4] + [0.3, 0.25, 0.0]
-    return tgt
 
 
 def test_delta_mode_rest_frame_reproduces_the_bind_pose():
