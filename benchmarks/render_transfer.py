@@ -29,8 +29,9 @@ def _camera_for(points: np.ndarray, H: int, W: int) -> np.ndarray:
 
 
 def _turn_about_vertical(V: np.ndarray, centre: np.ndarray, degrees: float) -> np.ndarray:
-    a = np.radians(degrees)
-    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    from transfer4d.kinematics import axis_angle_to_matrix
+
+    R = axis_angle_to_matrix(np.array([0.0, np.radians(degrees), 0.0]))
     return (V - centre) @ R.T + centre
 
 

@@ -23,7 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from transfer4d.kinematics import forward_kinematics, merge_joints, skinning_matrices
+from transfer4d.metrics.reconstruction import reconstruction_error
 from transfer4d.records import MotionSkeleton
+from transfer4d.skeleton.ssdr import reconstruct
 
 log = logging.getLogger(__name__)
 
@@ -66,14 +68,13 @@ def _fold(skeleton: MotionSkeleton, weights: np.ndarray, keep: np.ndarray):
 
 
 def _rms(skeleton: MotionSkeleton, weights: np.ndarray, X: np.ndarray, Y: np.ndarray) -> float:
+    """Skeletal LBS RMS error (m) of ``skeleton`` with ``weights`` against the trajectory ``Y``."""
     world = forward_kinematics(
         skeleton.joint_parents, skeleton.rest_joint_positions, skeleton.local_rotations,
         skeleton.root_translations,
     )  # fmt: skip
-    S = skinning_matrices(world, skeleton.rest_joint_positions)[..., :3, :]  # (T, J, 3, 4)
-    blended = np.einsum("vj,tjab->tvab", weights, S)
-    pred = np.einsum("tvab,vb->tva", blended[..., :3], X) + blended[..., 3]
-    return float(np.sqrt(((pred - Y) ** 2).sum(-1).mean()))
+    pred = reconstruct(X, weights, skinning_matrices(world, skeleton.rest_joint_positions))
+    return reconstruction_error(Y, pred, diagonal_m=1.0)["re_m"]
 
 
 def simplify_skeleton(
