@@ -63,3 +63,28 @@ def test_render_has_pixel_truth(tmp_path):
         assert np.abs(points - truth).max() < 1e-4
     # the object is auto-framed around the requested distance
     assert 1.5 < np.median(cap.depth_m[cap.depth_m > 0]) < 2.0
+
+
+def test_frame_step_keeps_every_nth_frame(tmp_path):
+    verts, faces = _sphere_sequence(T=5)
+    write_anime(tmp_path / "a.anime", verts, faces)
+    kw = dict(image_size=(48, 64), distance_m=2.0)
+    cap, gt = render_anime_capture(tmp_path / "a.anime", frame_step=2, **kw)
+    assert cap.num_frames == 3 and gt.metadata["frame_step"] == 2
+
+    def motion(v):  # per-vertex displacement from the first frame: the camera placement does not change it
+        return np.linalg.norm(v[1:] - v[:1], axis=-1)
+
+    np.testing.assert_allclose(motion(gt.vertices), motion(verts[[0, 2, 4]]), atol=1e-5)
+    _, two = render_anime_capture(tmp_path / "a.anime", frame_step=2, max_frames=2, **kw)
+    np.testing.assert_allclose(motion(two.vertices), motion(verts[[0, 2]]), atol=1e-5)
+    with pytest.raises(InputError, match="--step"):
+        render_anime_capture(tmp_path / "a.anime", frame_step=0, **kw)
+
+
+def test_cli_step_needs_an_anime_file(tmp_path, capsys):
+    from transfer4d.cli import main
+
+    assert main(["synth", "-o", str(tmp_path / "c"), "--step", "2", "--frames", "2"]) == 2
+    assert "--step only applies to --from-anime" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()

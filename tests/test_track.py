@@ -77,6 +77,26 @@ def test_track_follows_synthetic_walk(walk):
     assert ground_truth_error(frozen, gt)["track_err_mean_m"] > 1.6 * metrics["track_err_mean_m"]
 
 
+def test_end_point_error_is_the_error_at_the_far_end_of_tracking(walk):
+    """epe_last_m is the mean error at the last frame (frame 0 when the source is the last frame); the GT track
+    has none, a frozen track the true motion between the source frame and that end."""
+    from transfer4d.track.track import ground_truth_error
+
+    capture, gt = walk
+    T = capture.num_frames
+    for source in (0, T - 1):
+        truth = ground_truth_track(capture, gt, source_frame=source)
+        m = ground_truth_error(truth, gt)
+        end = T - 1 if source == 0 else 0
+        assert m["epe_last_frame"] == end and m["epe_last_m"] < 1e-3
+        frozen = replace(truth, trajectory=np.broadcast_to(truth.vertices, truth.trajectory.shape).copy())
+        f = ground_truth_error(frozen, gt)
+        moved = np.linalg.norm(truth.trajectory[end] - truth.vertices, axis=1).mean()
+        assert f["epe_last_m"] == pytest.approx(moved, rel=0.01, abs=1e-3) and f["epe_last_m"] > 0.01
+        assert f["epe_last_rel"] == pytest.approx(f["epe_last_m"] / f["bbox_diag_m"])
+        assert f["epe_last_m"] == pytest.approx(f["track_err_per_frame_m"][end])
+
+
 def test_source_frame_in_the_middle_and_masks(walk):
     capture, gt = walk
     masks = gt.pixel_face >= 0

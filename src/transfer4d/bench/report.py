@@ -17,9 +17,10 @@ import numpy as np
 
 # Columns of results.csv, in order (any other scalar key of a row is appended after these).
 CSV_COLUMNS = (
-    "name", "kind", "family", "preset", "motion", "target_preset", "frames", "image", "seed", "bear_scale",
-    "status", "error",
-    "vertices", "nodes", "iou_mean", "iou_oracle_mean", "iou_vs_oracle", "dic_mean", "track_err_rel", "track_s",
+    "name", "kind", "family", "preset", "motion", "target_preset", "frames", "yaw", "step", "image", "seed",
+    "bear_scale", "status", "error",
+    "vertices", "nodes", "iou_mean", "iou_oracle_mean", "iou_vs_oracle", "dic_mean", "track_err_rel",
+    "epe_last_m", "epe_last_rel", "poor_frames", "distant_frames", "retried_frames", "track_s",
     "track_s_per_frame", "track_peak_mb",
     "sgd_frames", "main_s_per_frame_same_frames", "sgd_s_per_frame", "sgd_iou_mean", "sgd_track_err_rel",
     "main_track_err_rel_same_frames",
@@ -65,6 +66,8 @@ AGGREGATE = (
     ("iou_vs_oracle", "tracking IoU ÷ that ceiling", ".3f"),
     ("dic_mean", "tracking DIC (1/m²)", ".2e"),
     ("track_err_rel", "tracking error / GT diagonal", ".4f"),
+    ("epe_last_rel", "end-point error at the last frame / GT diagonal", ".4f"),
+    ("poor_frames", "frames flagged poor (IoU < 0.8) per sequence", ".1f"),
     ("track_s_per_frame", "tracking s / frame", ".2f"),
     ("joints", "skeleton joints", ".0f"),
     ("bones", "skeleton bones", ".0f"),
@@ -104,8 +107,12 @@ PER_SEQUENCE = (
     ("frames", "frames", "d"),
     ("iou_mean", "IoU", ".3f"),
     ("iou_oracle_mean", "IoU ceil", ".3f"),
+    ("iou_vs_oracle", "IoU÷ceil", ".3f"),
     ("dic_mean", "DIC", ".2e"),
     ("track_err_rel", "trk err", ".4f"),
+    ("epe_last_rel", "EPE end", ".4f"),
+    ("poor_frames", "poor", "d"),
+    ("track_s_per_frame", "s/frame", ".2f"),
     ("sgd_time_ratio", "sgd t×", ".2f"),
     ("sgd_err_ratio", "sgd err×", ".1f"),
     ("joints", "joints", ".0f"),
@@ -214,6 +221,55 @@ def _agg_line(label: str, values: list[float], spec: str, published: str = "") -
     )
 
 
+# Targets of the real-motion suite (issue 12), per frame step: (key, label, format, target, "≥" or "≤").
+REAL_TARGETS = {
+    1: (
+        ("iou_vs_oracle", "IoU ÷ ceiling", ".3f", 0.98, "≥"),
+        ("track_err_rel", "tracking error / diagonal", ".4f", 0.01, "≤"),
+        ("epe_last_rel", "end-point error at the last frame / diagonal", ".4f", 0.01, "≤"),
+        ("track_s_per_frame", "s / frame", ".2f", None, ""),
+    ),
+    2: (
+        ("iou_vs_oracle", "IoU ÷ ceiling", ".3f", 0.95, "≥"),
+        ("track_err_rel", "tracking error / diagonal", ".4f", 0.015, "≤"),
+        ("epe_last_rel", "end-point error at the last frame / diagonal", ".4f", None, ""),
+        ("track_s_per_frame", "s / frame", ".2f", None, ""),
+    ),
+}
+
+
+def _real_motion_lines(ok: list[dict]) -> list[str]:
+    """Medians of the real-motion (``.anime``) rows per frame step, against the targets; [] if there are none."""
+    anime = [r for r in ok if r.get("kind") == "anime"]
+    if not anime:
+        return []
+    lines = [
+        "",
+        "## Real motion: medians over files × viewpoints, per frame step",
+        "",
+        "| frame step | metric | median | min | max | n | target | met |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for step in sorted({int(_num(r.get("step")) or 1) for r in anime}):
+        targets = REAL_TARGETS.get(step, REAL_TARGETS[2])
+        for key, label, spec, target, sense in targets:
+            v = _values(anime, key, where=lambda r, step=step: int(_num(r.get("step")) or 1) == step)
+            med = statistics.median(v) if v else None
+            if target is None or med is None:
+                met = ""
+            else:
+                met = "yes" if (med >= target if sense == "≥" else med <= target) else "no"
+            lines.append(
+                f"| {step} | {label} | {_fmt(med, spec)} | {_fmt(min(v) if v else None, spec)} | "
+                f"{_fmt(max(v) if v else None, spec)} | {len(v)} | "
+                f"{'' if target is None else f'{sense} {format(target, spec)}'} | {met} |"
+            )
+    poor = sum(int(_num(r.get("poor_frames")) or 0) for r in anime)
+    lines.append("")
+    lines.append(f"Frames flagged poor (IoU < 0.8) over all real-motion rows: {poor}.")
+    return lines
+
+
 def summary_markdown(rows: list[dict], meta: dict, published: list[dict]) -> str:
     """The ``summary.md`` text: header, aggregated tables with a published column, per-sequence table."""
     pub_csv = {p["key"]: p for p in published if p["key"]}
@@ -282,6 +338,7 @@ def summary_markdown(rows: list[dict], meta: dict, published: list[dict]) -> str
             )
         else:
             lines.append(f"| {label} | — | — | — | — | 0 | {pub} |")
+    lines += _real_motion_lines(ok)
     # --- stage times ---------------------------------------------------------------------------------------
     bear = [r for r in ok if str(r.get("bear_scale")) in ("True", "true", "1")]
     bear_name = bear[0]["name"] if bear else None

@@ -121,6 +121,8 @@ def _spec_fields(spec: SequenceSpec) -> dict:
         "motion": spec.motion,
         "target_preset": spec.target_preset or "",
         "frames": spec.frames,
+        "yaw": spec.yaw,
+        "step": spec.step,
         "image": f"{spec.width}x{spec.height}",
         "seed": spec.fixed_seed,
         "bear_scale": spec.bear_scale,
@@ -133,9 +135,16 @@ def _synth_steps(spec: SequenceSpec, seq: Path, log_file: Path) -> tuple[Path, P
         "--frames", str(spec.frames), "--seed", str(spec.fixed_seed), "--noise", spec.noise,
         "--width", str(spec.width), "--height", str(spec.height), "--overwrite",
     ]  # fmt: skip
+    if spec.kind == "capture":
+        return Path(spec.capture_path), None, 0.0
     if spec.kind == "anime":
-        seconds = _synth(["-o", str(capture), "--from-anime", str(spec.anime_path), *common], log_file)
-        return capture, None, seconds
+        args = ["-o", str(capture), "--from-anime", str(spec.anime_path), *common]
+        args += ["--step", str(spec.step), "--scale", str(spec.scale)]
+        if spec.yaw is not None:
+            args += ["--yaw", str(spec.yaw)]
+        return capture, None, _synth(args, log_file)
+    if spec.yaw is not None:
+        common += ["--yaw", str(spec.yaw)]
     args = ["-o", str(capture), "--creature", spec.family, "--motion", spec.motion, *common]
     if spec.preset:
         args += ["--preset", spec.preset]
@@ -168,10 +177,11 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
     # --- main pipeline (main solver, cross target) ----------------------------------------------------------
     t1 = time.perf_counter()
     try:
-        if spec.kind == "anime" or target is None:
+        if spec.kind != "synth" or target is None:
             run_out.mkdir(parents=True, exist_ok=True)
             _stage("track", [str(capture), "--out", str(run_out), *_settings_args("track", spec.track)])
-            _stage("skeleton", [str(run_out), *_settings_args("skeleton", spec.skeleton)])
+            if spec.skeleton_stage:
+                _stage("skeleton", [str(run_out), *_settings_args("skeleton", spec.skeleton)])
         else:
             config = RunConfig(
                 capture=capture,
@@ -186,7 +196,7 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
         raise StepError(f"pipeline: {type(exc).__name__}: {exc}") from exc
     row["pipeline_s"] = time.perf_counter() - t1
     track = read_json(run_out / "track_metrics.json")
-    skel = read_json(run_out / "skeleton_metrics.json")
+    skel = read_json(run_out / "skeleton_metrics.json") if spec.skeleton_stage else None
     cross = read_json(run_out / "transfer_cross_metrics.json") if target is not None else None
     row.update(
         vertices=_f(track, "vertices"),
@@ -196,6 +206,11 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
         iou_vs_oracle=_f(track, "iou_vs_oracle"),
         dic_mean=_f(track, "dic_mean"),
         track_err_rel=_f(track, "track_err_rel"),
+        epe_last_m=_f(track, "epe_last_m"),
+        epe_last_rel=_f(track, "epe_last_rel"),
+        poor_frames=len(track.get("poor_frames") or []),
+        distant_frames=len(track.get("distant_frames") or []),
+        retried_frames=len(track.get("retried_frames") or []),
         track_s=_f(track, "seconds"),
         track_s_per_frame=_f(track, "seconds_per_frame"),
         track_peak_mb=_f(track, "peak_rss_mb"),

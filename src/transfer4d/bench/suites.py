@@ -16,8 +16,9 @@ seed derived from its name, and a cross-creature target: another preset of the s
 
 from __future__ import annotations
 
+import os
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from transfer4d.errors import InputError
@@ -35,8 +36,11 @@ MOTIONS = ("walk", "nod", "jump", "turn")
 class SequenceSpec:
     """One benchmark sequence (picklable: it is sent to a worker process).
 
-    ``kind`` is ``"synth"`` (a synthetic creature with full ground truth) or ``"anime"`` (a DeformingThings4D
-    file rendered with ``t4d synth --from-anime``: tracking and skeleton metrics only). ``sgd_frames`` limits the
+    ``kind`` is ``"synth"`` (a synthetic creature with full ground truth), ``"anime"`` (a DeformingThings4D
+    file rendered with ``t4d synth --from-anime`` at ``yaw`` degrees (None: synth's default), every ``step``-th
+    frame, ``scale`` metres per file unit: tracking and skeleton metrics only) or ``"capture"`` (an existing
+    capture folder ``capture_path``, no ground truth: tracking only). ``skeleton_stage`` = False tracks only.
+    ``sgd_frames`` limits the
     reference-optimiser run to the first N frames (None: all); the comparison uses the same frames of both.
     ``track``/``skeleton``/``transfer`` are extra stage settings (pipeline config keys), as (key, value)
     pairs.
@@ -57,6 +61,11 @@ class SequenceSpec:
     sgd_frames: int | None = 8
     kind: str = "synth"
     anime_path: str | None = None
+    yaw: float | None = None
+    step: int = 1
+    scale: float = 1.0
+    capture_path: str | None = None
+    skeleton_stage: bool = True
     bear_scale: bool = False
     track: tuple = field(default_factory=tuple)
     skeleton: tuple = field(default_factory=tuple)
@@ -159,7 +168,102 @@ def _full() -> list[SequenceSpec]:
     return seqs
 
 
-SUITES = {"tiny": _tiny, "quick": _quick, "full": _full}
+# The real suite: every file of real_motion/anime at three viewpoints and two frame rates. File → (its frames,
+# most frames kept, metres per file unit). The wolf is ~6 units tall: at scale 1 it would lie beyond the simulated
+# sensor's range. The wolf and cheburashka files are key poses (the extreme cases).
+REAL_ANIME = {
+    "elephant-gallop": (48, 48, 1.0),
+    "chickenCrossing": (400, 60, 1.0),
+    "wolf": (6, 6, 0.25),
+    "cheburashka": (11, 11, 1.0),
+}
+REAL_YAWS = (0.0, 45.0, 90.0)  # the elephant: front, three-quarter, side
+REAL_STEPS = (1, 2)  # the file's frame rate, and every second frame dropped (twice the motion per frame)
+
+
+def shared_data_dir() -> Path | None:
+    """The shared data folder: ``$T4D_SHARED_DATA``, else ``../shared/data`` beside the checkout or the working
+    folder; None where none exists (a plain clone)."""
+    env = os.environ.get("T4D_SHARED_DATA")
+    if env:
+        return Path(env) if Path(env).is_dir() else None
+    here = Path(__file__).resolve()
+    roots = [p for p in here.parents if (p / "pyproject.toml").is_file()] + [Path.cwd()]
+    for root in roots:
+        candidate = root.parent / "shared" / "data"
+        if candidate.is_dir():
+            return candidate
+    return None
+
+
+class SuiteUnavailable(InputError):
+    """A suite whose data is not on this machine (the caller skips it with this message)."""
+
+
+def _real(*, data: Path | None = None, tiny: bool = False) -> list[SequenceSpec]:
+    data = data if data is not None else shared_data_dir()
+    anime_dir = data / "real_motion" / "anime" if data is not None else None
+    if anime_dir is None or not anime_dir.is_dir():
+        raise SuiteUnavailable(
+            "the real suite needs ../shared/data/real_motion/anime (beside the checkout) or $T4D_SHARED_DATA; "
+            "not found"
+        )
+    seqs = []
+    for stem, (file_frames, most, scale) in REAL_ANIME.items():
+        path = anime_dir / f"{stem}.anime"
+        if not path.is_file():
+            continue
+        for step in REAL_STEPS:
+            for yaw in REAL_YAWS:
+                seqs.append(
+                    SequenceSpec(
+                        f"real-{stem}-y{yaw:.0f}-s{step}",
+                        family="anime",
+                        motion=stem,
+                        frames=min(most, -(-file_frames // step)),
+                        width=640,
+                        height=576,
+                        kind="anime",
+                        anime_path=str(path.resolve()),
+                        yaw=yaw,
+                        step=step,
+                        scale=scale,
+                        sgd_frames=8,
+                        skeleton_stage=False,
+                    )
+                )
+    moose = data / "moose_pair"
+    if moose.is_dir():
+        # the authors' demo registers frame 0015 onto 0009: track from 0015 (the second of the two frames)
+        seqs.append(
+            SequenceSpec(
+                "real-moose-0015-to-0009",
+                family="capture",
+                motion="moose",
+                frames=2,
+                kind="capture",
+                capture_path=str(moose.resolve()),
+                track=(("source_frame", "1"),),
+                sgd_frames=None,
+                skeleton_stage=False,
+            )
+        )
+    if tiny:
+        return [s for s in seqs if "y45-s1" in s.name or s.kind == "capture"]
+    return seqs
+
+
+def _real_tiny() -> list[SequenceSpec]:
+    """Per file: the three-quarter view at the file's rate, 4 frames at 160×144 px (a check of the machinery)."""
+    return [
+        replace(s, frames=min(s.frames, 4), width=160, height=144, sgd_frames=2, sgd_track=(("iterations", 20),))
+        if s.kind == "anime"
+        else s
+        for s in _real(tiny=True)
+    ]
+
+
+SUITES = {"tiny": _tiny, "quick": _quick, "full": _full, "real": _real, "real-tiny": _real_tiny}
 
 SUITE_DESCRIPTIONS = {
     "tiny": "1 sequence (quadruped bear walk → cow), 3 frames, 160×144 px: a check that the machinery works",
@@ -168,6 +272,17 @@ SUITE_DESCRIPTIONS = {
         "stocky, hexapod/ant jump → beetle, quadruped/horse turn → cow (every family, every motion) — plus a "
         "shortened bear-scale case (bear walk → cow, 30 frames, 640×576 px, 30k-vertex creature, 21k-vertex "
         "cow); reference optimiser on the first 8 frames (4 for the bear-scale case)"
+    ),
+    "real": (
+        "real motion no one here made: every ../shared/data/real_motion/anime file (elephant gallop 48 frames, "
+        "chicken walk 60 frames, the wolf and cheburashka key poses) rendered by t4d synth --from-anime at "
+        "640×576 px with Kinect noise from yaw 0°, 45° and 90° (the elephant: front, three-quarter, side), at "
+        "the file's frame rate and with every second frame dropped; plus the moose pair (0015 → 0009); "
+        "tracking only; reference optimiser on the first 8 frames"
+    ),
+    "real-tiny": (
+        "the real suite's files at yaw 45°, the file's frame rate, 4 frames, 160×144 px, plus the moose pair: "
+        "a check of the machinery"
     ),
     "full": (
         "every family × every motion × 2 presets (24 sequences: quadruped bear/cow, biped human/child, "
@@ -180,7 +295,9 @@ SUITE_DESCRIPTIONS = {
 
 
 def suite(name: str) -> list[SequenceSpec]:
-    """The sequences of suite ``name`` (``tiny``, ``quick`` or ``full``)."""
+    """The sequences of suite ``name`` (``tiny``, ``quick``, ``full``, ``real`` or ``real-tiny``).
+
+    Raises SuiteUnavailable for a real suite where the shared data is absent."""
     if name not in SUITES:
         raise InputError(f"--suite: unknown suite {name!r}; known: {', '.join(SUITES)}")
     return SUITES[name]()

@@ -1,4 +1,5 @@
-"""``t4d bench [--suite quick|full|tiny] [--anime-dir DIR] [--jobs N] -o BENCH``: the evaluation protocol.
+"""``t4d bench [--suite quick|full|tiny|real|real-tiny] [--anime-dir DIR] [--jobs N] -o BENCH``: the evaluation
+protocol.
 
 Runs every sequence of the suite (each in its own process, ``--jobs`` at a time) into ``BENCH/seq/<name>/`` and
 writes ``BENCH/results.csv``, ``BENCH/summary.md``, ``BENCH/report.html`` and ``BENCH/bench.json``.
@@ -48,10 +49,11 @@ def machine_description() -> str:
 @click.option(
     "--suite",
     "suite_name",
-    type=click.Choice(["quick", "full", "tiny", "none"]),
+    type=click.Choice(["quick", "full", "tiny", "real", "real-tiny", "none"]),
     default="quick",
     show_default=True,
-    help="Sequence list (none: only --anime-dir).",
+    help="Sequence list (real: ../shared/data/real_motion at three viewpoints and two frame rates, plus the "
+    "moose pair; none: only --anime-dir).",
 )
 @click.option(
     "--anime-dir",
@@ -81,9 +83,13 @@ def command(suite_name, anime_dir, anime_frames, jobs, only, report_only, out) -
     """Run the benchmark suite and write BENCH/results.csv, BENCH/summary.md and BENCH/report.html."""
     from transfer4d.bench.report import write_report
     from transfer4d.bench.runner import ROW_FILE, run_suite
-    from transfer4d.bench.suites import SUITE_DESCRIPTIONS, anime_sequences, suite
+    from transfer4d.bench.suites import SUITE_DESCRIPTIONS, SuiteUnavailable, anime_sequences, suite
 
-    specs = [] if suite_name == "none" else suite(suite_name)
+    try:
+        specs = [] if suite_name == "none" else suite(suite_name)
+    except SuiteUnavailable as exc:
+        click.echo(f"bench: suite {suite_name} skipped: {exc}")
+        return
     description = SUITE_DESCRIPTIONS.get(suite_name, "")
     if anime_dir is not None:
         anime = anime_sequences(anime_dir, frames=anime_frames)

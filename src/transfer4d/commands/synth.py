@@ -110,6 +110,13 @@ def _write_target(out: Path, target_of: Path, preset: str, vertices: int | None,
 @click.option(
     "--scale", type=float, default=1.0, show_default=True, help="With --from-anime: metres per file unit."
 )
+@click.option(
+    "--step",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="With --from-anime: keep every STEP-th frame of the file (STEP× the motion per frame).",
+)
 @click.option("--overwrite", is_flag=True, help="Replace an existing output folder.")
 @click.option("--list", "list_only", is_flag=True, help="List families, presets and motions, then exit.")
 def command(
@@ -131,6 +138,7 @@ def command(
     from_anime,
     up,
     scale,
+    step,
     overwrite,
     list_only,
 ) -> None:
@@ -147,6 +155,8 @@ def command(
             raise InputError("--target-of needs --preset (the other family member, e.g. --preset cow)")
         _write_target(out, target_of, preset, vertices, overwrite)
         return
+    if step != 1 and from_anime is None:
+        raise InputError("--step only applies to --from-anime (a creature's motion is rendered at 30 fps)")
     start = time.perf_counter()
     image_size = (height, width)
     if width < 16 or height < 16:
@@ -166,6 +176,7 @@ def command(
                 seed=seed,
                 masks=masks,
                 max_frames=frames,
+                frame_step=step,
                 progress=progress,
             )
         else:

@@ -92,12 +92,19 @@ def render_anime_capture(
     seed: int = 0,
     masks: bool = False,
     max_frames: int | None = None,
+    frame_step: int = 1,
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[Capture, GroundTruth]:
-    """Render an ``.anime`` sequence to a depth capture with mesh and pixel ground truth (no skeleton)."""
+    """Render an ``.anime`` sequence to a depth capture with mesh and pixel ground truth (no skeleton).
+
+    frame_step : keep every ``frame_step``-th frame of the file (then the first ``max_frames`` of those)
+    """
     if not scale > 0:
         raise InputError(f"--scale must be positive, got {scale}")
+    if frame_step < 1:
+        raise InputError(f"--step must be ≥ 1, got {frame_step}")
     vertices, faces = read_anime(path)
+    vertices = vertices[::frame_step]
     if max_frames is not None:
         vertices = vertices[:max_frames]
     creature_pts = vertices @ (creature_from_file_axes(up).T * scale)
@@ -116,6 +123,7 @@ def render_anime_capture(
         "noise": noise,
         "seed": seed,
         "frames": int(vertices.shape[0]),
+        "frame_step": int(frame_step),
         "camera_from_creature": camera_from_creature.tolist(),
         "image_size": list(image_size),
         "K": K.tolist(),

@@ -619,7 +619,9 @@ def source_truth(track: Track, gt: GroundTruth) -> tuple[np.ndarray, np.ndarray]
 def ground_truth_error(
     track: Track, gt: GroundTruth, *, truth: tuple[np.ndarray, np.ndarray] | None = None
 ) -> dict:
-    """track_err_* of a track against the ground truth (see ``transfer4d.metrics.tracking``).
+    """track_err_* of a track against the ground truth (see ``transfer4d.metrics.tracking``), and the end-point
+    error ``epe_last_m`` (mean over vertices with truth, metres; ``epe_last_rel`` ÷ the GT diagonal) at frame
+    ``epe_last_frame``: the last frame, or frame 0 when the source frame is nearer the end.
 
     truth : ``source_truth(track, gt)`` if already computed
     """
@@ -632,7 +634,15 @@ def ground_truth_error(
     diag = float(np.linalg.norm(Vs.max(axis=0) - Vs.min(axis=0)))
     # vertices without truth have NaN rows, which tracking_error skips: no (T, V, 3) subset copies
     err = tracking_error(track.trajectory, traj, bbox_diag_m=diag)
+    # end-point error at the frame farthest from the source in tracking order (the last one, unless the source
+    # is the last): drift accumulates along the sequence, so the end is where it shows
+    T = track.trajectory.shape[0]
+    last = T - 1 if T - 1 - track.source_frame >= track.source_frame else 0
+    epe_last = err["per_frame"][last] if err["per_frame"] else float("nan")
     return {
+        "epe_last_m": epe_last,
+        "epe_last_frame": int(last),
+        "epe_last_rel": epe_last / diag if diag > 0 else float("nan"),
         "track_err_mean_m": err["track_err_mean_m"],
         "track_err_median_m": err["track_err_median_m"],
         "track_err_rel": err["track_err_rel"],

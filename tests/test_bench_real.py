@@ -1,0 +1,87 @@
+"""`t4d bench --suite real`: its layout, the skip where the shared data is absent, and a tiny run end to end
+(a hand-made .anime file standing in for the real ones; the real files when ../shared is present)."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import SHARED_DATA
+from transfer4d.bench.suites import REAL_YAWS, SuiteUnavailable, suite
+from transfer4d.synth.anime import write_anime
+
+
+def _fake_shared(root, names=("elephant-gallop", "wolf")):
+    """A shared-data folder with small .anime files under the real files' names (a sphere that moves)."""
+    anime = root / "real_motion" / "anime"
+    anime.mkdir(parents=True)
+    m = trimesh.creation.icosphere(3, radius=0.4)
+    verts = np.stack([m.vertices * [1.0, 1.0 + 0.05 * t, 1.0] + [0.03 * t, 0, 0] for t in range(6)])
+    for name in names:
+        write_anime(anime / f"{name}.anime", verts, m.faces)
+    return root
+
+
+def test_real_suite_is_every_file_at_three_viewpoints_and_two_rates(tmp_path, monkeypatch):
+    monkeypatch.setenv("T4D_SHARED_DATA", str(_fake_shared(tmp_path / "shared")))
+    seqs = suite("real")
+    assert len(seqs) == 2 * len(REAL_YAWS) * 2  # no moose_pair in this folder: no moose row
+    assert {s.yaw for s in seqs} == set(REAL_YAWS) and {s.step for s in seqs} == {1, 2}
+    by_name = {s.name: s for s in seqs}
+    assert by_name["real-elephant-gallop-y0-s1"].frames == 48
+    assert by_name["real-elephant-gallop-y90-s2"].frames == 24  # every second frame of 48
+    wolf = by_name["real-wolf-y45-s2"]
+    assert wolf.frames == 3 and wolf.scale == 0.25 and not wolf.skeleton_stage
+    assert all(s.kind == "anime" and (s.width, s.height) == (640, 576) for s in seqs)
+
+
+def test_real_suite_skips_with_a_message_where_the_data_is_absent(tmp_path, monkeypatch, capsys):
+    from transfer4d.cli import main
+
+    monkeypatch.setenv("T4D_SHARED_DATA", str(tmp_path / "nowhere"))
+    with pytest.raises(SuiteUnavailable, match="real_motion"):
+        suite("real")
+    assert main(["bench", "--suite", "real", "-o", str(tmp_path / "bench")]) == 0
+    assert "suite real skipped" in capsys.readouterr().out
+    assert not (tmp_path / "bench").exists()
+
+
+def _run_tiny(tmp_path, only):
+    from transfer4d.cli import main
+
+    bench = tmp_path / "bench"
+    assert main(["bench", "--suite", "real-tiny", "--only", only, "--jobs", "1", "-o", str(bench)]) == 0
+    with open(bench / "results.csv", newline="") as fh:
+        rows = {r["name"]: r for r in csv.DictReader(fh)}
+    return rows, (bench / "summary.md").read_text()
+
+
+def test_real_tiny_suite_end_to_end(tmp_path, monkeypatch):
+    monkeypatch.setenv("T4D_SHARED_DATA", str(_fake_shared(tmp_path / "shared", names=("cheburashka",))))
+    rows, summary = _run_tiny(tmp_path, "cheburashka")
+    row = rows["real-cheburashka-y45-s1"]
+    assert row["status"] == "ok", row["error"]
+    assert float(row["yaw"]) == 45.0 and int(row["step"]) == 1 and int(row["frames"]) == 4
+    assert 0.0 < float(row["epe_last_m"]) < 0.1
+    diagonal = 0.8 * np.sqrt(3)  # the GT sphere's bounding box in the source frame (radius 0.4 m)
+    assert float(row["epe_last_rel"]) == pytest.approx(float(row["epe_last_m"]) / diagonal, rel=0.02)
+    assert 0.5 < float(row["iou_vs_oracle"]) < 1.5 and row["poor_frames"] != ""
+    assert row["joints"] == ""  # tracking only
+    assert float(row["sgd_s_per_frame"]) > 0  # the reference optimiser ran on the same capture
+    assert "## Real motion: medians over files × viewpoints, per frame step" in summary
+    assert "| 1 | IoU ÷ ceiling |" in summary
+
+
+@pytest.mark.skipif(
+    not (SHARED_DATA / "real_motion" / "anime" / "wolf.anime").is_file(),
+    reason=f"{SHARED_DATA / 'real_motion'} not present (shared data beside the checkout)",
+)
+def test_real_tiny_suite_on_the_real_wolf(tmp_path, monkeypatch):
+    monkeypatch.delenv("T4D_SHARED_DATA", raising=False)
+    rows, _ = _run_tiny(tmp_path, "wolf")
+    row = rows["real-wolf-y45-s1"]
+    assert row["status"] == "ok", row["error"]
+    assert float(row["iou_mean"]) > 0.3 and np.isfinite(float(row["epe_last_rel"]))
