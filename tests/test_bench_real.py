@@ -85,3 +85,19 @@ def test_real_tiny_suite_on_the_real_wolf(tmp_path, monkeypatch):
     row = rows["real-wolf-y45-s1"]
     assert row["status"] == "ok", row["error"]
     assert float(row["iou_mean"]) > 0.3 and np.isfinite(float(row["epe_last_rel"]))
+
+
+def test_real_motion_table_does_not_count_an_iou_above_its_ceiling_as_a_win():
+    from transfer4d.bench.report import summary_markdown
+
+    def row(name, ratio, error):
+        return {"name": name, "kind": "anime", "status": "ok", "step": 1, "iou_vs_oracle": ratio,
+                "track_err_rel": error, "epe_last_rel": error, "poor_frames": 1, "per_frame": {}}  # fmt: skip
+
+    honest = summary_markdown([row("a", 0.99, 0.008), row("b", 0.985, 0.009)], {}, [])
+    assert "| 1 | IoU ÷ ceiling | 0.988 | 0.985 | 0.990 | 2 | ≥ 0.980 | yes |" in honest
+    assert "| 1 | tracking error / diagonal | 0.0085 |" in honest and "whatever the IoU says: 0." in honest
+    stretched = summary_markdown([row("a", 0.99, 0.008), row("b", 1.3, 0.05)], {}, [])
+    assert "≥ 0.980 | no (distorted rows, below) |" in stretched
+    assert "a failure whatever the IoU says: 1 (b)." in stretched
+    assert "Frames flagged poor (IoU < 0.8) over all real-motion rows: 2." in stretched

@@ -121,19 +121,23 @@ def test_poor_frames_are_flagged_and_retried(walk, caplog):
     depth = capture.depth_m.copy()
     depth[3:] = np.roll(depth[3:], 25, axis=2)  # the object jumps 25 px sideways at frame 3
     cap = Capture(depth_m=depth, K=capture.K, frame_names=capture.frame_names)
+    gn = GNSettings(iterations=3)
     with caplog.at_level("WARNING"):
-        _, metrics = track(
-            cap, settings=TrackSettings(gn=GNSettings(iterations=3), retry_poor=False, distant_iou=0.0)
-        )
+        # without the flow matches (which follow the jump: below) nothing recovers it
+        _, metrics = track(cap, settings=TrackSettings(gn=gn, retry_poor=False, distant_iou=0.0, flow=False))
     assert 3 in metrics["poor_frames"] and metrics["retried_frames"] == []
     assert any("fit poorly" in r.message for r in caplog.records)
     # the large-motion retry recovers (most of) the jump
-    _, retried = track(cap, settings=TrackSettings(gn=GNSettings(iterations=3), distant_iou=0.0))
+    _, retried = track(cap, settings=TrackSettings(gn=gn, distant_iou=0.0, flow=False))
     assert 3 in retried["retried_frames"]
     assert retried["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2)
+    # the flow matches alone, without retry or distant-frame handling, follow it too
+    _, flowed = track(cap, settings=TrackSettings(gn=gn, retry_poor=False, distant_iou=0.0))
+    assert flowed["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2), flowed["iou_per_frame"]
+    assert min(flowed["flow_matches_kept_per_frame"][1:]) > 0
     # by default the jump is seen before fitting (the silhouettes barely overlap): registered at once as a
     # distant frame (frame 4 too: the constant-velocity prediction repeats the jump), no retry, as well
-    _, distant = track(cap, settings=TrackSettings(gn=GNSettings(iterations=3)))
+    _, distant = track(cap, settings=TrackSettings(gn=gn, flow=False))
     assert 3 in distant["distant_frames"] and 3 not in distant["retried_frames"]
     assert distant["iou_per_frame"][3] > max(0.8, retried["iou_per_frame"][3] - 0.02), distant["iou_per_frame"]
 

@@ -238,6 +238,17 @@ REAL_TARGETS = {
 }
 
 
+def _step(row: dict) -> int:
+    return int(_num(row.get("step")) or 1)
+
+
+def _distorted(row: dict) -> bool:
+    """Above its IoU ceiling (÷ > 1.02) with a tracking error above target: the mesh was stretched to fill the
+    silhouettes, a failure whatever the IoU says."""
+    error_target = REAL_TARGETS.get(_step(row), REAL_TARGETS[2])[1][3]
+    return (_num(row.get("iou_vs_oracle")) or 0) > 1.02 and (_num(row.get("track_err_rel")) or 0) > error_target
+
+
 def _real_motion_lines(ok: list[dict]) -> list[str]:
     """Medians of the real-motion (``.anime``) rows per frame step, against the targets; [] if there are none."""
     anime = [r for r in ok if r.get("kind") == "anime"]
@@ -250,23 +261,32 @@ def _real_motion_lines(ok: list[dict]) -> list[str]:
         "| frame step | metric | median | min | max | n | target | met |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for step in sorted({int(_num(r.get("step")) or 1) for r in anime}):
-        targets = REAL_TARGETS.get(step, REAL_TARGETS[2])
-        for key, label, spec, target, sense in targets:
-            v = _values(anime, key, where=lambda r, step=step: int(_num(r.get("step")) or 1) == step)
+    for step in sorted({_step(r) for r in anime}):
+        rows = [r for r in anime if _step(r) == step]
+        for key, label, spec, target, sense in REAL_TARGETS.get(step, REAL_TARGETS[2]):
+            v = _values(rows, key)
             med = statistics.median(v) if v else None
             if target is None or med is None:
                 met = ""
             else:
                 met = "yes" if (med >= target if sense == "≥" else med <= target) else "no"
+                if key == "iou_vs_oracle" and any(_distorted(r) for r in rows):
+                    met = "no (distorted rows, below)"
             lines.append(
                 f"| {step} | {label} | {_fmt(med, spec)} | {_fmt(min(v) if v else None, spec)} | "
                 f"{_fmt(max(v) if v else None, spec)} | {len(v)} | "
                 f"{'' if target is None else f'{sense} {format(target, spec)}'} | {met} |"
             )
     poor = sum(int(_num(r.get("poor_frames")) or 0) for r in anime)
-    lines.append("")
-    lines.append(f"Frames flagged poor (IoU < 0.8) over all real-motion rows: {poor}.")
+    distorted = [r["name"] for r in anime if _distorted(r)]
+    lines += [
+        "",
+        f"Frames flagged poor (IoU < 0.8) over all real-motion rows: {poor}.",
+        "Rows above their IoU ceiling (÷ > 1.02) with a tracking error above target — the mesh stretched to fill "
+        f"the silhouettes, a failure whatever the IoU says: {len(distorted)}"
+        + (f" ({', '.join(distorted)})" if distorted else "")
+        + ".",
+    ]
     return lines
 
 

@@ -70,6 +70,13 @@ log = logging.getLogger(__name__)
 @click.option(
     "--no-retry", is_flag=True, help="Do not re-register poorly fitting frames with the large-motion stage."
 )
+@click.option(
+    "--flow/--no-flow",
+    default=True,
+    show_default=True,
+    help="Add image-flow matches from the previous frame (found from the images, not the previous pose) to "
+    "each frame's fit: helps where parts move more than their own width per frame.",
+)
 @click.option("--no-metrics", is_flag=True, help="Skip rendering the track for IoU/DIC.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Point sampling seed.")
 def command(
@@ -90,6 +97,7 @@ def command(
     max_frames,
     large_motion,
     no_retry,
+    flow,
     no_metrics,
     seed,
 ) -> None:
@@ -115,6 +123,7 @@ def command(
         metrics=not no_metrics,
         large_motion=large_motion,
         retry_poor=not no_retry,
+        flow=flow,
         seed=seed,
     )
     overrides = {k: v for k, v in (("iterations", iterations), ("points", points)) if v is not None}

@@ -97,6 +97,12 @@ class GNSettings:
     coverage_weight     : weight of the coverage term (0 = off): up to ``points`` mask pixels that no projected
                           source vertex covers each pull the nearest projected vertex towards them (at its depth),
                           weight λ_data · w / points per pixel; both terms act in the image plane only
+    match_weight        : weight of the fixed matches a target frame may carry (``TargetFrame.matches``, e.g. from
+                          image flow; 0 = ignored): point-to-point pulls of weight λ_data · w / points per match,
+                          each times a Geman–McClure IRLS weight 1 / (1 + (r/τ)²)² of its residual r
+    match_scale_m       : τ of that weight at the last GN iterations; the first iterations start at 8 τ and halve
+                          it each iteration (graduated non-convexity: from a far start every match is far), so a
+                          match the fitted, ARAP-smooth motion cannot explain ends with almost no weight
     """
 
     iterations: int = 8
@@ -123,6 +129,8 @@ class GNSettings:
     coarse_points: int = 0
     silhouette_weight: float = 0.0
     coverage_weight: float = 0.0
+    match_weight: float = 1.0
+    match_scale_m: float = 0.02
 
     def __post_init__(self):
         if self.association not in ("nearest", "projective"):
@@ -133,8 +141,10 @@ class GNSettings:
             raise InputError("iterations and points must be ≥ 1")
         if self.coarse_levels < 1:
             raise InputError(f"coarse_levels must be ≥ 1, got {self.coarse_levels}")
-        if self.silhouette_weight < 0 or self.coverage_weight < 0:
-            raise InputError("silhouette_weight and coverage_weight must be ≥ 0")
+        if self.silhouette_weight < 0 or self.coverage_weight < 0 or self.match_weight < 0:
+            raise InputError("silhouette_weight, coverage_weight and match_weight must be ≥ 0")
+        if not self.match_scale_m > 0:
+            raise InputError(f"match_scale_m must be > 0, got {self.match_scale_m}")
 
 
 @dataclass(frozen=True)
@@ -397,6 +407,8 @@ class GraphRegistration:
         self.coarse_graph = coarse_graph
         self._coarse_reg: GraphRegistration | None = None
         self._mask_cache: tuple | None = None
+        self._match_tau = 8.0 * settings.match_scale_m  # IRLS scale of the matches (set per GN iteration)
+        self._match_count = 0  # matches among the last correspondences
         self.nodes = np.ascontiguousarray(graph.vertex_nodes, dtype=np.int64)
         self.weights = np.ascontiguousarray(graph.vertex_weights, dtype=np.float64)
         self.G = np.ascontiguousarray(graph.node_positions, dtype=np.float64)
@@ -519,9 +531,30 @@ class GraphRegistration:
             parts.append(self._silhouette_pairs(target, vid, vs))
         if s.coverage_weight > 0:
             parts.append(self._coverage_pairs(target, R, T))
+        matches = getattr(target, "matches", None)
+        self._match_count = 0
+        if s.match_weight > 0 and matches is not None and matches.count:
+            parts.append(self._match_pairs(matches, R, T))
+            self._match_count = parts[-1][0].size
         if len(parts) == 1:
             return parts[0]
         return tuple(np.concatenate(column) for column in zip(*parts, strict=True))
+
+    def _match_pairs(self, matches, R, T):
+        """Fixed matches → point-to-point pulls (zero normal: no plane part) with IRLS weights at scale τ."""
+        s = self.settings
+        vid = matches.vertex_ids
+        v = deform_points(self.V[vid], self.nodes[vid], self.weights[vid], self.G, R, T)
+        r = np.linalg.norm(v - matches.points, axis=1)
+        gm = 1.0 / (1.0 + (r / self._match_tau) ** 2) ** 2
+        w = s.lambda_data * s.match_weight / s.points * gm
+        return vid, matches.points, np.zeros((vid.size, 3)), w, np.ones(vid.size)
+
+    def match_residuals(self, matches, R, T) -> np.ndarray:
+        """(M,) distance of each match's vertex, deformed by (R, T), from its target point (metres)."""
+        vid = matches.vertex_ids
+        v = deform_points(self.V[vid], self.nodes[vid], self.weights[vid], self.G, R, T)
+        return np.linalg.norm(v - matches.points, axis=1)
 
     def _nearest_mask_pixel(self, target: TargetFrame) -> tuple[np.ndarray, np.ndarray]:
         """(H, W) row and column of the nearest target-mask pixel of every pixel (cached per target)."""
@@ -659,6 +692,7 @@ class GraphRegistration:
     def _rigid_align(self, target: TargetFrame, R, T):
         """Global rigid ICP on the deformed source (coarse stage): x ↦ Q(x − c) + c + d on all nodes."""
         s = self.settings
+        self._match_tau = 8.0 * s.match_scale_m  # a far start: every match far
         for _ in range(s.rigid_iterations):
             vid, p, n, cw, pw = self._correspondences(target, R, T)
             if vid.size < 6:
@@ -821,8 +855,9 @@ class GraphRegistration:
         it = 0
         inliers, sq = 0, 0.0
         for it in range(1, s.iterations + 1):  # noqa: B007 (reported after the loop)
+            self._match_tau = max(s.match_scale_m, 8.0 * s.match_scale_m / 2.0 ** (it - 1))
             vid, p, n, cw, pw = self._correspondences(target, R, T)
-            inliers = vid.size
+            inliers = vid.size - self._match_count  # matches have no plane residual: not in the RMSE
             if inliers == 0:
                 log.warning("no correspondences survive rejection; frame left at its initial pose")
                 break

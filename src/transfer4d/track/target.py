@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from transfer4d.camera import backproject_image
 from transfer4d.errors import ShapeError
+
+if TYPE_CHECKING:
+    from transfer4d.track.flow import Matches
 
 __all__ = ["TargetFrame", "normal_map"]
 
@@ -59,6 +63,7 @@ class TargetFrame:
     pixel_index  : (H, W) int64 — row of ``points`` for each valid pixel, −1 elsewhere
     mask         : (H, W) bool — the object mask (silhouette)
     K            : (3, 3)
+    matches      : fixed model → target matches from a global source (``track.flow.Matches``), or None
     """
 
     points: np.ndarray
@@ -68,6 +73,7 @@ class TargetFrame:
     pixel_index: np.ndarray
     mask: np.ndarray
     K: np.ndarray
+    matches: Matches | None = None
 
     @classmethod
     def from_depth(cls, depth_m: np.ndarray, mask: np.ndarray, K: np.ndarray, *, max_step_m: float = 0.05):

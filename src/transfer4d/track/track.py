@@ -27,6 +27,7 @@ from transfer4d.errors import InputError
 from transfer4d.records import Capture, GroundTruth, Track
 from transfer4d.track.deformation_graph import DeformationGraph, build_deformation_graph, deform_points
 from transfer4d.track.depth_mesh import DepthMesh, build_depth_mesh
+from transfer4d.track.flow import FlowSettings, flow_matches
 from transfer4d.track.segment import segment_frame
 from transfer4d.track.sgd import SGDRegistration, SGDSettings
 from transfer4d.track.solver import GNSettings, GraphRegistration
@@ -89,6 +90,9 @@ class TrackSettings:
                         quick silhouette check: the global fit can reach a far pose, but where the start was
                         closer than the silhouettes suggest (thin legs off their predicted place, surface not in
                         the source mesh) its rigid chamfer jump can land worse than a local fit
+    flow              : (gn) add image-flow matches from the previous frame to each frame's registration (see
+                        ``track.flow``; their weight is ``gn.match_weight``)
+    flow_settings     : options of those matches
     metrics           : render the tracked mesh into every frame for IoU/DIC (off: faster, no IoU)
     seed              : random seed of point sampling
     """
@@ -116,6 +120,8 @@ class TrackSettings:
     distant_iou: float = 0.5
     coarse_sigma_factor: float = 2.0
     distant_local: bool = True
+    flow: bool = True
+    flow_settings: FlowSettings = field(default_factory=FlowSettings)
     metrics: bool = True
     seed: int = 0
 
@@ -428,6 +434,9 @@ def run_track(
     local_kept: list[int] = []  # distant frames whose local fit was kept
     # the reference optimiser starts every frame from the previous one, as published
     predict = settings.predict_motion and settings.solver == "gn"
+    use_flow = settings.flow and settings.solver == "gn" and settings.gn.match_weight > 0
+    match_counts = np.zeros(T, dtype=np.int64)
+    match_kept = np.zeros(T, dtype=np.int64)
     done = 1
     if progress is not None:
         progress(done, T)
@@ -436,6 +445,17 @@ def run_track(
         c0 = time.process_time()
         masks[t] = _segment_tracked(capture, t, trajectory[prev], settings)
         target = TargetFrame.from_depth(capture.depth_m[t], masks[t], capture.K, max_step_m=settings.max_edge_m)
+        if use_flow:
+            target.matches = flow_matches(
+                trajectory[prev],
+                capture.depth_m[prev],
+                masks[prev],
+                target,
+                capture.depth_m[t],
+                settings=settings.flow_settings,
+                seed=settings.seed + t,
+            )
+            match_counts[t] = target.matches.count
         R0, T0 = rotations[prev], translations[prev]
         prev2 = 2 * prev - t  # the frame before ``prev`` in tracking order
         already = (prev2 >= s) if t > s else (prev2 <= s)
@@ -501,6 +521,10 @@ def run_track(
                 if q2 > q:
                     R, Tr, info, moved = R2, Tr2, info2, moved2
             quick[t] = max(q, q2) if t in retried else q
+        if use_flow and target.matches.count:
+            # matches the fitted motion explains (within 3 τ): the others were outliers
+            r = np.linalg.norm(moved[target.matches.vertex_ids] - target.matches.points, axis=1)
+            match_kept[t] = int((r < 3 * settings.gn.match_scale_m).sum())
         rotations[t], translations[t] = R, Tr
         trajectory[t] = moved
         frame_seconds[t] = time.perf_counter() - t0
@@ -549,6 +573,9 @@ def run_track(
         "distant_frames": distant_frames,
         "distant_local_frames": local_kept,
     }
+    if use_flow:
+        metrics["flow_matches_per_frame"] = match_counts.tolist()
+        metrics["flow_matches_kept_per_frame"] = match_kept.tolist()
     if auto_source:
         metrics["source_frame_select_s"] = float(select_seconds)
     if settings.metrics:

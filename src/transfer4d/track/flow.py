@@ -1,0 +1,223 @@
+"""Correspondences that do not depend on the previous pose being close: dense image flow between frames.
+
+Nearest-point and projective association pair each model point with whatever target surface lies near its
+*predicted* place; when a leg moves 10 cm between frames, that is the other leg or the body. Image flow between
+the previous frame and this one finds where the surface went from the images alone (coarse to fine, so large
+displacements are found), independently of the tracker's state:
+
+1. both frames become 8-bit images: the registered colour where the capture has it, else a shading of the depth
+   (Lambertian, light at the camera: limbs, folds and silhouettes give the flow its gradients);
+2. DIS flow (OpenCV, Kroeger et al. 2016) forward and backward; a pixel whose round trip misses by more than
+   ``fb_max_px`` is dropped (occlusions, wrong matches);
+3. model vertices visible in the previous frame (their projection lands on depth within ``visible_m``) follow the
+   flow to a target pixel with depth: one match (vertex → 3-D target point) each;
+4. a match whose displacement differs from the median displacement of its neighbouring matches by more than
+   ``consistency_m`` is dropped (a match that disagrees with the locally smooth motion is an error, not a
+   measurement to be averaged in).
+
+The solver (``GraphRegistration``) adds the kept matches as a point-to-point term with robust (IRLS) weights, in
+the same Gauss–Newton energy as the data and ARAP terms, and drops matches that the fitted motion cannot explain.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from transfer4d.errors import InputError
+from transfer4d.track.target import TargetFrame, normal_map
+
+__all__ = ["FlowSettings", "Matches", "flow_matches", "frame_image"]
+
+
+@dataclass(frozen=True)
+class FlowSettings:
+    """Options of the flow correspondences.
+
+    preset        : DIS preset, "ultrafast", "fast" or "medium" (slower, finer)
+    fb_max_px     : forward–backward round-trip error above which a pixel's flow is dropped (pixels)
+    visible_m     : a model vertex is visible in the previous frame where its depth is within this of the
+                    observed depth at its pixel (metres)
+    consistency_m : a match is dropped where its displacement differs from the median of its ``neighbours``
+                    nearest matches by more than this (metres)
+    neighbours    : matches in the local median of the consistency test
+    max_matches   : at most this many matches per frame (a random subset, seeded)
+    margin_px     : the flow is computed on the bounding box of both masks grown by this margin
+    """
+
+    preset: str = "medium"
+    fb_max_px: float = 1.0
+    visible_m: float = 0.02
+    consistency_m: float = 0.03
+    neighbours: int = 12
+    max_matches: int = 2000
+    margin_px: int = 16
+
+
+@dataclass(frozen=True)
+class Matches:
+    """Fixed correspondences of one frame: model vertex ``vertex_ids[i]`` should move to ``points[i]``.
+
+    vertex_ids : (M,) int64 — source-mesh vertex indices
+    points     : (M, 3) float64 — target points, metres, camera frame
+    considered : how many visible vertices had a flow vector before the checks (for the metrics)
+    """
+
+    vertex_ids: np.ndarray
+    points: np.ndarray
+    considered: int = 0
+
+    @property
+    def count(self) -> int:
+        return int(self.vertex_ids.shape[0])
+
+    @staticmethod
+    def empty() -> Matches:
+        return Matches(np.zeros(0, dtype=np.int64), np.zeros((0, 3)), 0)
+
+
+def frame_image(depth_m: np.ndarray, mask: np.ndarray, K: np.ndarray, color: np.ndarray | None = None) -> np.ndarray:
+    """The 8-bit image the flow runs on: grey colour where given, else depth shading; 0 outside the mask.
+
+    depth_m : (H, W) metres; mask (H, W) bool; K (3, 3); color (H, W, 3) uint8 registered to depth, or None
+    returns : (H, W) uint8
+    """
+    from transfer4d.camera import backproject_image
+
+    mask = np.asarray(mask, dtype=bool) & (np.asarray(depth_m) > 0)
+    if color is not None:
+        c = np.asarray(color, dtype=np.float64)
+        grey = c[..., 0] * 0.299 + c[..., 1] * 0.587 + c[..., 2] * 0.114
+        return np.where(mask, np.clip(grey, 1, 255), 0).astype(np.uint8)
+    points = backproject_image(np.where(mask, depth_m, 0.0), K)
+    normals, ok = normal_map(points, mask)
+    view = -points / np.maximum(np.linalg.norm(points, axis=-1, keepdims=True), 1e-12)
+    shade = np.einsum("ijk,ijk->ij", normals, view)  # cosine to the camera ray: 1 facing, 0 grazing
+    if not ok.any():
+        return np.zeros(mask.shape, dtype=np.uint8)
+    # contrast stretch over the object: a smooth body facing the camera is otherwise almost uniformly bright
+    lo, hi = np.percentile(shade[ok], [1.0, 99.0])
+    stretched = (shade - lo) / max(hi - lo, 1e-6)
+    return np.where(ok, 16 + 239 * np.clip(stretched, 0.0, 1.0), 0).astype(np.uint8)
+
+
+def _dis(preset: str):
+    import cv2
+
+    presets = {
+        "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
+        "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
+        "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
+    }
+    if preset not in presets:
+        raise InputError(f"flow preset must be one of {', '.join(presets)}, got {preset!r}")
+    return cv2.DISOpticalFlow_create(presets[preset])
+
+
+def _bbox(masks, margin: int, shape) -> tuple[slice, slice] | None:
+    any_mask = np.logical_or.reduce(masks)
+    rows, cols = np.flatnonzero(any_mask.any(axis=1)), np.flatnonzero(any_mask.any(axis=0))
+    if rows.size == 0:
+        return None
+    H, W = shape
+    return (
+        slice(max(rows[0] - margin, 0), min(rows[-1] + 1 + margin, H)),
+        slice(max(cols[0] - margin, 0), min(cols[-1] + 1 + margin, W)),
+    )
+
+
+def image_flow(
+    image_a: np.ndarray, image_b: np.ndarray, preset: str = "medium", *, min_size_px: int = 512
+) -> tuple[np.ndarray, np.ndarray]:
+    """DIS flow a → b and b → a of two (H, W) uint8 images: two (H, W, 2) float32 arrays of (dx, dy) pixels.
+
+    The images are zero-padded to at least ``min_size_px`` a side: DIS sizes its pyramid by the image, and a
+    small crop would get too few levels to find displacements of more than a few patch widths."""
+    h, w = image_a.shape
+    pad = ((0, max(min_size_px - h, 0)), (0, max(min_size_px - w, 0)))
+    a, b = np.pad(image_a, pad), np.pad(image_b, pad)
+    dis = _dis(preset)
+    forward = dis.calc(a, b, None)[:h, :w]
+    backward = dis.calc(b, a, None)[:h, :w]
+    return forward, backward
+
+
+def flow_matches(
+    previous_points: np.ndarray,
+    previous_depth_m: np.ndarray,
+    previous_mask: np.ndarray,
+    target: TargetFrame,
+    depth_m: np.ndarray,
+    *,
+    settings: FlowSettings = FlowSettings(),
+    previous_color: np.ndarray | None = None,
+    color: np.ndarray | None = None,
+    seed: int = 0,
+) -> Matches:
+    """Matches from the model in the previous frame to this frame's points, by image flow.
+
+    previous_points  : (V, 3) the model's vertices as tracked in the previous frame (metres)
+    previous_depth_m : (H, W) the previous frame's depth; previous_mask (H, W) bool its object mask
+    target           : this frame's TargetFrame (its points, pixel index and mask)
+    depth_m          : (H, W) this frame's depth
+    previous_color, color : (H, W, 3) uint8 registered colour of both frames, or None (depth shading)
+    returns          : Matches (at most ``settings.max_matches``)
+    """
+    K = target.K
+    H, W = target.mask.shape
+    box = _bbox((previous_mask, target.mask), settings.margin_px, (H, W))
+    if box is None or target.num_points == 0:
+        return Matches.empty()
+    K_box = K.copy()
+    K_box[0, 2] -= box[1].start
+    K_box[1, 2] -= box[0].start
+    use_color = previous_color is not None and color is not None
+    image_a = frame_image(previous_depth_m[box], previous_mask[box], K_box, previous_color[box] if use_color else None)
+    image_b = frame_image(depth_m[box], target.mask[box], K_box, color[box] if use_color else None)
+    forward, backward = image_flow(image_a, image_b, settings.preset)
+    h, w = image_a.shape
+    # visible model vertices: projection onto a previous-frame pixel whose depth agrees
+    x = np.asarray(previous_points, dtype=np.float64)
+    z = x[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        col = np.rint(K_box[0, 0] * x[:, 0] / z + K_box[0, 2])
+        row = np.rint(K_box[1, 1] * x[:, 1] / z + K_box[1, 2])
+    inside = (z > 0) & (row >= 0) & (row < h) & (col >= 0) & (col < w)
+    vid = np.flatnonzero(inside)
+    r, c = row[vid].astype(np.int64), col[vid].astype(np.int64)
+    observed = previous_depth_m[box][r, c]
+    seen = previous_mask[box][r, c] & (np.abs(observed - z[vid]) < settings.visible_m)
+    vid, r, c = vid[seen], r[seen], c[seen]
+    considered = int(vid.size)
+    # follow the flow; keep round trips that come back
+    f = forward[r, c].astype(np.float64)
+    r2 = np.rint(r + f[:, 1]).astype(np.int64)
+    c2 = np.rint(c + f[:, 0]).astype(np.int64)
+    ok = (r2 >= 0) & (r2 < h) & (c2 >= 0) & (c2 < w)
+    vid, r, c, f, r2, c2 = vid[ok], r[ok], c[ok], f[ok], r2[ok], c2[ok]
+    round_trip = np.linalg.norm(f + backward[r2, c2], axis=1)
+    index = target.pixel_index[box][r2, c2]
+    ok = (round_trip < settings.fb_max_px) & (index >= 0)
+    vid, index = vid[ok], index[ok]
+    if vid.size == 0:
+        return Matches(np.zeros(0, dtype=np.int64), np.zeros((0, 3)), considered)
+    points = target.points[index]
+    keep = _locally_consistent(x[vid], points - x[vid], settings)
+    vid, points = vid[keep], points[keep]
+    if vid.size > settings.max_matches:
+        pick = np.sort(np.random.default_rng(seed).choice(vid.size, settings.max_matches, replace=False))
+        vid, points = vid[pick], points[pick]
+    return Matches(vid.astype(np.int64), points, considered)
+
+
+def _locally_consistent(positions: np.ndarray, displacement: np.ndarray, settings: FlowSettings) -> np.ndarray:
+    """(M,) bool: displacement within ``consistency_m`` of the median displacement of the nearest matches."""
+    M = positions.shape[0]
+    k = min(settings.neighbours + 1, M)
+    if k < 3:
+        return np.ones(M, dtype=bool)
+    _, nn = cKDTree(positions).query(positions, k=k)
+    local = np.median(displacement[nn[:, 1:]], axis=1)  # (M, 3), the match itself left out
+    return np.linalg.norm(displacement - local, axis=1) < settings.consistency_m

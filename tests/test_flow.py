@@ -1,0 +1,139 @@
+"""Image-flow correspondences (track/flow.py) and their term in the Gauss–Newton energy, on a hand-made case with
+known motion: a 10 cm swing of a limb (a rod 5 cm thick, 25 cm in front of the body) that nearest-point
+association from the previous pose gets wrong (nothing of the limb is within reach where it was)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from transfer4d.camera import backproject_image
+from transfer4d.render.rasterize import rasterize
+from transfer4d.track.deformation_graph import build_deformation_graph, deform_points
+from transfer4d.track.depth_mesh import build_depth_mesh
+from transfer4d.track.flow import FlowSettings, Matches, _locally_consistent, flow_matches, frame_image
+from transfer4d.track.solver import GNSettings, GraphRegistration
+from transfer4d.track.target import TargetFrame
+
+K = np.array([[400.0, 0.0, 160.0], [0.0, 400.0, 160.0], [0.0, 0.0, 1.0]])
+SWING = np.array([0.10, 0.0, 0.0])  # the limb's motion between the frames, metres
+
+
+def _bumpy(mesh: trimesh.Trimesh, rng, count: int, height: float, width: float) -> trimesh.Trimesh:
+    """Push the vertices of ``mesh`` along their normals by seeded random Gaussian bumps."""
+    centres = mesh.vertices[rng.choice(len(mesh.vertices), count, replace=False)]
+    d2 = np.sum((mesh.vertices[:, None] - centres[None]) ** 2, axis=2)
+    bump = (rng.uniform(0.5, 1.0, count) * height * np.exp(-d2 / (2 * width**2))).sum(axis=1)
+    return trimesh.Trimesh(mesh.vertices + mesh.vertex_normals * bump[:, None], mesh.faces, process=False)
+
+
+def _scene(limb_offset: np.ndarray) -> trimesh.Trimesh:
+    """A bumpy body 1.5 m away and a bumpy limb (a rod 5 cm thick) 25 cm in front of it, shifted by the offset."""
+    rng = np.random.default_rng(3)
+    body = trimesh.creation.box(extents=(0.7, 0.6, 0.1))
+    body = trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(body.vertices, body.faces, 0.01))
+    body = _bumpy(body, rng, 60, 0.015, 0.03)
+    body.apply_translation([0.0, 0.0, 1.55])
+    limb = trimesh.creation.cylinder(radius=0.025, height=0.5, sections=48)
+    limb.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))  # along the image y
+    limb = trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(limb.vertices, limb.faces, 0.008))
+    limb = _bumpy(limb, rng, 40, 0.01, 0.02)
+    limb.apply_translation(np.array([-0.05, 0.0, 1.25]) + limb_offset)
+    return trimesh.util.concatenate([body, limb])
+
+
+def _render(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+    r = rasterize(mesh.vertices, mesh.faces, K, 320, 320)
+    return r.depth_m, r.depth_m > 0
+
+
+@pytest.fixture(scope="module")
+def swing():
+    depth0, mask0 = _render(_scene(np.zeros(3)))
+    depth1, mask1 = _render(_scene(SWING))
+    return depth0, mask0, depth1, mask1
+
+
+def _truth(points: np.ndarray) -> np.ndarray:
+    """Where source points (frame 0) are in frame 1: the limb (in front, z < 1.4 m) swung, the body still."""
+    return points + np.where(points[:, 2:3] < 1.4, SWING, 0.0)
+
+
+def test_depth_shading_image_has_texture_inside_the_mask(swing):
+    depth0, mask0, _, _ = swing
+    image = frame_image(depth0, mask0, K)
+    assert image.dtype == np.uint8 and (image[~mask0] == 0).all()
+    assert image[mask0].std() > 3.0  # the bumps shade differently from the flat part
+
+
+def test_flow_matches_follow_a_limb_swing_that_nearest_points_miss(swing):
+    depth0, mask0, depth1, mask1 = swing
+    previous = backproject_image(depth0, K)[mask0]
+    target = TargetFrame.from_depth(depth1, mask1, K)
+    m = flow_matches(previous, depth0, mask0, target, depth1, settings=FlowSettings(max_matches=100000))
+    assert m.count > 0.5 * previous.shape[0] and m.considered >= m.count
+    on_limb = m.vertex_ids[previous[m.vertex_ids, 2] < 1.4]
+    assert on_limb.size > 200
+    flow_error = np.linalg.norm(m.points[np.isin(m.vertex_ids, on_limb)] - _truth(previous[on_limb]), axis=1)
+    _, nearest = target.tree.query(previous[on_limb])
+    nearest_error = np.linalg.norm(target.points[nearest] - _truth(previous[on_limb]), axis=1)
+    assert np.median(flow_error) < 0.01, np.median(flow_error)
+    assert np.median(nearest_error) > 0.04, np.median(nearest_error)
+
+
+def test_consistency_filter_drops_a_match_that_disagrees_with_its_neighbours():
+    rng = np.random.default_rng(0)
+    positions = rng.uniform(-0.2, 0.2, size=(400, 3))
+    displacement = 0.05 * positions[:, [1, 0, 2]] + [0.02, 0.0, 0.0]  # smooth motion
+    displacement[17] += [0.0, 0.12, 0.0]  # a wrong match: 12 cm off its neighbours' motion
+    keep = _locally_consistent(positions, displacement, FlowSettings(consistency_m=0.03))
+    assert not keep[17] and keep.sum() == 399
+
+
+def _registration(swing, settings: GNSettings):
+    depth0, mask0, depth1, mask1 = swing
+    mesh = build_depth_mesh(depth0, mask0, K)
+    graph = build_deformation_graph(mesh.vertices, mesh.faces, sigma_m=0.05)
+    reg = GraphRegistration(mesh.vertices, mesh.normals, graph, settings, seed=0)
+    target = TargetFrame.from_depth(depth1, mask1, K)
+    return mesh, graph, reg, target
+
+
+def _error(mesh, graph, R, T) -> tuple[float, float]:
+    """Median error (metres) of the limb's vertices and of the body's."""
+    moved = deform_points(mesh.vertices, graph.vertex_nodes, graph.vertex_weights, graph.node_positions, R, T)
+    error = np.linalg.norm(moved - _truth(mesh.vertices), axis=1)
+    limb = mesh.vertices[:, 2] < 1.4
+    return float(np.median(error[limb])), float(np.median(error[~limb]))
+
+
+def test_registration_with_flow_matches_recovers_the_swing(swing):
+    depth0, mask0, depth1, _ = swing
+    mesh, graph, reg, target = _registration(swing, GNSettings(iterations=15))
+    N = graph.num_nodes
+    R0, T0 = np.tile(np.eye(3), (N, 1, 1)), np.zeros((N, 3))
+    R, T, _ = reg.register(target, R0, T0)
+    without, _ = _error(mesh, graph, R, T)
+    target.matches = flow_matches(mesh.vertices, depth0, mask0, target, depth1)
+    R, T, _ = reg.register(target, R0, T0)
+    with_flow, body = _error(mesh, graph, R, T)
+    assert without > 0.05, without  # nearest points leave the limb behind
+    assert with_flow < 0.01 and body < 0.005, (with_flow, body, without)
+
+
+def test_wrong_matches_are_outweighed_not_followed(swing):
+    """A fifth of the matches point 12 cm away from the true motion: the fit follows the others."""
+    mesh, graph, reg, target = _registration(swing, GNSettings(iterations=15))
+    rng = np.random.default_rng(1)
+    vid = np.sort(rng.choice(mesh.num_vertices, 1500, replace=False))
+    points = _truth(mesh.vertices[vid])
+    wrong = rng.random(vid.size) < 0.2
+    offsets = rng.normal(size=(int(wrong.sum()), 3))
+    points[wrong] += 0.12 * offsets / np.linalg.norm(offsets, axis=1, keepdims=True)
+    target.matches = Matches(vid, points, vid.size)
+    N = graph.num_nodes
+    R, T, _ = reg.register(target, np.tile(np.eye(3), (N, 1, 1)), np.zeros((N, 3)))
+    assert max(_error(mesh, graph, R, T)) < 0.01
+    residual = reg.match_residuals(target.matches, R, T)
+    assert np.median(residual[wrong]) > 0.08 and np.median(residual[~wrong]) < 0.01
