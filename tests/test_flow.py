@@ -9,6 +9,7 @@ import pytest
 import trimesh
 
 from transfer4d.camera import backproject_image
+from transfer4d.kinematics import axis_angle_to_matrix
 from transfer4d.render.rasterize import rasterize
 from transfer4d.track.deformation_graph import build_deformation_graph, deform_points
 from transfer4d.track.depth_mesh import build_depth_mesh
@@ -137,3 +138,72 @@ def test_wrong_matches_are_outweighed_not_followed(swing):
     assert max(_error(mesh, graph, R, T)) < 0.01
     residual = reg.match_residuals(target.matches, R, T)
     assert np.median(residual[wrong]) > 0.08 and np.median(residual[~wrong]) < 0.01
+
+
+# --- the colour path: a textured ball turning 15° about its vertical axis between two frames ----------------------
+# Its outline does not move, so depth (and a shading of it) says nothing about the turn; only colour does. At 30°
+# in one frame (38 px at the front, this image scale) DIS on this texture fails too: coarse-to-fine flow sees the
+# static outline, not the texture, at its coarse levels (measured: 1% of pixels within 3 px, against 83% at 15°).
+BALL_CENTRE = np.array([0.0, 0.0, 1.2])
+TURN = axis_angle_to_matrix(np.array([0.0, np.deg2rad(15.0), 0.0]))  # about the camera's vertical (y) axis
+
+
+@pytest.fixture(scope="module")
+def ball_turn():
+    """Depth, mask and colour of a 0.25 m ball with an albedo fixed to its surface, before and after the turn."""
+    from transfer4d.synth.texture import vertex_colors
+
+    ball = trimesh.creation.icosphere(subdivisions=5, radius=0.25)
+    albedo = vertex_colors(ball.vertices, seed=2).astype(np.float64)
+    frames = []
+    for R in (np.eye(3), TURN):
+        r = rasterize(ball.vertices @ R.T + BALL_CENTRE, ball.faces, K, 320, 320)
+        on = r.face_id >= 0
+        color = np.zeros((320, 320, 3), dtype=np.uint8)
+        color[on] = np.rint(np.einsum("nk,nkc->nc", r.bary[on], albedo[ball.faces[r.face_id[on]]]))
+        frames.append((r.depth_m, on, color))
+    return frames
+
+
+def _turned(points: np.ndarray) -> np.ndarray:
+    return (points - BALL_CENTRE) @ TURN.T + BALL_CENTRE
+
+
+def test_colour_flow_follows_a_turn_that_depth_shading_and_nearest_points_miss(ball_turn):
+    (depth0, mask0, color0), (depth1, mask1, color1) = ball_turn
+    previous = backproject_image(depth0, K)[mask0]
+    target = TargetFrame.from_depth(depth1, mask1, K)
+    settings = FlowSettings(max_matches=100000)
+    colour = flow_matches(
+        previous, depth0, mask0, target, depth1, settings=settings, previous_color=color0, color=color1
+    )
+    shading = flow_matches(previous, depth0, mask0, target, depth1, settings=settings)
+    assert colour.count > 0.3 * previous.shape[0]
+
+    def error(m):
+        return np.median(np.linalg.norm(m.points - _turned(previous[m.vertex_ids]), axis=1))
+
+    _, nearest = target.tree.query(previous)
+    nearest_error = np.median(np.linalg.norm(target.points[nearest] - _turned(previous), axis=1))
+    assert error(colour) < 0.005 and nearest_error > 0.04, (error(colour), nearest_error)
+    # shading is not fixed to a turning surface (it follows the camera): its flow is wrong or filtered out
+    assert shading.count < 0.5 * colour.count or error(shading) > 2 * error(colour), (shading.count, error(shading))
+
+
+def test_registration_with_colour_matches_recovers_the_turn(ball_turn):
+    (depth0, mask0, color0), (depth1, mask1, color1) = ball_turn
+    mesh = build_depth_mesh(depth0, mask0, K)
+    graph = build_deformation_graph(mesh.vertices, mesh.faces, sigma_m=0.05)
+    reg = GraphRegistration(mesh.vertices, mesh.normals, graph, GNSettings(iterations=15), seed=0)
+    target = TargetFrame.from_depth(depth1, mask1, K)
+    N = graph.num_nodes
+    R0, T0 = np.tile(np.eye(3), (N, 1, 1)), np.zeros((N, 3))
+
+    def error(R, T):
+        moved = deform_points(mesh.vertices, graph.vertex_nodes, graph.vertex_weights, graph.node_positions, R, T)
+        return float(np.median(np.linalg.norm(moved - _turned(mesh.vertices), axis=1)))
+
+    without = error(*reg.register(target, R0, T0)[:2])
+    target.matches = flow_matches(mesh.vertices, depth0, mask0, target, depth1, previous_color=color0, color=color1)
+    with_colour = error(*reg.register(target, R0, T0)[:2])
+    assert without > 0.04 and with_colour < 0.005, (with_colour, without)

@@ -123,6 +123,7 @@ class Capture:
     masks       : (T, H, W) bool or None — object masks where the capture has them
     mask_present: (T,) bool — which frames had a mask file (all False when ``masks`` is None)
     source      : where it was read from (folder or file), for messages
+    color       : (T, H, W, 3) uint8 RGB registered to depth (same size and camera), or None
     """
 
     depth_m: np.ndarray
@@ -131,6 +132,7 @@ class Capture:
     masks: np.ndarray | None = None
     mask_present: np.ndarray | None = None
     source: str = ""
+    color: np.ndarray | None = None
 
     def __post_init__(self):
         dims: dict[str, int] = {}
@@ -143,6 +145,10 @@ class Capture:
             if self.mask_present is None:
                 raise ShapeError("mask_present is required with masks")
             _check("mask_present", self.mask_present, ("T",), dims)
+        if self.color is not None:
+            _check("color", self.color, ("T", "H", "W", 3), dims)
+            if self.color.dtype != np.uint8:
+                raise ShapeError(f"color must be uint8, got {self.color.dtype}")
 
     @property
     def num_frames(self) -> int:

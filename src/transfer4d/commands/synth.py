@@ -91,6 +91,12 @@ def _write_target(out: Path, target_of: Path, preset: str, vertices: int | None,
     help="Degrees the object is turned about its up axis away from a pure side view.",
 )
 @click.option("--masks", is_flag=True, help="Also write mask/ (real recordings rarely have masks).")
+@click.option(
+    "--color",
+    "write_color",
+    is_flag=True,
+    help="Also write color/: RGB registered to depth, a procedural albedo fixed to the surface (no shading).",
+)
 @click.option("--floor", is_flag=True, help="Render a ground plane under the creature.")
 @click.option("--width", type=int, default=640, show_default=True, help="Image width (px).")
 @click.option("--height", type=int, default=576, show_default=True, help="Image height (px).")
@@ -131,6 +137,7 @@ def command(
     distance_m,
     yaw_deg,
     masks,
+    write_color,
     floor,
     width,
     height,
@@ -197,6 +204,13 @@ def command(
                 floor=floor,
                 progress=progress,
             )
+    if write_color:
+        from dataclasses import replace
+
+        from transfer4d.synth.texture import color_frames, vertex_colors
+
+        albedo = vertex_colors(gt.rest_vertices, seed=seed)
+        capture = replace(capture, color=color_frames(gt, albedo, noise=0.0 if noise == "none" else 2.0, seed=seed))
     render_s = time.perf_counter() - start
     with atomic_directory(out, overwrite=overwrite) as tmp:
         write_capture_folder(tmp, capture)

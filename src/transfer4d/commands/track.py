@@ -170,6 +170,7 @@ def _first_frames(capture, n: int):
         masks=None if capture.masks is None else capture.masks[:n],
         mask_present=None if capture.mask_present is None else capture.mask_present[:n],
         source=capture.source,
+        color=None if capture.color is None else capture.color[:n],
     )
 
 

@@ -1,5 +1,5 @@
 """Read a depth capture: a folder ``depth/*.png`` (16-bit, sensor units, 0 = no reading) + intrinsics
-(+ optional ``mask/``), or a single ``.npz`` / ``.npy`` depth stack.
+(+ optional ``mask/`` and ``color/`` registered to depth), or a single ``.npz`` / ``.npy`` depth stack.
 
 Frames are ordered by the last number in their file name (``frame_2.png`` before ``frame_10.png``).
 Masks are matched to depth frames by that number (or, failing it, by file stem); a mask may exist for only some frames.
@@ -117,6 +117,42 @@ def _read_masks(
     return masks, present
 
 
+COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+def read_color_image(path: Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of a colour frame (any 8-bit mode is converted)."""
+    image = _open_image(path)
+    if image.mode not in ("RGB", "RGBA", "L", "P", "CMYK", "YCbCr"):
+        raise InputError(f"{path}: {image.mode} image; colour frames must be 8-bit RGB (PNG or JPEG)")
+    return np.asarray(image.convert("RGB"), dtype=np.uint8)
+
+
+def _read_colors(color_dir: Path, frames: list[Path], image_hw: tuple[int, int]) -> np.ndarray | None:
+    """The colour frame of every depth frame (matched by number, else stem); None, with a warning naming what is
+    missing, unless every depth frame has one (the flow pairs consecutive frames)."""
+    files = sorted(p for p in color_dir.iterdir() if p.suffix.lower() in COLOR_SUFFIXES and p.is_file())
+    by_number = {frame_number(p): p for p in files if frame_number(p) is not None}
+    by_stem = {p.stem: p for p in files}
+    paths = []
+    for frame in frames:
+        number = frame_number(frame)
+        path = (by_number.get(number) if number is not None else None) or by_stem.get(frame.stem)
+        if path is None:
+            log.warning("%s: no colour frame for %s; colour ignored", color_dir, frame.name)
+            return None
+        paths.append(path)
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        images = list(pool.map(read_color_image, paths))
+    for path, image in zip(paths, images, strict=True):
+        if image.shape[:2] != image_hw:
+            raise InputError(
+                f"{path}: colour size {image.shape[1]}×{image.shape[0]} differs from the depth frames "
+                f"({image_hw[1]}×{image_hw[0]}); colour must be registered to depth"
+            )
+    return np.stack(images)
+
+
 def _read_stack(path: Path, depth_scale: float) -> tuple[np.ndarray, np.ndarray | None]:
     try:
         if path.suffix.lower() == ".npy":
@@ -167,7 +203,7 @@ def read_capture(
         raise InputError(f"--depth-scale must be positive, got {depth_scale}")
     if not path.exists():
         raise InputError(f"{path}: no such capture folder or file")
-    masks = present = None
+    masks = present = color = None
     if path.is_file():
         if path.suffix.lower() not in (".npz", ".npy"):
             raise InputError(f"{path}: a capture is a folder with depth/ or a .npz/.npy depth stack")
@@ -186,6 +222,8 @@ def read_capture(
             masks, present = _read_masks(path / "mask", frames, depth.shape[1:])
             if not present.any():
                 masks = present = None
+        if (path / "color").is_dir():
+            color = _read_colors(path / "color", frames, depth.shape[1:])
         K, folder = None, path
     if intrinsics is not None or K is None:
         info = read_intrinsics(intrinsics if intrinsics is not None else find_intrinsics(folder))
@@ -196,14 +234,17 @@ def read_capture(
             )
         K = info.K
     log.info("read %d frames of %d×%d from %s", depth.shape[0], depth.shape[2], depth.shape[1], path)
-    return Capture(depth_m=depth, K=K, frame_names=names, masks=masks, mask_present=present, source=str(path))
+    return Capture(
+        depth_m=depth, K=K, frame_names=names, masks=masks, mask_present=present, source=str(path), color=color
+    )
 
 
 def write_capture_folder(
     folder: str | Path, capture: Capture, *, depth_scale: float = DEFAULT_DEPTH_SCALE
 ) -> Path:
     """Write a capture in the folder format ``read_capture`` reads: ``depth/<name>.png`` (16-bit, units of
-    ``depth_scale``), ``intrinsics.txt`` (3×3) and, if the capture has masks, ``mask/<name>.png`` (0/255)."""
+    ``depth_scale``), ``intrinsics.txt`` (3×3), and, if the capture has them, ``mask/<name>.png`` (0/255) and
+    ``color/<name>.png`` (RGB registered to depth)."""
     from transfer4d.io.intrinsics import write_intrinsics_txt
 
     folder = Path(folder)
@@ -219,5 +260,9 @@ def write_capture_folder(
         for name, mask, present in zip(capture.frame_names, capture.masks, capture.mask_present, strict=True):
             if present:
                 Image.fromarray(mask.astype(np.uint8) * 255).save(folder / "mask" / f"{name}.png")
+    if capture.color is not None:
+        (folder / "color").mkdir(exist_ok=True)
+        for name, image in zip(capture.frame_names, capture.color, strict=True):
+            Image.fromarray(image).save(folder / "color" / f"{name}.png")
     write_intrinsics_txt(folder / "intrinsics.txt", capture.K)
     return folder

@@ -91,7 +91,8 @@ class TrackSettings:
                         closer than the silhouettes suggest (thin legs off their predicted place, surface not in
                         the source mesh) its rigid chamfer jump can land worse than a local fit
     flow              : (gn) add image-flow matches from the previous frame to each frame's registration (see
-                        ``track.flow``; their weight is ``gn.match_weight``)
+                        ``track.flow``; their weight is ``gn.match_weight``), on the capture's colour where it
+                        has ``color/``, else on a shading of the depth
     flow_settings     : options of those matches
     metrics           : render the tracked mesh into every frame for IoU/DIC (off: faster, no IoU)
     seed              : random seed of point sampling
@@ -453,6 +454,8 @@ def run_track(
                 target,
                 capture.depth_m[t],
                 settings=settings.flow_settings,
+                previous_color=None if capture.color is None else capture.color[prev],
+                color=None if capture.color is None else capture.color[t],
                 seed=settings.seed + t,
             )
             match_counts[t] = target.matches.count
@@ -574,6 +577,7 @@ def run_track(
         "distant_local_frames": local_kept,
     }
     if use_flow:
+        metrics["flow_image"] = "color" if capture.color is not None else "depth shading"
         metrics["flow_matches_per_frame"] = match_counts.tolist()
         metrics["flow_matches_kept_per_frame"] = match_kept.tolist()
     if auto_source:
