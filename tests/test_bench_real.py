@@ -36,6 +36,8 @@ def test_real_suite_is_every_file_at_three_viewpoints_and_two_rates(tmp_path, mo
     wolf = by_name["real-wolf-y45-s2"]
     assert wolf.frames == 3 and wolf.scale == 0.25 and not wolf.skeleton_stage
     assert all(s.kind == "anime" and (s.width, s.height) == (640, 576) for s in seqs)
+    rgb = suite("real-color")
+    assert [s.name for s in rgb] == [f"{s.name}-rgb" for s in seqs] and all(s.color for s in rgb)
 
 
 def test_real_suite_skips_with_a_message_where_the_data_is_absent(tmp_path, monkeypatch, capsys):

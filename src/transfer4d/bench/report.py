@@ -17,7 +17,7 @@ import numpy as np
 
 # Columns of results.csv, in order (any other scalar key of a row is appended after these).
 CSV_COLUMNS = (
-    "name", "kind", "family", "preset", "motion", "target_preset", "frames", "yaw", "step", "image", "seed",
+    "name", "kind", "family", "preset", "motion", "target_preset", "frames", "yaw", "step", "color", "image", "seed",
     "bear_scale", "status", "error",
     "vertices", "nodes", "iou_mean", "iou_oracle_mean", "iou_vs_oracle", "dic_mean", "track_err_rel",
     "epe_last_m", "epe_last_rel", "poor_frames", "distant_frames", "retried_frames", "track_s",

@@ -123,6 +123,7 @@ def _spec_fields(spec: SequenceSpec) -> dict:
         "frames": spec.frames,
         "yaw": spec.yaw,
         "step": spec.step,
+        "color": spec.color,
         "image": f"{spec.width}x{spec.height}",
         "seed": spec.fixed_seed,
         "bear_scale": spec.bear_scale,
@@ -137,6 +138,8 @@ def _synth_steps(spec: SequenceSpec, seq: Path, log_file: Path) -> tuple[Path, P
     ]  # fmt: skip
     if spec.kind == "capture":
         return Path(spec.capture_path), None, 0.0
+    if spec.color:
+        common.append("--color")
     if spec.kind == "anime":
         args = ["-o", str(capture), "--from-anime", str(spec.anime_path), *common]
         args += ["--step", str(spec.step), "--scale", str(spec.scale)]

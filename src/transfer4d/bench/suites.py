@@ -39,7 +39,8 @@ class SequenceSpec:
     ``kind`` is ``"synth"`` (a synthetic creature with full ground truth), ``"anime"`` (a DeformingThings4D
     file rendered with ``t4d synth --from-anime`` at ``yaw`` degrees (None: synth's default), every ``step``-th
     frame, ``scale`` metres per file unit: tracking and skeleton metrics only) or ``"capture"`` (an existing
-    capture folder ``capture_path``, no ground truth: tracking only). ``skeleton_stage`` = False tracks only.
+    capture folder ``capture_path``, no ground truth: tracking only). ``skeleton_stage`` = False tracks only;
+    ``color`` renders a registered ``color/`` too (``t4d synth --color``), which the tracker's flow then uses.
     ``sgd_frames`` limits the
     reference-optimiser run to the first N frames (None: all); the comparison uses the same frames of both.
     ``track``/``skeleton``/``transfer`` are extra stage settings (pipeline config keys), as (key, value)
@@ -66,6 +67,7 @@ class SequenceSpec:
     scale: float = 1.0
     capture_path: str | None = None
     skeleton_stage: bool = True
+    color: bool = False
     bear_scale: bool = False
     track: tuple = field(default_factory=tuple)
     skeleton: tuple = field(default_factory=tuple)
@@ -253,6 +255,11 @@ def _real(*, data: Path | None = None, tiny: bool = False) -> list[SequenceSpec]
     return seqs
 
 
+def _real_color() -> list[SequenceSpec]:
+    """The real suite's rendered sequences with a registered colour stream (the flow runs on colour)."""
+    return [replace(s, name=f"{s.name}-rgb", color=True) for s in _real() if s.kind == "anime"]
+
+
 def _real_tiny() -> list[SequenceSpec]:
     """Per file: the three-quarter view at the file's rate, 4 frames at 160×144 px (a check of the machinery)."""
     return [
@@ -263,7 +270,14 @@ def _real_tiny() -> list[SequenceSpec]:
     ]
 
 
-SUITES = {"tiny": _tiny, "quick": _quick, "full": _full, "real": _real, "real-tiny": _real_tiny}
+SUITES = {
+    "tiny": _tiny,
+    "quick": _quick,
+    "full": _full,
+    "real": _real,
+    "real-color": _real_color,
+    "real-tiny": _real_tiny,
+}
 
 SUITE_DESCRIPTIONS = {
     "tiny": "1 sequence (quadruped bear walk → cow), 3 frames, 160×144 px: a check that the machinery works",
@@ -280,6 +294,10 @@ SUITE_DESCRIPTIONS = {
         "the file's frame rate and with every second frame dropped; plus the moose pair (0015 → 0009); "
         "tracking only; reference optimiser on the first 8 frames"
     ),
+    "real-color": (
+        "the real suite's 24 rendered sequences (not the moose) with a registered colour stream: a procedural "
+        "albedo fixed to the surface (t4d synth --color), on which the tracker's image flow runs"
+    ),
     "real-tiny": (
         "the real suite's files at yaw 45°, the file's frame rate, 4 frames, 160×144 px, plus the moose pair: "
         "a check of the machinery"
@@ -295,7 +313,7 @@ SUITE_DESCRIPTIONS = {
 
 
 def suite(name: str) -> list[SequenceSpec]:
-    """The sequences of suite ``name`` (``tiny``, ``quick``, ``full``, ``real`` or ``real-tiny``).
+    """The sequences of suite ``name`` (``tiny``, ``quick``, ``full``, ``real``, ``real-color`` or ``real-tiny``).
 
     Raises SuiteUnavailable for a real suite where the shared data is absent."""
     if name not in SUITES:

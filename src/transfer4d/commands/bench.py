@@ -1,5 +1,5 @@
-"""``t4d bench [--suite quick|full|tiny|real|real-tiny] [--anime-dir DIR] [--jobs N] -o BENCH``: the evaluation
-protocol.
+"""``t4d bench [--suite quick|full|tiny|real|real-color|real-tiny] [--anime-dir DIR] [--jobs N] -o BENCH``:
+the evaluation protocol.
 
 Runs every sequence of the suite (each in its own process, ``--jobs`` at a time) into ``BENCH/seq/<name>/`` and
 writes ``BENCH/results.csv``, ``BENCH/summary.md``, ``BENCH/report.html`` and ``BENCH/bench.json``.
@@ -49,11 +49,11 @@ def machine_description() -> str:
 @click.option(
     "--suite",
     "suite_name",
-    type=click.Choice(["quick", "full", "tiny", "real", "real-tiny", "none"]),
+    type=click.Choice(["quick", "full", "tiny", "real", "real-color", "real-tiny", "none"]),
     default="quick",
     show_default=True,
     help="Sequence list (real: ../shared/data/real_motion at three viewpoints and two frame rates, plus the "
-    "moose pair; none: only --anime-dir).",
+    "moose pair; real-color: the same renders with a registered colour stream; none: only --anime-dir).",
 )
 @click.option(
     "--anime-dir",
