@@ -10,9 +10,9 @@ from test_solver import CENTRE, K, bumpy_blob, render_depth, source_case
 from transfer4d.errors import InputError
 from transfer4d.kinematics import axis_angle_to_matrix
 from transfer4d.track.deformation_graph import build_deformation_graph, deform_points
+from transfer4d.track.settings import distant_frame_settings
 from transfer4d.track.solver import GNSettings, GraphRegistration, transfer_node_transforms
 from transfer4d.track.target import TargetFrame
-from transfer4d.track.track import distant_frame_settings
 
 
 def _identity(graph):

@@ -139,6 +139,11 @@ def test_poor_frames_are_flagged_and_retried(walk, caplog):
     # distant frame (frame 4 too: the constant-velocity prediction repeats the jump), no retry, as well
     _, distant = track(cap, settings=TrackSettings(gn=gn, flow=False))
     assert 3 in distant["distant_frames"] and 3 not in distant["retried_frames"]
+    # the kept strategy of every frame is in the metrics
+    assert retried["strategy_per_frame"][0] == "source" and retried["strategy_per_frame"][1] == "local"
+    assert retried["strategy_per_frame"][3] in ("local", "retry")
+    assert distant["strategy_per_frame"][3] in ("distant-global", "distant-local")
+    assert (distant["strategy_per_frame"][3] == "distant-local") == (3 in distant["distant_local_frames"])
     assert distant["iou_per_frame"][3] > max(0.8, retried["iou_per_frame"][3] - 0.02), distant["iou_per_frame"]
 
 
@@ -185,7 +190,7 @@ def test_errors(walk):
 
 def test_constant_velocity_prediction_is_exact_for_constant_motion():
     from transfer4d.kinematics import axis_angle_to_matrix
-    from transfer4d.track.track import predict_constant_velocity
+    from transfer4d.track.frame_fit import predict_constant_velocity
 
     rng = np.random.default_rng(0)
     g = rng.normal(size=(5, 3))
@@ -208,7 +213,7 @@ def test_constant_velocity_prediction_is_exact_for_constant_motion():
 def test_tracked_frame_segmentation_follows_an_object_beyond_its_predicted_region():
     """A frame without a mask is segmented around the tracked object; an object that moved far (here: a box
     whose previous position covers only its left part) is kept whole, not cut at the predicted region."""
-    from transfer4d.track.track import _segment_tracked
+    from transfer4d.track.source import segment_tracked as _segment_tracked
 
     K = np.array([[100.0, 0.0, 40.0], [0.0, 100.0, 30.0], [0.0, 0.0, 1.0]])
     depth = np.zeros((2, 60, 80))

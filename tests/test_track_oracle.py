@@ -10,14 +10,10 @@ import pytest
 from conftest import write_capture_with_truth
 from transfer4d.cli import main
 from transfer4d.records import Capture, FrameSubset, GroundTruth
+from transfer4d.track.evaluate import silhouette_summary
 from transfer4d.track.ground_truth import ground_truth_track
-from transfer4d.track.track import (
-    TrackSettings,
-    resolve_source_frame,
-    run_track,
-    segment_source,
-    silhouette_summary,
-)
+from transfer4d.track.source import resolve_source_frame, segment_source
+from transfer4d.track.track import TrackSettings, run_track
 
 SIZE = (144, 160)
 
@@ -110,7 +106,7 @@ def test_auto_source_frame_is_the_largest_silhouette():
 
 def test_auto_source_frame_on_a_long_capture_uses_a_grid_and_refines():
     """More frames than the grid: a growing-then-shrinking disc, largest at frame 47 (not a grid frame)."""
-    import transfer4d.track.track as tt
+    import transfer4d.track.source as tt
 
     H, W, T = 48, 64, 100
     rows, cols = np.mgrid[:H, :W]

@@ -44,7 +44,8 @@ def ground_truth_track(
     near_m, far_m, remove_floor, erode_px, max_edge_m, min_component_vertices : as in ``TrackSettings``
     returns      : records.Track with trajectory (T, V, 3) = true positions, N = 0 graph fields
     """
-    from transfer4d.track.track import TrackSettings, segment_source
+    from transfer4d.track.settings import TrackSettings
+    from transfer4d.track.source import segment_source
 
     if gt.pixel_face is None or gt.pixel_bary is None:
         raise InputError("ground truth has no pixel correspondence (pixel_face / pixel_bary)")

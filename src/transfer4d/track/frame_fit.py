@@ -1,0 +1,201 @@
+"""One frame's fit: the strategies the per-frame loop chooses between, each giving a typed ``FrameFit``.
+
+- ``local``: the default Gauss–Newton fit (or the reference optimiser) from the predicted pose;
+- ``retry``: a frame whose quick silhouette check drops suddenly after the local fit is registered again with a
+  large-motion stage first (``settings.large_motion_settings``); the better of the two is kept;
+- ``distant-global`` / ``distant-local``: a frame whose silhouette barely overlaps its starting pose (frames far
+  apart) is fitted at once by both of these (``distant_frame_settings`` on a coarser graph, and
+  ``local_distant_settings``); the better is kept.
+"Better" is the quick silhouette check (``quick_iou``): projected vertices against the frame's mask.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from transfer4d.track.deformation_graph import DeformationGraph, build_deformation_graph, deform_points
+from transfer4d.track.depth_mesh import DepthMesh
+from transfer4d.track.settings import (
+    TrackSettings,
+    distant_frame_settings,
+    large_motion_settings,
+    local_distant_settings,
+)
+from transfer4d.track.sgd import SGDRegistration
+from transfer4d.track.solver import GraphRegistration, RegistrationInfo
+from transfer4d.track.target import TargetFrame
+
+log = logging.getLogger(__name__)
+
+__all__ = ["FrameFit", "FrameFitter", "predict_constant_velocity", "project", "quick_iou"]
+
+
+def project(points: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pinhole projection of (n, 3) points with z > 0 → uv (n, 2) (column, row), z (n,); no skew handling
+    beyond K[0, 1]. A lean version of ``camera.project`` for the per-frame loop."""
+    z = points[:, 2]
+    inv_z = 1.0 / np.where(z > 0, z, np.inf)
+    x = points[:, 0] * inv_z
+    y = points[:, 1] * inv_z
+    uv = np.empty((points.shape[0], 2))
+    uv[:, 0] = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+    uv[:, 1] = K[1, 1] * y + K[1, 2]
+    return uv, z
+
+
+def quick_iou(vertices: np.ndarray, mask: np.ndarray, K: np.ndarray) -> float:
+    """Silhouette IoU of projected vertices (one pixel each) against a mask: a cheap fit check.
+
+    vertices : (V, 3) camera frame, metres; mask : (H, W) bool; returns float in [0, 1]
+    """
+    H, W = mask.shape
+    uv, z = project(vertices, K)
+    col = np.rint(uv[:, 0])
+    row = np.rint(uv[:, 1])
+    ok = (z > 0) & (col >= 0) & (col < W) & (row >= 0) & (row < H)
+    splat = np.zeros((H, W), dtype=bool)
+    splat[row[ok].astype(np.int64), col[ok].astype(np.int64)] = True
+    union = np.count_nonzero(splat | mask)
+    return 1.0 if union == 0 else float(np.count_nonzero(splat & mask) / union)
+
+
+def predict_constant_velocity(R2: np.ndarray, T2: np.ndarray, R1: np.ndarray, T1: np.ndarray):
+    """Node transforms at the next frame if each node keeps its last relative motion.
+
+    With node maps M(x) = R(x − g) + g + T at the two previous frames (2 = older, 1 = newer), the relative
+    motion M1 ∘ M2⁻¹ applied once more gives R = Q R1 and T = T1 + Q (T1 − T2) with Q = R1 R2ᵀ.
+
+    R2, R1 : (N, 3, 3); T2, T1 : (N, 3); returns R (N, 3, 3), T (N, 3)
+    """
+    Q = R1 @ np.swapaxes(R2, -1, -2)
+    # re-orthonormalise (products of many rotations drift)
+    U, _, Vt = np.linalg.svd(Q @ R1)
+    R = U @ Vt
+    flip = np.linalg.det(R) < 0
+    if flip.any():
+        U[flip, :, 2] *= -1
+        R[flip] = U[flip] @ Vt[flip]
+    return R, T1 + np.einsum("nab,nb->na", Q, T1 - T2)
+
+
+@dataclass(frozen=True)
+class FrameFit:
+    """One strategy's fit of one frame.
+
+    rotations    : (N, 3, 3) node rotations
+    translations : (N, 3) node translations, metres
+    moved        : (V, 3) the source vertices deformed by them, metres
+    info         : RegistrationInfo of the solver run
+    quick_iou    : the quick silhouette check of ``moved`` against the frame's mask
+    strategy     : "local", "retry", "distant-global" or "distant-local"
+    """
+
+    rotations: np.ndarray
+    translations: np.ndarray
+    moved: np.ndarray
+    info: RegistrationInfo
+    quick_iou: float
+    strategy: str
+
+
+class FrameFitter:
+    """The per-frame strategies over one source mesh and graph; ``fit`` chooses, runs and keeps the best."""
+
+    def __init__(self, mesh: DepthMesh, graph: DeformationGraph, settings: TrackSettings, K: np.ndarray):
+        self.mesh, self.graph, self.settings, self.K = mesh, graph, settings, K
+        s = settings
+        if s.solver == "gn":
+            gn = large_motion_settings(s.gn, s.coarse_iterations) if s.large_motion else s.gn
+            self.main = GraphRegistration(mesh.vertices, mesh.normals, graph, gn, seed=s.seed)
+        else:
+            self.main = SGDRegistration(mesh.vertices, mesh.normals, graph, s.sgd, seed=s.seed)
+        self._coarse_graph: DeformationGraph | None = None  # built on the first distant frame
+
+    def deform(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
+        g = self.graph
+        return deform_points(self.mesh.vertices, g.vertex_nodes, g.vertex_weights, g.node_positions, R, T)
+
+    def _run(self, reg, target: TargetFrame, mask: np.ndarray, R0, T0, strategy: str) -> FrameFit:
+        R, T, info = reg.register(target, R0, T0)
+        moved = self.deform(R, T)
+        return FrameFit(R, T, moved, info, quick_iou(moved, mask, self.K), strategy)
+
+    def _registration(self, gn, t: int, coarse_graph=None) -> GraphRegistration:
+        m = self.mesh
+        return GraphRegistration(
+            m.vertices, m.normals, self.graph, gn, seed=self.settings.seed + t, coarse_graph=coarse_graph
+        )
+
+    def is_distant(self, mask: np.ndarray, R0, T0) -> tuple[bool, float]:
+        """Whether the frame's silhouette overlaps the starting pose's less than ``distant_iou`` (and that overlap)."""
+        s = self.settings
+        if s.solver != "gn" or s.large_motion or s.distant_iou <= 0:
+            return False, float("nan")
+        q0 = quick_iou(self.deform(R0, T0), mask, self.K)
+        return q0 < s.distant_iou, q0
+
+    def local(self, target: TargetFrame, mask: np.ndarray, R0, T0) -> FrameFit:
+        return self._run(self.main, target, mask, R0, T0, "local")
+
+    def distant(self, t: int, target: TargetFrame, mask: np.ndarray, R0, T0) -> list[FrameFit]:
+        """The global fit (on the coarse graph) and, with ``distant_local``, the local one."""
+        s = self.settings
+        if self._coarse_graph is None and s.coarse_sigma_factor > 1:
+            m = self.mesh
+            self._coarse_graph = build_deformation_graph(m.vertices, m.faces, sigma_m=s.coarse_sigma_factor * s.sigma_m)
+        fits = [
+            self._run(
+                self._registration(distant_frame_settings(s.gn), t, self._coarse_graph),
+                target,
+                mask,
+                R0,
+                T0,
+                "distant-global",
+            )
+        ]
+        if s.distant_local:
+            fits.append(
+                self._run(self._registration(local_distant_settings(s.gn), t), target, mask, R0, T0, "distant-local")
+            )
+        return fits
+
+    def retry(self, t: int, target: TargetFrame, mask: np.ndarray, R0, T0) -> FrameFit:
+        gn = large_motion_settings(self.settings.gn, self.settings.coarse_iterations)
+        return self._run(self._registration(gn, t), target, mask, R0, T0, "retry")
+
+    def wants_retry(self, fit: FrameFit, previous_quick: float) -> bool:
+        """A sudden drop of the quick check below ``poor_iou`` after a local GN fit (a slow decline is the
+        incomplete source mesh not covering newly seen surface, e.g. a leg hidden in the source frame, which a
+        re-fit cannot mend)."""
+        s = self.settings
+        if s.solver != "gn" or not s.retry_poor or s.large_motion or s.coarse_iterations <= 0:
+            return False
+        return fit.quick_iou < s.poor_iou and fit.quick_iou < previous_quick - s.retry_drop
+
+    def fit(
+        self, t: int, target: TargetFrame, mask: np.ndarray, R0, T0, previous_quick: float
+    ) -> tuple[FrameFit, list[FrameFit]]:
+        """Fit frame ``t`` from the starting node transforms (R0, T0): the kept fit and every fit tried.
+
+        previous_quick : the quick check of the neighbouring (previous in tracking order) frame
+        """
+        distant, q0 = self.is_distant(mask, R0, T0)
+        if distant:
+            log.info("frame %d: silhouette overlap at start %.3f: registered as a distant frame", t, q0)
+            tried = self.distant(t, target, mask, R0, T0)
+            log.info(
+                "frame %d: distant-frame fits (global, local) quick IoU %s", t, [round(f.quick_iou, 3) for f in tried]
+            )
+        else:
+            tried = [self.local(target, mask, R0, T0)]
+            if self.wants_retry(tried[0], previous_quick):
+                tried.append(self.retry(t, target, mask, R0, T0))
+                log.info("frame %d: quick IoU %.3f, large-motion retry %.3f", t, tried[0].quick_iou, tried[1].quick_iou)
+        best = tried[0]
+        for f in tried[1:]:  # a later fit wins ties for distant frames, must be strictly better for a retry
+            if f.quick_iou > best.quick_iou or (f.quick_iou == best.quick_iou and f.strategy == "distant-local"):
+                best = f
+        return best, tried
