@@ -56,6 +56,13 @@ def swing():
     return depth0, mask0, depth1, mask1
 
 
+def _match(previous, depth0, mask0, depth1, mask1, *, colors=(None, None), settings=FlowSettings()):
+    """flow_matches between two rendered frames (the targets and images built as run_track does)."""
+    first, target = TargetFrame.from_depth(depth0, mask0, K), TargetFrame.from_depth(depth1, mask1, K)
+    image0, image1 = frame_image(first, colors[0]), frame_image(target, colors[1])
+    return flow_matches(previous, depth0, mask0, image0, target, image1, settings=settings), target
+
+
 def _truth(points: np.ndarray) -> np.ndarray:
     """Where source points (frame 0) are in frame 1: the limb (in front, z < 1.4 m) swung, the body still."""
     return points + np.where(points[:, 2:3] < 1.4, SWING, 0.0)
@@ -63,16 +70,16 @@ def _truth(points: np.ndarray) -> np.ndarray:
 
 def test_depth_shading_image_has_texture_inside_the_mask(swing):
     depth0, mask0, _, _ = swing
-    image = frame_image(depth0, mask0, K)
-    assert image.dtype == np.uint8 and (image[~mask0] == 0).all()
-    assert image[mask0].std() > 3.0  # the bumps shade differently from the flat part
+    target = TargetFrame.from_depth(depth0, mask0, K)
+    image = frame_image(target)
+    assert image.dtype == np.uint8 and (image[~target.valid] == 0).all()
+    assert image[target.valid].min() >= 16 and image[target.valid].std() > 20.0  # stretched over the object
 
 
 def test_flow_matches_follow_a_limb_swing_that_nearest_points_miss(swing):
     depth0, mask0, depth1, mask1 = swing
     previous = backproject_image(depth0, K)[mask0]
-    target = TargetFrame.from_depth(depth1, mask1, K)
-    m = flow_matches(previous, depth0, mask0, target, depth1, settings=FlowSettings(max_matches=100000))
+    m, target = _match(previous, depth0, mask0, depth1, mask1, settings=FlowSettings(max_matches=100000))
     assert m.count > 0.5 * previous.shape[0] and m.considered >= m.count
     on_limb = m.vertex_ids[previous[m.vertex_ids, 2] < 1.4]
     assert on_limb.size > 200
@@ -116,7 +123,7 @@ def test_registration_with_flow_matches_recovers_the_swing(swing):
     R0, T0 = np.tile(np.eye(3), (N, 1, 1)), np.zeros((N, 3))
     R, T, _ = reg.register(target, R0, T0)
     without, _ = _error(mesh, graph, R, T)
-    target.matches = flow_matches(mesh.vertices, depth0, mask0, target, depth1)
+    target.matches, _ = _match(mesh.vertices, depth0, mask0, depth1, target.mask)
     R, T, _ = reg.register(target, R0, T0)
     with_flow, body = _error(mesh, graph, R, T)
     assert without > 0.05, without  # nearest points leave the limb behind
@@ -172,12 +179,9 @@ def _turned(points: np.ndarray) -> np.ndarray:
 def test_colour_flow_follows_a_turn_that_depth_shading_and_nearest_points_miss(ball_turn):
     (depth0, mask0, color0), (depth1, mask1, color1) = ball_turn
     previous = backproject_image(depth0, K)[mask0]
-    target = TargetFrame.from_depth(depth1, mask1, K)
     settings = FlowSettings(max_matches=100000)
-    colour = flow_matches(
-        previous, depth0, mask0, target, depth1, settings=settings, previous_color=color0, color=color1
-    )
-    shading = flow_matches(previous, depth0, mask0, target, depth1, settings=settings)
+    colour, target = _match(previous, depth0, mask0, depth1, mask1, colors=(color0, color1), settings=settings)
+    shading, _ = _match(previous, depth0, mask0, depth1, mask1, settings=settings)
     assert colour.count > 0.3 * previous.shape[0]
 
     def error(m):
@@ -204,6 +208,6 @@ def test_registration_with_colour_matches_recovers_the_turn(ball_turn):
         return float(np.median(np.linalg.norm(moved - _turned(mesh.vertices), axis=1)))
 
     without = error(*reg.register(target, R0, T0)[:2])
-    target.matches = flow_matches(mesh.vertices, depth0, mask0, target, depth1, previous_color=color0, color=color1)
+    target.matches, _ = _match(mesh.vertices, depth0, mask0, depth1, mask1, colors=(color0, color1))
     with_colour = error(*reg.register(target, R0, T0)[:2])
     assert without > 0.04 and with_colour < 0.005, (with_colour, without)

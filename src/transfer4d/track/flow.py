@@ -5,8 +5,9 @@ Nearest-point and projective association pair each model point with whatever tar
 the previous frame and this one finds where the surface went from the images alone (coarse to fine, so large
 displacements are found), independently of the tracker's state:
 
-1. both frames become 8-bit images: the registered colour where the capture has it, else a shading of the depth
-   (Lambertian, light at the camera: limbs, folds and silhouettes give the flow its gradients);
+1. both frames become 8-bit images (``frame_image``): the registered colour where the capture has it, else a
+   shading of the depth (Lambertian, light at the camera: limbs, folds and silhouettes give the flow its
+   gradients; it is not fixed to the surface, so a part that turns in place is better seen on colour);
 2. DIS flow (OpenCV, Kroeger et al. 2016) forward and backward; a pixel whose round trip misses by more than
    ``fb_max_px`` is dropped (occlusions, wrong matches);
 3. model vertices visible in the previous frame (their projection lands on depth within ``visible_m``) follow the
@@ -27,7 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from transfer4d.errors import InputError
-from transfer4d.track.target import TargetFrame, normal_map
+from transfer4d.track.target import TargetFrame
 
 __all__ = ["FlowSettings", "Matches", "flow_matches", "frame_image"]
 
@@ -78,29 +79,30 @@ class Matches:
         return Matches(np.zeros(0, dtype=np.int64), np.zeros((0, 3)), 0)
 
 
-def frame_image(depth_m: np.ndarray, mask: np.ndarray, K: np.ndarray, color: np.ndarray | None = None) -> np.ndarray:
-    """The 8-bit image the flow runs on: grey colour where given, else depth shading; 0 outside the mask.
+def frame_image(target: TargetFrame, color: np.ndarray | None = None) -> np.ndarray:
+    """The 8-bit image the flow runs on, 0 outside the frame's object points.
 
-    depth_m : (H, W) metres; mask (H, W) bool; K (3, 3); color (H, W, 3) uint8 registered to depth, or None
+    target : the frame's TargetFrame (points, normals, pixel map)
+    color  : (H, W, 3) uint8 registered colour of the frame: its grey values; None: a shading of the depth
+             (cosine between the surface normal and the camera ray, contrast-stretched over the object)
     returns : (H, W) uint8
     """
-    from transfer4d.camera import backproject_image
-
-    mask = np.asarray(mask, dtype=bool) & (np.asarray(depth_m) > 0)
+    valid = target.valid
+    image = np.zeros(valid.shape, dtype=np.uint8)
+    if target.num_points == 0:
+        return image
     if color is not None:
-        c = np.asarray(color, dtype=np.float64)
-        grey = c[..., 0] * 0.299 + c[..., 1] * 0.587 + c[..., 2] * 0.114
-        return np.where(mask, np.clip(grey, 1, 255), 0).astype(np.uint8)
-    points = backproject_image(np.where(mask, depth_m, 0.0), K)
-    normals, ok = normal_map(points, mask)
-    view = -points / np.maximum(np.linalg.norm(points, axis=-1, keepdims=True), 1e-12)
-    shade = np.einsum("ijk,ijk->ij", normals, view)  # cosine to the camera ray: 1 facing, 0 grazing
-    if not ok.any():
-        return np.zeros(mask.shape, dtype=np.uint8)
+        c = np.asarray(color, dtype=np.float32)[valid]
+        grey = c[:, 0] * 0.299 + c[:, 1] * 0.587 + c[:, 2] * 0.114
+        image[valid] = np.clip(np.rint(grey), 1, 255).astype(np.uint8)
+        return image
+    p = target.points
+    shade = -np.einsum("ij,ij->i", target.normals, p) / np.maximum(np.linalg.norm(p, axis=1), 1e-12)
     # contrast stretch over the object: a smooth body facing the camera is otherwise almost uniformly bright
-    lo, hi = np.percentile(shade[ok], [1.0, 99.0])
-    stretched = (shade - lo) / max(hi - lo, 1e-6)
-    return np.where(ok, 16 + 239 * np.clip(stretched, 0.0, 1.0), 0).astype(np.uint8)
+    lo, hi = np.percentile(shade, [1.0, 99.0])
+    stretched = np.clip((shade - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
+    image[valid] = np.rint(16 + 239 * stretched).astype(np.uint8)
+    return image
 
 
 def _dis(preset: str):
@@ -148,21 +150,19 @@ def flow_matches(
     previous_points: np.ndarray,
     previous_depth_m: np.ndarray,
     previous_mask: np.ndarray,
+    previous_image: np.ndarray,
     target: TargetFrame,
-    depth_m: np.ndarray,
+    image: np.ndarray,
     *,
     settings: FlowSettings = FlowSettings(),
-    previous_color: np.ndarray | None = None,
-    color: np.ndarray | None = None,
     seed: int = 0,
 ) -> Matches:
     """Matches from the model in the previous frame to this frame's points, by image flow.
 
     previous_points  : (V, 3) the model's vertices as tracked in the previous frame (metres)
     previous_depth_m : (H, W) the previous frame's depth; previous_mask (H, W) bool its object mask
+    previous_image, image : (H, W) uint8 ``frame_image`` of the previous frame and of this one
     target           : this frame's TargetFrame (its points, pixel index and mask)
-    depth_m          : (H, W) this frame's depth
-    previous_color, color : (H, W, 3) uint8 registered colour of both frames, or None (depth shading)
     returns          : Matches (at most ``settings.max_matches``)
     """
     K = target.K
@@ -170,20 +170,15 @@ def flow_matches(
     box = _bbox((previous_mask, target.mask), settings.margin_px, (H, W))
     if box is None or target.num_points == 0:
         return Matches.empty()
-    K_box = K.copy()
-    K_box[0, 2] -= box[1].start
-    K_box[1, 2] -= box[0].start
-    use_color = previous_color is not None and color is not None
-    image_a = frame_image(previous_depth_m[box], previous_mask[box], K_box, previous_color[box] if use_color else None)
-    image_b = frame_image(depth_m[box], target.mask[box], K_box, color[box] if use_color else None)
-    forward, backward = image_flow(image_a, image_b, settings.preset)
-    h, w = image_a.shape
+    forward, backward = image_flow(previous_image[box], image[box], settings.preset)
+    r0, c0 = box[0].start, box[1].start
+    h, w = forward.shape[:2]
     # visible model vertices: projection onto a previous-frame pixel whose depth agrees
     x = np.asarray(previous_points, dtype=np.float64)
     z = x[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        col = np.rint(K_box[0, 0] * x[:, 0] / z + K_box[0, 2])
-        row = np.rint(K_box[1, 1] * x[:, 1] / z + K_box[1, 2])
+        col = np.rint(K[0, 0] * x[:, 0] / z + K[0, 1] * x[:, 1] / z + K[0, 2]) - c0
+        row = np.rint(K[1, 1] * x[:, 1] / z + K[1, 2]) - r0
     inside = (z > 0) & (row >= 0) & (row < h) & (col >= 0) & (col < w)
     vid = np.flatnonzero(inside)
     r, c = row[vid].astype(np.int64), col[vid].astype(np.int64)
@@ -203,13 +198,22 @@ def flow_matches(
     vid, index = vid[ok], index[ok]
     if vid.size == 0:
         return Matches(np.zeros(0, dtype=np.int64), np.zeros((0, 3)), considered)
+    rng = np.random.default_rng(seed)
+    # the consistency test on a random subset (3× the budget) is as selective and keeps its k-d tree small
+    vid, index = _subset(rng, 3 * settings.max_matches, vid, index)
     points = target.points[index]
     keep = _locally_consistent(x[vid], points - x[vid], settings)
-    vid, points = vid[keep], points[keep]
-    if vid.size > settings.max_matches:
-        pick = np.sort(np.random.default_rng(seed).choice(vid.size, settings.max_matches, replace=False))
-        vid, points = vid[pick], points[pick]
+    vid, points = _subset(rng, settings.max_matches, vid[keep], points[keep])
     return Matches(vid.astype(np.int64), points, considered)
+
+
+def _subset(rng, count: int, *arrays):
+    """The same random subset (sorted, at most ``count`` rows) of equally long arrays."""
+    n = arrays[0].shape[0]
+    if n <= count:
+        return arrays
+    pick = np.sort(rng.choice(n, count, replace=False))
+    return tuple(a[pick] for a in arrays)
 
 
 def _locally_consistent(positions: np.ndarray, displacement: np.ndarray, settings: FlowSettings) -> np.ndarray:

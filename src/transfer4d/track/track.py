@@ -23,7 +23,7 @@ from transfer4d.records import Capture, GroundTruth, Track
 from transfer4d.track.deformation_graph import DeformationGraph, build_deformation_graph
 from transfer4d.track.depth_mesh import DepthMesh, build_depth_mesh
 from transfer4d.track.evaluate import ground_truth_error, oracle_silhouette, silhouette_summary, source_truth
-from transfer4d.track.flow import flow_matches
+from transfer4d.track.flow import flow_matches, frame_image
 from transfer4d.track.frame_fit import FrameFitter, predict_constant_velocity
 from transfer4d.track.settings import TrackSettings
 from transfer4d.track.source import resolve_source_frame, segment_source, segment_tracked
@@ -43,6 +43,7 @@ __all__ = [
     "track",
 ]
 
+
 @dataclass(frozen=True)
 class TrackOutput:
     """Everything the stage produces: the record, its metrics, and the intermediate graph and masks.
@@ -57,23 +58,6 @@ class TrackOutput:
     metrics: dict
     graph: DeformationGraph
     masks: np.ndarray
-
-
-def _flow_matches(capture: Capture, t: int, prev: int, previous_points, masks, target, settings: TrackSettings):
-    """Image-flow matches of frame ``t`` from the model as tracked in frame ``prev`` (colour where the capture
-    has it)."""
-    color = capture.color
-    return flow_matches(
-        previous_points,
-        capture.depth_m[prev],
-        masks[prev],
-        target,
-        capture.depth_m[t],
-        settings=settings.flow_settings,
-        previous_color=None if color is None else color[prev],
-        color=None if color is None else color[t],
-        seed=settings.seed + t,
-    )
 
 
 def _frame_order(T: int, source: int) -> list[tuple[int, int]]:
@@ -132,6 +116,12 @@ def run_track(
     use_flow = settings.flow and settings.solver == "gn" and settings.gn.match_weight > 0
     match_counts = np.zeros(T, dtype=np.int64)
     match_kept = np.zeros(T, dtype=np.int64)
+    images: dict[int, np.ndarray] = {}  # the flow image of each frame still needed as a previous frame
+    if use_flow:
+        source_target = TargetFrame.from_depth(
+            capture.depth_m[s], source_mask, capture.K, max_step_m=settings.max_edge_m
+        )
+        images[s] = frame_image(source_target, None if capture.color is None else capture.color[s])
     done = 1
     if progress is not None:
         progress(done, T)
@@ -141,8 +131,20 @@ def run_track(
         masks[t] = segment_tracked(capture, t, trajectory[prev], settings)
         target = TargetFrame.from_depth(capture.depth_m[t], masks[t], capture.K, max_step_m=settings.max_edge_m)
         if use_flow:
-            target.matches = _flow_matches(capture, t, prev, trajectory[prev], masks, target, settings)
+            images[t] = frame_image(target, None if capture.color is None else capture.color[t])
+            target.matches = flow_matches(
+                trajectory[prev],
+                capture.depth_m[prev],
+                masks[prev],
+                images[prev],
+                target,
+                images[t],
+                settings=settings.flow_settings,
+                seed=settings.seed + t,
+            )
             match_counts[t] = target.matches.count
+            if prev != s:  # only the source frame's image is needed again (the backward pass starts there)
+                del images[prev]
         R0, T0 = rotations[prev], translations[prev]
         prev2 = 2 * prev - t  # the frame before ``prev`` in tracking order
         already = (prev2 >= s) if t > s else (prev2 <= s)
