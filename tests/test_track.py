@@ -134,7 +134,7 @@ def test_poor_frames_are_flagged_and_retried(walk, caplog):
     # the flow matches alone, without retry or distant-frame handling, follow it too
     _, flowed = track(cap, settings=TrackSettings(gn=gn, retry_poor=False, distant_iou=0.0))
     assert flowed["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2), flowed["iou_per_frame"]
-    assert min(flowed["flow_matches_kept_per_frame"][1:]) > 0
+    assert 3 in flowed["flow_used_frames"] and flowed["flow_matches_kept_per_frame"][3] > 0
     # by default the jump is seen before fitting (the silhouettes barely overlap): registered at once as a
     # distant frame (frame 4 too: the constant-velocity prediction repeats the jump), no retry, as well
     _, distant = track(cap, settings=TrackSettings(gn=gn, flow=False))
@@ -229,3 +229,19 @@ def test_tracked_frame_segmentation_follows_an_object_beyond_its_predicted_regio
     assert _segment_tracked(cap, 1, prev, replace(settings, region_grow=0.5)).sum() == 20 * 35
     cut = _segment_tracked(cap, 1, prev, replace(settings, region_grow=0.0))
     assert cut.sum() < 20 * 30
+
+
+def test_flow_matches_are_used_only_where_they_say_more_than_the_prediction():
+    from transfer4d.track.flow import FlowSettings, Matches
+    from transfer4d.track.track import _flow_needed
+
+    rng = np.random.default_rng(0)
+    start = rng.uniform(-0.3, 0.3, size=(500, 3))
+    vid = np.arange(0, 500, 2)
+    gentle = Matches(vid, start[vid] + rng.normal(0, 0.003, size=(vid.size, 3)), vid.size)
+    assert not _flow_needed(gentle, start, FlowSettings())  # within a few mm of the prediction
+    swung = gentle.points.copy()
+    swung[: vid.size // 5] += [0.08, 0.0, 0.0]  # a fifth of them (a leg) 8 cm from where it was predicted
+    assert _flow_needed(Matches(vid, swung, vid.size), start, FlowSettings())
+    assert _flow_needed(gentle, start, FlowSettings(gate_m=0.0))  # gate off: always
+    assert not _flow_needed(None, start, FlowSettings()) and not _flow_needed(Matches.empty(), start, FlowSettings())

@@ -46,6 +46,9 @@ class FlowSettings:
     neighbours    : matches in the local median of the consistency test
     max_matches   : at most this many matches per frame (a random subset, seeded)
     margin_px     : the flow is computed on the bounding box of both masks grown by this margin
+    gate_m        : a frame uses its matches only where some (the 90th percentile) lie farther than this from
+                    where the predicted pose puts their vertices (metres; 0 = always): on gentle motion the
+                    prediction already agrees, and the matches, a pixel or two off, would only add their noise
     """
 
     preset: str = "medium"
@@ -55,6 +58,7 @@ class FlowSettings:
     neighbours: int = 12
     max_matches: int = 2000
     margin_px: int = 16
+    gate_m: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -177,8 +181,9 @@ def flow_matches(
     x = np.asarray(previous_points, dtype=np.float64)
     z = x[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        col = np.rint(K[0, 0] * x[:, 0] / z + K[0, 1] * x[:, 1] / z + K[0, 2]) - c0
-        row = np.rint(K[1, 1] * x[:, 1] / z + K[1, 2]) - r0
+        u = K[0, 0] * x[:, 0] / z + K[0, 1] * x[:, 1] / z + K[0, 2] - c0  # sub-pixel, in the box
+        v = K[1, 1] * x[:, 1] / z + K[1, 2] - r0
+    col, row = np.rint(u), np.rint(v)
     inside = (z > 0) & (row >= 0) & (row < h) & (col >= 0) & (col < w)
     vid = np.flatnonzero(inside)
     r, c = row[vid].astype(np.int64), col[vid].astype(np.int64)
@@ -186,22 +191,27 @@ def flow_matches(
     seen = previous_mask[box][r, c] & (np.abs(observed - z[vid]) < settings.visible_m)
     vid, r, c = vid[seen], r[seen], c[seen]
     considered = int(vid.size)
-    # follow the flow; keep round trips that come back
+    # follow the flow from the vertex's exact projection; keep round trips that come back
     f = forward[r, c].astype(np.float64)
-    r2 = np.rint(r + f[:, 1]).astype(np.int64)
-    c2 = np.rint(c + f[:, 0]).astype(np.int64)
+    u2, v2 = u[vid] + f[:, 0], v[vid] + f[:, 1]
+    r2, c2 = np.rint(v2).astype(np.int64), np.rint(u2).astype(np.int64)
     ok = (r2 >= 0) & (r2 < h) & (c2 >= 0) & (c2 < w)
-    vid, r, c, f, r2, c2 = vid[ok], r[ok], c[ok], f[ok], r2[ok], c2[ok]
+    vid, f, u2, v2, r2, c2 = vid[ok], f[ok], u2[ok], v2[ok], r2[ok], c2[ok]
     round_trip = np.linalg.norm(f + backward[r2, c2], axis=1)
     index = target.pixel_index[box][r2, c2]
     ok = (round_trip < settings.fb_max_px) & (index >= 0)
-    vid, index = vid[ok], index[ok]
+    vid, index, u2, v2 = vid[ok], index[ok], u2[ok], v2[ok]
     if vid.size == 0:
         return Matches(np.zeros(0, dtype=np.int64), np.zeros((0, 3)), considered)
     rng = np.random.default_rng(seed)
     # the consistency test on a random subset (3× the budget) is as selective and keeps its k-d tree small
-    vid, index = _subset(rng, 3 * settings.max_matches, vid, index)
-    points = target.points[index]
+    vid, index, u2, v2 = _subset(rng, 3 * settings.max_matches, vid, index, u2, v2)
+    # the target point on the flow's sub-pixel ray at the nearest pixel's depth: rounding to pixel centres
+    # would cost up to half a pixel (several mm at a few metres) in every match
+    depth = target.points[index, 2]
+    yn = (v2 + r0 - K[1, 2]) / K[1, 1]
+    xn = (u2 + c0 - K[0, 2] - K[0, 1] * yn) / K[0, 0]
+    points = np.stack([xn * depth, yn * depth, depth], axis=1)
     keep = _locally_consistent(x[vid], points - x[vid], settings)
     vid, points = _subset(rng, settings.max_matches, vid[keep], points[keep])
     return Matches(vid.astype(np.int64), points, considered)

@@ -23,7 +23,7 @@ from transfer4d.records import Capture, GroundTruth, Track
 from transfer4d.track.deformation_graph import DeformationGraph, build_deformation_graph
 from transfer4d.track.depth_mesh import DepthMesh, build_depth_mesh
 from transfer4d.track.evaluate import ground_truth_error, oracle_silhouette, silhouette_summary, source_truth
-from transfer4d.track.flow import flow_matches, frame_image
+from transfer4d.track.flow import FlowSettings, flow_matches, frame_image
 from transfer4d.track.frame_fit import FrameFitter, predict_constant_velocity
 from transfer4d.track.settings import TrackSettings
 from transfer4d.track.source import resolve_source_frame, segment_source, segment_tracked
@@ -58,6 +58,17 @@ class TrackOutput:
     metrics: dict
     graph: DeformationGraph
     masks: np.ndarray
+
+
+def _flow_needed(matches, start: np.ndarray, flow: FlowSettings) -> bool:
+    """Whether a frame's flow matches say more than its predicted pose (vertices ``start`` (V, 3)): some of them
+    (the 90th percentile) lie farther than ``flow.gate_m`` from where the prediction puts their vertices."""
+    if matches is None or matches.count == 0:
+        return False
+    if flow.gate_m <= 0:
+        return True
+    gap = np.linalg.norm(start[matches.vertex_ids] - matches.points, axis=1)
+    return bool(np.percentile(gap, 90) >= flow.gate_m)
 
 
 def _frame_order(T: int, source: int) -> list[tuple[int, int]]:
@@ -116,6 +127,7 @@ def run_track(
     use_flow = settings.flow and settings.solver == "gn" and settings.gn.match_weight > 0
     match_counts = np.zeros(T, dtype=np.int64)
     match_kept = np.zeros(T, dtype=np.int64)
+    flow_used: list[int] = []
     images: dict[int, np.ndarray] = {}  # the flow image of each frame still needed as a previous frame
     if use_flow:
         source_target = TargetFrame.from_depth(
@@ -150,10 +162,13 @@ def run_track(
         already = (prev2 >= s) if t > s else (prev2 <= s)
         if predict and 0 <= prev2 < T and already:
             R0, T0 = predict_constant_velocity(rotations[prev2], translations[prev2], R0, T0)
+        if use_flow and not _flow_needed(target.matches, fitter.deform(R0, T0), settings.flow_settings):
+            target.matches = None  # the prediction already agrees with the flow: its matches would add only noise
         fit, fits = fitter.fit(t, target, masks[t], R0, T0, quick[prev])
         if len(fits) > 1:
             tried[int(t)] = [f.strategy for f in fits]
-        if use_flow and target.matches.count:
+        if use_flow and target.matches is not None:
+            flow_used.append(int(t))
             # matches the fitted motion explains (within 3 τ): the others were outliers
             r = np.linalg.norm(fit.moved[target.matches.vertex_ids] - target.matches.points, axis=1)
             match_kept[t] = int((r < 3 * settings.gn.match_scale_m).sum())
@@ -212,6 +227,7 @@ def run_track(
         metrics["flow_image"] = "color" if capture.color is not None else "depth shading"
         metrics["flow_matches_per_frame"] = match_counts.tolist()
         metrics["flow_matches_kept_per_frame"] = match_kept.tolist()
+        metrics["flow_used_frames"] = flow_used
     if auto_source:
         metrics["source_frame_select_s"] = float(select_seconds)
     if settings.metrics:
