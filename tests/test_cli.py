@@ -2,6 +2,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from conftest import MOOSE, requires_moose, write_depth_folder
@@ -45,3 +46,21 @@ def test_console_script_no_traceback(tmp_path):
     )
     assert result.returncode == 2
     assert "Traceback" not in result.stderr and "no depth frames" in result.stderr
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["track", "--sigma", "abc", "somewhere"], "Invalid value for '--sigma': 'abc' is not a valid float"),
+        (["nosuch"], "No such command 'nosuch'"),
+        (["track"], "Missing argument 'CAPTURE'"),
+        (["synth", "-o", "x", "--noise", "foo"], "Invalid value for '--noise'"),
+        (["track", "--no-such-flag", "x"], "No such option '--no-such-flag'"),
+    ],
+)
+def test_click_usage_errors_are_one_line(argv, message, capsys):
+    """click's own three-line Usage/Try/Error block becomes the promised one-line error, exit status 2."""
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("t4d: error: ") and message in err, err
+    assert "Usage:" not in err and "--help" in err

@@ -41,6 +41,10 @@ def cli(verbose: int, quiet: bool) -> None:
     )
 
 
+def _one_line(message: str) -> str:
+    return " ".join(part.strip() for part in message.splitlines() if part.strip())
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: user mistakes (``InputError``) print one line and exit 2, never a traceback."""
     try:
@@ -51,8 +55,12 @@ def main(argv: list[str] | None = None) -> int:
     except click.exceptions.Abort:
         click.echo("t4d: aborted", err=True)
         return 130
+    except click.UsageError as exc:  # a bad flag, value or command: one line, and where the help is
+        where = exc.ctx.command_path if exc.ctx is not None else "t4d"
+        click.echo(f"t4d: error: {_one_line(exc.format_message())} (see '{where} --help')", err=True)
+        return 2
     except click.ClickException as exc:
-        exc.show()
+        click.echo(f"t4d: error: {_one_line(exc.format_message())}", err=True)
         return exc.exit_code
     except click.exceptions.Exit as exc:
         return exc.exit_code
