@@ -370,9 +370,10 @@ def test_write_viewer_files_and_no_remote_resources(full_run):
     assert viewer_is_stale(full_run)
 
 
-def _get(url: str) -> tuple[int, str, bytes]:
+def _get(url: str, host: str | None = None) -> tuple[int, str, bytes]:
+    request = urllib.request.Request(url, headers={"Host": host} if host else {})
     try:
-        with urllib.request.urlopen(url, timeout=5) as r:
+        with urllib.request.urlopen(request, timeout=5) as r:
             return r.status, r.headers.get("Content-Type", ""), r.read()
     except urllib.error.HTTPError as exc:
         return exc.code, "", b""
@@ -392,6 +393,11 @@ def test_server_serves_the_folder_on_localhost_only(full_run):
         assert status == 200 and "javascript" in kind and body.startswith(b"window.T4D_DATA")
         assert _get(url + "viewer/")[0] == 404  # no directory listings
         assert _get(url + "nothing.txt")[0] == 404
+        # DNS rebinding: a page of another site that resolves its own name to 127.0.0.1 is refused
+        port = server.server_address[1]
+        assert _get(url, host=f"attacker.example:{port}")[0] == 403
+        assert _get(url + "viewer/data.js", host="evil.test")[0] == 403
+        assert _get(url, host=f"localhost:{port}")[0] == 200 and _get(url, host=f"[::1]:{port}")[0] == 200
         with pytest.raises(InputError, match="already in use"):
             make_server(full_run, port=server.server_address[1])
     finally:

@@ -18,6 +18,7 @@ log = logging.getLogger(__name__)
 
 HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
+ALLOWED_HOSTS = ("127.0.0.1", "localhost", "::1")
 
 
 class _Handler(SimpleHTTPRequestHandler):
@@ -28,6 +29,28 @@ class _Handler(SimpleHTTPRequestHandler):
         ".js": "text/javascript",
         ".glb": "model/gltf-binary",
     }
+
+    def _host_allowed(self) -> bool:
+        """The Host header names this machine (127.0.0.1, localhost or ::1): a page of another site that makes the
+        browser resolve its own name to 127.0.0.1 (DNS rebinding) gets 403, not the run's files."""
+        host = (self.headers.get("Host") or "").strip().lower()
+        if host.startswith("["):  # [::1]:port
+            name = host[1 : host.find("]")] if "]" in host else host
+        else:
+            name = host.rsplit(":", 1)[0] if host.count(":") == 1 else host
+        return name in ALLOWED_HOSTS
+
+    def do_GET(self):
+        if not self._host_allowed():
+            self.send_error(403, "Forbidden: the viewer answers requests for 127.0.0.1 or localhost only")
+            return
+        super().do_GET()
+
+    def do_HEAD(self):
+        if not self._host_allowed():
+            self.send_error(403, "Forbidden: the viewer answers requests for 127.0.0.1 or localhost only")
+            return
+        super().do_HEAD()
 
     def list_directory(self, path):
         self.send_error(404, "Not found")
