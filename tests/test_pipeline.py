@@ -106,3 +106,27 @@ def test_interrupted_rerun_is_never_taken_for_unchanged(tiny_capture, monkeypatc
     (out / ".result.glb.a1b2c3d4.tmp").write_bytes(b"left by kill -9")
     assert [o.status for o in run_pipeline(config)] == ["skipped", "ran", "ran"]
     assert not list(out.glob(".*.tmp"))
+
+
+@pytest.mark.parametrize(
+    "toml, message",
+    [
+        ("track = 5\n", "[track] must be a table of settings, got track = 5"),
+        ("capture = 3\n", "capture must be a path (a string), got 3"),
+        ("[transfer]\nkeep_largest = \"no\"\n", "[transfer] keep_largest: must be true or false, got 'no'"),
+        ("[track]\nframes = 1.7\n", "[track] frames: must be a whole number, got 1.7"),
+        ("[track]\nframes = 1e400\n", "[track] frames: must be a finite number, got inf"),
+        ("[track]\nsigma = nan\n", "[track] sigma: must be a finite number, got nan"),
+        ("[track]\nsigma = true\n", "[track] sigma: must be a number, got True"),
+    ],
+)
+def test_config_values_have_the_settings_types(tiny_capture, tmp_path, capsys, toml, message):
+    """A config file's value of the wrong type is one error naming the section and key, before any stage runs."""
+    config = tmp_path / "c.toml"
+    config.write_text(toml)
+    out = tmp_path / "o"
+    argv = ["run", str(tiny_capture / "cap"), "--target", "gt", "-o", str(out), "--config", str(config)]
+    assert main(argv + ["--no-viewer"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("t4d: error: ") and message in err and err.count("\n") == 1, err
+    assert not (out / "track.npz").exists()

@@ -14,6 +14,7 @@ import hashlib
 import importlib
 import json
 import logging
+import math
 import platform
 import resource
 import sys
@@ -88,6 +89,23 @@ def stage_options(spec: StageSpec) -> dict[str, click.Option]:
     }
 
 
+def _check_setting_type(stage: str, key: str, option: click.Option, value) -> None:
+    """A setting from a config file has the option's type exactly: true/false for a flag, a whole number for an
+    integer, a finite number for a float (click alone would take "no" as true and 1.7 as 1)."""
+    where = f"[{stage}] {key}"
+    if option.is_flag:
+        if not isinstance(value, bool):
+            raise InputError(f"{where}: must be true or false, got {value!r}")
+        return
+    kind = getattr(option.type, "name", "")
+    if isinstance(value, bool) and kind in ("integer", "float", "integer range", "float range"):
+        raise InputError(f"{where}: must be a number, got {value!r}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise InputError(f"{where}: must be a finite number, got {value!r}")
+    if kind in ("integer", "integer range") and isinstance(value, float) and not value.is_integer():
+        raise InputError(f"{where}: must be a whole number, got {value!r}")
+
+
 def resolve_settings(spec: StageSpec, overrides: dict) -> dict:
     """Every user-settable option of ``spec`` with its value (override, else default); unknown keys are errors."""
     options = stage_options(spec)
@@ -99,6 +117,8 @@ def resolve_settings(spec: StageSpec, overrides: dict) -> dict:
     ctx = click.Context(spec.command)
     resolved = {}
     for key, option in options.items():
+        if key in overrides:
+            _check_setting_type(spec.name, key, option, overrides[key])
         value = overrides[key] if key in overrides else option.get_default(ctx, call=True)
         if not isinstance(value, str | int | float | bool | Path | None):
             value = None  # click's "unset" sentinel
@@ -196,6 +216,12 @@ class RunConfig:
         unknown = sorted(set(data) - {"capture", "target", *STAGE_ORDER})
         if unknown:
             raise InputError(f"{path}: unknown section(s) or key(s) {', '.join(unknown)}")
+        for name in STAGE_ORDER:
+            if name in data and not isinstance(data[name], dict):
+                raise InputError(f"{path}: [{name}] must be a table of settings, got {name} = {data[name]!r}")
+        for key in ("capture", "target"):
+            if key in data and not isinstance(data[key], str):
+                raise InputError(f"{path}: {key} must be a path (a string), got {data[key]!r}")
         return data
 
 
