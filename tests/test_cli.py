@@ -51,7 +51,7 @@ def test_console_script_no_traceback(tmp_path):
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["track", "--sigma", "abc", "somewhere"], "Invalid value for '--sigma': 'abc' is not a valid float"),
+        (["track", "--sigma", "abc", "somewhere"], "Invalid value for '--sigma': 'abc' is not a number"),
         (["nosuch"], "No such command 'nosuch'"),
         (["track"], "Missing argument 'CAPTURE'"),
         (["synth", "-o", "x", "--noise", "foo"], "Invalid value for '--noise'"),
@@ -64,3 +64,25 @@ def test_click_usage_errors_are_one_line(argv, message, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("t4d: error: ") and message in err, err
     assert "Usage:" not in err and "--help" in err
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["track", "x", "--sigma", "inf"], "'--sigma': 'inf' is not a finite number"),
+        (["track", "x", "--sigma", "0"], "'--sigma': 0 must be > 0"),
+        (["track", "x", "--near", "nan"], "'--near': 'nan' is not a finite number"),
+        (["track", "x", "--iterations", "0"], "'--iterations': 0 is not in the range x>=1"),
+        (["synth", "-o", "x", "--vertices", "0"], "'--vertices': 0 is not in the range x>=1"),
+        (["synth", "-o", "x", "--yaw", "nan"], "'--yaw': 'nan' is not a finite number"),
+        (["synth", "-o", "x", "--scale", "-1"], "'--scale': -1 must be > 0"),
+        (["skeleton", "x", "--fps", "0"], "'--fps': 0 must be > 0"),
+        (["run", "x", "--target", "gt", "-o", "o", "--depth-scale", "inf"], "'--depth-scale': 'inf' is not a finite"),
+    ],
+)
+def test_numbers_out_of_range_are_refused_before_any_work(argv, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("t4d: error: ") and message in err, err
+    assert list(tmp_path.iterdir()) == []  # nothing written

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import tempfile
@@ -34,6 +35,35 @@ class SourceFrameType(click.ParamType):
 SOURCE_FRAME = SourceFrameType()
 
 
+class FiniteFloat(click.ParamType):
+    """A finite number (no nan/inf), above ``minimum`` (or at least it, with ``inclusive``). click's own FLOAT
+    takes "inf" and "nan", which the stages then turn into a 1-node graph or a NaN in the metrics."""
+
+    name = "float"
+
+    def __init__(self, minimum: float | None = 0.0, *, inclusive: bool = False):
+        self.minimum, self.inclusive = minimum, inclusive
+
+    def convert(self, value, param, ctx):
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        if self.minimum is not None:
+            below = number < self.minimum if self.inclusive else number <= self.minimum
+            if below:
+                self.fail(f"{number:g} must be {'≥' if self.inclusive else '>'} {self.minimum:g}", param, ctx)
+        return number
+
+
+POSITIVE = FiniteFloat(0.0)  # > 0, finite
+NON_NEGATIVE = FiniteFloat(0.0, inclusive=True)
+POSITIVE_INT = click.IntRange(min=1)
+NON_NEGATIVE_INT = click.IntRange(min=0)
+
+
 def out_option(help: str, *, default: Path | None = None):
     """The commands' ``-o/--out`` output-folder option (required unless a default is given)."""
     extra = {"default": default, "show_default": True} if default is not None else {"required": True}
@@ -46,7 +76,7 @@ def capture_options(func):
     """``--intrinsics FILE`` and ``--depth-scale S`` for commands that read a capture."""
     func = click.option(
         "--depth-scale",
-        type=float,
+        type=POSITIVE,
         default=0.001,
         show_default=True,
         help="Metres per depth unit of the PNGs (0.001 = millimetres; RealSense D4xx default 0.001).",

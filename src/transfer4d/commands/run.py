@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from transfer4d.commands._common import SOURCE_FRAME, out_option
+from transfer4d.commands._common import POSITIVE, POSITIVE_INT, SOURCE_FRAME, out_option
 from transfer4d.errors import InputError
 from transfer4d.pipeline import STAGE_ORDER, RunConfig, run_pipeline, summary_rows
 
@@ -91,24 +91,24 @@ def execute_run(
     help="Rerun from this stage even if its settings are unchanged.",
 )
 @click.option("--solver", type=click.Choice(["gn", "sgd"]), default=None, help="Tracking solver.")
-@click.option("--frames", type=int, default=None, help="Use only the first N frames.")
+@click.option("--frames", type=POSITIVE_INT, default=None, help="Use only the first N frames.")
 @click.option(
     "--source-frame",
     type=SOURCE_FRAME,
     default=None,
     help="Frame that becomes the source mesh, or 'auto' (largest silhouette).",
 )
-@click.option("--near", type=float, default=None, help="Near depth limit (m) for segmentation.")
-@click.option("--far", type=float, default=None, help="Far depth limit (m) for segmentation.")
+@click.option("--near", type=POSITIVE, default=None, help="Near depth limit (m) for segmentation.")
+@click.option("--far", type=POSITIVE, default=None, help="Far depth limit (m) for segmentation.")
 @click.option("--remove-floor", is_flag=True, help="Remove a dominant floor plane (RANSAC).")
-@click.option("--sigma", type=float, default=None, help="Deformation graph node spacing (m).")
+@click.option("--sigma", type=POSITIVE, default=None, help="Deformation graph node spacing (m).")
 @click.option(
     "--intrinsics",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
     help="Intrinsics file (default: found in the capture folder).",
 )
-@click.option("--depth-scale", type=float, default=None, help="Metres per depth unit (default 0.001).")
+@click.option("--depth-scale", type=POSITIVE, default=None, help="Metres per depth unit (default 0.001).")
 @click.option("--rotate", default=None, help="Target rotation into the source frame, e.g. 'x-90'.")
 @click.option("--up", default=None, help="The target file's up axis, e.g. +y.")
 @click.option("--keep-largest", is_flag=True, help="Keep only the target's largest connected piece.")

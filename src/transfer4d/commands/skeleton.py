@@ -15,6 +15,7 @@ from pathlib import Path
 import click
 
 from transfer4d.artefacts import record_capture_path, recorded_capture_path, write_json
+from transfer4d.commands._common import POSITIVE, POSITIVE_INT
 from transfer4d.errors import ArtefactError, InputError
 from transfer4d.progress import progress_bar
 
@@ -58,13 +59,13 @@ def _gt_for(out: Path, source_frame: int):
     "--source-frame", type=int, default=0, show_default=True, help="With --from-gt: the source frame."
 )
 @click.option(
-    "--fps", type=float, default=None, help="Frame rate for skeleton.bvh. Default: the capture's, else 30."
+    "--fps", type=POSITIVE, default=None, help="Frame rate for skeleton.bvh. Default: the capture's, else 30."
 )
 @click.option("--no-baseline", is_flag=True, help="Skip the plain-SSDR baseline (re_rel_ssdr_only).")
 @click.option(
-    "--eps-split", type=float, default=0.2, show_default=True, help="Motion-based split threshold ε."
+    "--eps-split", type=POSITIVE, default=0.2, show_default=True, help="Motion-based split threshold ε."
 )
-@click.option("--iterations", type=int, default=10, show_default=True, help="SSDR iterations.")
+@click.option("--iterations", type=POSITIVE_INT, default=10, show_default=True, help="SSDR iterations.")
 @click.option(
     "--simplify/--no-simplify",
     default=False,

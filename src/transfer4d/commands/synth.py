@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from transfer4d.commands._common import atomic_directory, out_option
+from transfer4d.commands._common import POSITIVE, POSITIVE_INT, FiniteFloat, atomic_directory, out_option
 from transfer4d.errors import InputError
 from transfer4d.io.capture import write_capture_folder
 from transfer4d.io.ground_truth import GT_FILENAME, load_ground_truth, save_ground_truth
@@ -60,11 +60,11 @@ def _write_target(out: Path, target_of: Path, preset: str, vertices: int | None,
 )
 @click.option("--preset", default=None, help="Family member (e.g. bear, cow). Default: the family's first.")
 @click.option("--motion", default="walk", show_default=True, help="walk, nod, jump or turn.")
-@click.option("--frames", type=int, default=60, show_default=True, help="Number of frames (30 fps).")
+@click.option("--frames", type=POSITIVE_INT, default=60, show_default=True, help="Number of frames (30 fps).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Proportion jitter and noise seed.")
 @click.option(
     "--vertices",
-    type=int,
+    type=POSITIVE_INT,
     default=None,
     help="Complete-mesh vertex count (≈5k–100k). Default 30000 (20000 with --target-of).",
 )
@@ -78,14 +78,14 @@ def _write_target(out: Path, target_of: Path, preset: str, vertices: int | None,
 @click.option(
     "--distance",
     "distance_m",
-    type=float,
+    type=POSITIVE,
     default=None,
     help="Camera-to-object distance in metres. Default: auto-framed (fills ~80% of the image).",
 )
 @click.option(
     "--yaw",
     "yaw_deg",
-    type=float,
+    type=FiniteFloat(None),
     default=20.0,
     show_default=True,
     help="Degrees the object is turned about its up axis away from a pure side view.",
@@ -114,7 +114,7 @@ def _write_target(out: Path, target_of: Path, preset: str, vertices: int | None,
 )
 @click.option("--up", default="y", show_default=True, help="With --from-anime: the file's up axis.")
 @click.option(
-    "--scale", type=float, default=1.0, show_default=True, help="With --from-anime: metres per file unit."
+    "--scale", type=POSITIVE, default=1.0, show_default=True, help="With --from-anime: metres per file unit."
 )
 @click.option(
     "--step",

@@ -10,7 +10,14 @@ from pathlib import Path
 import click
 
 from transfer4d.artefacts import record_capture_path, write_json
-from transfer4d.commands._common import SOURCE_FRAME, capture_options, out_option
+from transfer4d.commands._common import (
+    NON_NEGATIVE_INT,
+    POSITIVE,
+    POSITIVE_INT,
+    SOURCE_FRAME,
+    capture_options,
+    out_option,
+)
 from transfer4d.errors import InputError
 from transfer4d.progress import progress_bar
 
@@ -36,13 +43,13 @@ log = logging.getLogger(__name__)
     help="Frame that becomes the source mesh, or 'auto': the frame with the largest segmented silhouette.",
 )
 @click.option(
-    "--near", "near_m", type=float, default=None, help="Near depth limit (m) where there is no mask."
+    "--near", "near_m", type=POSITIVE, default=None, help="Near depth limit (m) where there is no mask."
 )
-@click.option("--far", "far_m", type=float, default=None, help="Far depth limit (m) where there is no mask.")
+@click.option("--far", "far_m", type=POSITIVE, default=None, help="Far depth limit (m) where there is no mask.")
 @click.option(
     "--sigma",
     "sigma_m",
-    type=float,
+    type=POSITIVE,
     default=0.05,
     show_default=True,
     help="Deformation graph node spacing (m).",
@@ -50,18 +57,20 @@ log = logging.getLogger(__name__)
 @click.option(
     "--max-edge",
     "max_edge_m",
-    type=float,
+    type=POSITIVE,
     default=0.05,
     show_default=True,
     help="Longest triangle edge of the source mesh (m).",
 )
 @click.option("--remove-floor", is_flag=True, help="Remove a dominant plane (floor) from depth-range masks.")
-@click.option("--erode", "erode_px", type=int, default=1, show_default=True, help="Mask border erosion (px).")
 @click.option(
-    "--iterations", type=int, default=None, help="Solver iterations per frame (default: per solver)."
+    "--erode", "erode_px", type=NON_NEGATIVE_INT, default=1, show_default=True, help="Mask border erosion (px)."
 )
-@click.option("--points", type=int, default=None, help="Points sampled per iteration (default: per solver).")
-@click.option("--frames", "max_frames", type=int, default=None, help="Track only the first N frames.")
+@click.option(
+    "--iterations", type=POSITIVE_INT, default=None, help="Solver iterations per frame (default: per solver)."
+)
+@click.option("--points", type=POSITIVE_INT, default=None, help="Points sampled per iteration (default: per solver).")
+@click.option("--frames", "max_frames", type=POSITIVE_INT, default=None, help="Track only the first N frames.")
 @click.option(
     "--large-motion",
     is_flag=True,

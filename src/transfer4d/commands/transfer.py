@@ -18,6 +18,7 @@ import click
 import numpy as np
 
 from transfer4d.artefacts import load_npz, record_capture_path, recorded_capture_path, write_json
+from transfer4d.commands._common import POSITIVE
 from transfer4d.errors import ArtefactError, InputError
 
 log = logging.getLogger(__name__)
@@ -165,7 +166,7 @@ def _target(spec: str, capture_gt, source_frame: int):
     "the embedding left them, possibly outside the mesh).",
 )
 @click.option(
-    "--fps", type=float, default=None, help="Frame rate of the animation (default: the capture's, or 30)."
+    "--fps", type=POSITIVE, default=None, help="Frame rate of the animation (default: the capture's, or 30)."
 )
 def command(
     out: Path,
