@@ -139,10 +139,12 @@ def image_flow(
 ) -> tuple[np.ndarray, np.ndarray]:
     """DIS flow a → b and b → a of two (H, W) uint8 images: two (H, W, 2) float32 arrays of (dx, dy) pixels.
 
-    The images are zero-padded to at least ``min_size_px`` a side: DIS sizes its pyramid by the image, and a
-    small crop would get too few levels to find displacements of more than a few patch widths."""
+    The longer side is zero-padded to at least ``min_size_px``: DIS sizes its pyramid by the image's longer
+    side, and a small crop would get too few levels to find displacements of more than a few patch widths
+    (padding one side only costs less than padding both)."""
     h, w = image_a.shape
-    pad = ((0, max(min_size_px - h, 0)), (0, max(min_size_px - w, 0)))
+    grow = max(min_size_px - max(h, w), 0)
+    pad = ((0, 0), (0, grow)) if w >= h else ((0, grow), (0, 0))
     a, b = np.pad(image_a, pad), np.pad(image_b, pad)
     dis = _dis(preset)
     forward = dis.calc(a, b, None)[:h, :w]
