@@ -91,13 +91,28 @@ def capture_options(func):
     return func
 
 
+def prepare_out(folder: Path) -> Path:
+    """Create the output folder (and its parents) now, before any work: a folder that cannot be created or written
+    is one error at the start, not after a whole stage ran."""
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise InputError(f"{folder}: cannot be an output folder (a file is in the way)") from None
+    except OSError as exc:
+        raise InputError(f"{folder}: cannot create the output folder ({exc.strerror})") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{folder}: output folder is not writable")
+    return folder
+
+
 @contextmanager
 def atomic_directory(target: Path, *, overwrite: bool):
     """Yield a temporary folder beside ``target``; on success it replaces ``target`` (never half-written)."""
     target = Path(target)
     if target.exists() and any(target.iterdir()) and not overwrite:
         raise InputError(f"{target}: folder exists and is not empty; pass --overwrite to replace it")
-    target.parent.mkdir(parents=True, exist_ok=True)
+    prepare_out(target.parent)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
     try:
         yield tmp

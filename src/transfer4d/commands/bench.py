@@ -19,7 +19,7 @@ from pathlib import Path
 import click
 
 from transfer4d.artefacts import read_json, write_json
-from transfer4d.commands._common import out_option
+from transfer4d.commands._common import out_option, prepare_out
 from transfer4d.errors import ArtefactError, InputError
 
 
@@ -103,7 +103,7 @@ def command(suite_name, anime_dir, anime_frames, jobs, only, report_only, out) -
     if jobs is not None and jobs < 1:
         raise InputError(f"--jobs must be ≥ 1, got {jobs}")
     jobs = jobs or os.cpu_count() or 1
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_out(out)
     start = time.perf_counter()
     argv = ["t4d", "bench", *sys.argv[2:]] if len(sys.argv) > 1 and sys.argv[1] == "bench" else None
     meta = {

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from transfer4d.commands._common import POSITIVE, POSITIVE_INT, SOURCE_FRAME, out_option
+from transfer4d.commands._common import POSITIVE, POSITIVE_INT, SOURCE_FRAME, out_option, prepare_out
 from transfer4d.errors import InputError
 from transfer4d.pipeline import STAGE_ORDER, RunConfig, run_pipeline, summary_rows
 
@@ -62,6 +62,7 @@ def execute_run(
         if value is not None and value is not False:
             stages[SHORTCUTS[key]][key] = value
     config = RunConfig(capture=Path(capture), target=str(target), out=out, stages=stages)
+    prepare_out(out)
     outcomes = run_pipeline(config, from_stage=from_stage)
     if viewer:
         from transfer4d.viewer.page import write_viewer

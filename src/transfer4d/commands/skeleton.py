@@ -15,7 +15,7 @@ from pathlib import Path
 import click
 
 from transfer4d.artefacts import record_capture_path, recorded_capture_path, write_json
-from transfer4d.commands._common import POSITIVE, POSITIVE_INT
+from transfer4d.commands._common import POSITIVE, POSITIVE_INT, prepare_out
 from transfer4d.errors import ArtefactError, InputError
 from transfer4d.progress import progress_bar
 
@@ -98,7 +98,7 @@ def command(
         raise InputError(f"--iterations must be at least 1, got {iterations}")
     if not 0 < eps_split < 1:
         raise InputError(f"--eps-split must be in (0, 1), got {eps_split}")
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_out(out)
     gt = None
     if from_gt is not None:
         from transfer4d.io.capture import read_capture

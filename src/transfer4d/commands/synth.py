@@ -9,7 +9,14 @@ from pathlib import Path
 import click
 import numpy as np
 
-from transfer4d.commands._common import POSITIVE, POSITIVE_INT, FiniteFloat, atomic_directory, out_option
+from transfer4d.commands._common import (
+    POSITIVE,
+    POSITIVE_INT,
+    FiniteFloat,
+    atomic_directory,
+    out_option,
+    prepare_out,
+)
 from transfer4d.errors import InputError
 from transfer4d.io.capture import write_capture_folder
 from transfer4d.io.ground_truth import GT_FILENAME, load_ground_truth, save_ground_truth
@@ -157,6 +164,7 @@ def command(
             click.echo(f"{family}: presets {', '.join(presets)}")
         click.echo(f"motions: {', '.join(_motion_names())}")
         return
+    prepare_out(out.parent)  # before rendering: a folder that cannot be written fails now, not after the work
     if target_of is not None:
         if preset is None:
             raise InputError("--target-of needs --preset (the other family member, e.g. --preset cow)")

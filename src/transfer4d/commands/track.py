@@ -17,6 +17,7 @@ from transfer4d.commands._common import (
     SOURCE_FRAME,
     capture_options,
     out_option,
+    prepare_out,
 )
 from transfer4d.errors import InputError
 from transfer4d.progress import progress_bar
@@ -118,6 +119,7 @@ def command(
     auto_source = source_frame == "auto"
 
     capture = read_capture(capture_path, intrinsics=intrinsics, depth_scale=depth_scale)
+    prepare_out(out)
     if max_frames is not None:
         capture = _first_frames(capture, max_frames)
     settings = TrackSettings(
@@ -149,7 +151,6 @@ def command(
         result = run_track(capture, settings=settings, progress=progress, gt=gt)
     if auto_source:  # resolved above (the ground truth is read for that frame only)
         result.metrics.update(source_frame_auto=True, source_frame_select_s=float(select_s))
-    out.mkdir(parents=True, exist_ok=True)
     save_track(out / "track.npz", result.track, graph=result.graph)
     write_json(out / "track_metrics.json", result.metrics)
     record_capture_path(out, capture_path, intrinsics=intrinsics, depth_scale=depth_scale)

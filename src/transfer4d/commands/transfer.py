@@ -18,7 +18,7 @@ import click
 import numpy as np
 
 from transfer4d.artefacts import load_npz, record_capture_path, recorded_capture_path, write_json
-from transfer4d.commands._common import POSITIVE
+from transfer4d.commands._common import POSITIVE, prepare_out
 from transfer4d.errors import ArtefactError, InputError
 
 log = logging.getLogger(__name__)
@@ -207,7 +207,7 @@ def command(
         retarget=retarget,
         merge_unembedded=merge_unembedded,
     )
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_out(out)
     skeleton, frame, capture, capture_gt = _source_skeleton(out, from_gt, source_frame)
     if from_gt is not None and not (out / "capture.json").is_file():
         record_capture_path(out, from_gt)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import logging
 import re
+import zipfile
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -32,6 +34,9 @@ def frame_number(path: Path) -> int | None:
 
 
 def sorted_frames(folder: Path) -> list[Path]:
+    broken = [p for p in folder.iterdir() if p.is_symlink() and not p.exists()]
+    if broken:
+        raise InputError(f"{broken[0]}: broken link (its target does not exist)")
     files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
     return sorted(files, key=lambda p: (frame_number(p) is None, frame_number(p) or 0, p.name))
 
@@ -40,7 +45,9 @@ def _open_image(path: Path) -> Image.Image:
     try:
         image = Image.open(path)
         image.load()
-    except (UnidentifiedImageError, OSError, SyntaxError) as exc:
+    except Image.DecompressionBombError:
+        raise InputError(f"{path}: the header claims an implausibly large image; not a depth or colour frame") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
         raise InputError(f"{path}: unreadable image ({exc})") from None
     return image
 
@@ -167,11 +174,12 @@ def _read_stack(path: Path, depth_scale: float) -> tuple[np.ndarray, np.ndarray 
                     )
                 array = data[key]
                 K = next((data[k] for k in ("K", "intrinsics") if k in keys), None)
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: unreadable depth stack ({exc})") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        reason = str(exc) or type(exc).__name__
+        raise InputError(f"{path}: unreadable depth stack ({reason}; not a NumPy .npy/.npz file?)") from None
     if array.ndim == 2:
         array = array[None]
-    if array.ndim != 3 or array.shape[0] == 0:
+    if array.ndim != 3 or 0 in array.shape:
         raise InputError(f"{path}: depth stack must be (T, H, W) or (H, W), got shape {array.shape}")
     if np.issubdtype(array.dtype, np.integer):
         depth = array.astype(np.float32) * np.float32(depth_scale)
@@ -233,10 +241,23 @@ def read_capture(
                 f"but the depth frames are {depth.shape[2]}×{depth.shape[1]}"
             )
         K = info.K
+    else:
+        K = _valid_stack_intrinsics(K, path)
     log.info("read %d frames of %d×%d from %s", depth.shape[0], depth.shape[2], depth.shape[1], path)
     return Capture(
         depth_m=depth, K=K, frame_names=names, masks=masks, mask_present=present, source=str(path), color=color
     )
+
+
+def _valid_stack_intrinsics(K: np.ndarray, path: Path) -> np.ndarray:
+    """A depth stack's own K: finite, positive focal lengths, last row 0 0 1 (the checks of an intrinsics file)."""
+    if not np.all(np.isfinite(K)):
+        raise InputError(f"{path}: the stack's K contains non-finite numbers")
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise InputError(f"{path}: the stack's K needs positive focal lengths (fx={K[0, 0]:g}, fy={K[1, 1]:g})")
+    if not np.allclose(K[2], [0.0, 0.0, 1.0]):
+        raise InputError(f"{path}: the stack's K is not an intrinsic matrix (last row must be 0 0 1)")
+    return K
 
 
 def write_capture_folder(

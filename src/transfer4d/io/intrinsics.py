@@ -58,7 +58,9 @@ def _read_text(path: Path) -> Intrinsics:
 
 def _read_json(path: Path) -> Intrinsics:
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a UTF-8 text file (intrinsics JSON must be UTF-8)") from None
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: invalid JSON ({exc.msg} at line {exc.lineno})") from None
     if not isinstance(data, dict):
@@ -66,11 +68,16 @@ def _read_json(path: Path) -> Intrinsics:
     missing = [k for k in ("fx", "fy", "cx", "cy") if k not in data]
     if missing:
         raise InputError(f"{path}: missing {', '.join(missing)} (need fx, fy, cx, cy, width, height)")
-    try:
-        fx, fy, cx, cy = (float(data[k]) for k in ("fx", "fy", "cx", "cy"))
-        size = (int(data["height"]), int(data["width"])) if "width" in data and "height" in data else None
-    except (TypeError, ValueError):
-        raise InputError(f"{path}: fx, fy, cx, cy, width, height must be numbers") from None
+    numbers = {k: data[k] for k in ("fx", "fy", "cx", "cy", "width", "height") if k in data}
+    for key, value in numbers.items():
+        # bool is an int in Python, and json reads 1e400 as inf: neither is an intrinsic
+        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
+            raise InputError(f"{path}: {key} must be a finite number, got {value!r}")
+    for key in ("width", "height"):
+        if key in numbers and (numbers[key] <= 0 or numbers[key] != int(numbers[key])):
+            raise InputError(f"{path}: {key} must be a positive whole number of pixels, got {numbers[key]!r}")
+    fx, fy, cx, cy = (float(numbers[k]) for k in ("fx", "fy", "cx", "cy"))
+    size = (int(numbers["height"]), int(numbers["width"])) if "width" in numbers and "height" in numbers else None
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     return Intrinsics(_validate(K, path), size, path)
 

@@ -1,0 +1,177 @@
+"""Bad inputs a user can hand the readers: each gets one `t4d: error:` line naming the file (exit 2), never a
+traceback, never exit 0 with a wrong result; and random bytes in every reader's format (hypothesis) end in a
+record or an InputError, nothing else."""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from PIL import Image
+
+from conftest import K_SMALL, write_depth_folder
+from transfer4d.cli import main
+from transfer4d.errors import InputError
+from transfer4d.io.capture import read_capture
+from transfer4d.io.intrinsics import read_intrinsics
+
+
+def _png_header_only(width: int, height: int) -> bytes:
+    """A 16-bit greyscale PNG whose header claims width × height but holds almost no data."""
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    header = struct.pack(">IIBBBBB", width, height, 16, 0, 0, 0, 0)
+    body = chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(b"\0" * 10)) + chunk(b"IEND", b"")
+    return b"\x89PNG\r\n\x1a\n" + body
+
+
+def _folder(tmp_path, intrinsics: str | None = None, name="intrinsics.json"):
+    folder = write_depth_folder(tmp_path / "cap", np.full((2, 24, 32), 1500, dtype=np.uint16), K=None)
+    if intrinsics is not None:
+        (folder / name).write_bytes(intrinsics.encode("utf-8") if isinstance(intrinsics, str) else intrinsics)
+    return folder
+
+
+def _case_garbage_npz(tmp_path):
+    (tmp_path / "g.npz").write_bytes(b"PK\x03\x04garbage" * 10)
+    return tmp_path / "g.npz"
+
+
+def _case_empty_npy(tmp_path):
+    (tmp_path / "e.npy").write_bytes(b"")
+    return tmp_path / "e.npy"
+
+
+def _case_zero_size_stack(tmp_path):
+    np.savez(tmp_path / "z.npz", depth=np.zeros((2, 0, 32), np.uint16), K=K_SMALL)
+    return tmp_path / "z.npz"
+
+
+def _case_nan_k(tmp_path):
+    K = K_SMALL.copy()
+    K[0, 0] = np.nan
+    np.savez(tmp_path / "k.npz", depth=np.full((2, 24, 32), 1500, np.uint16), K=K)
+    return tmp_path / "k.npz"
+
+
+def _case_bomb(tmp_path):
+    folder = _folder(tmp_path)
+    np.savetxt(folder / "intrinsics.txt", K_SMALL)
+    (folder / "depth" / "frame_0.png").write_bytes(_png_header_only(20000, 10000))
+    return folder
+
+
+def _case_not_utf8(tmp_path):
+    return _folder(tmp_path, b'\xff\xfe{"fx": 1}')
+
+
+def _case_huge_height(tmp_path):
+    return _folder(tmp_path, '{"fx": 60, "fy": 60, "cx": 16, "cy": 12, "width": 32, "height": 1e400}')
+
+
+def _case_bool_fx(tmp_path):
+    return _folder(tmp_path, '{"fx": true, "fy": 60, "cx": 16, "cy": 12}')
+
+
+def _case_dangling_link(tmp_path):
+    folder = _folder(tmp_path)
+    np.savetxt(folder / "intrinsics.txt", K_SMALL)
+    os.symlink(tmp_path / "nowhere.png", folder / "depth" / "frame_7.png")
+    return folder
+
+
+CASES = [
+    (_case_garbage_npz, "unreadable depth stack"),
+    (_case_empty_npy, "unreadable depth stack"),
+    (_case_zero_size_stack, "depth stack must be (T, H, W)"),
+    (_case_nan_k, "K contains non-finite numbers"),
+    (_case_bomb, "implausibly large image"),
+    (_case_not_utf8, "not a UTF-8 text file"),
+    (_case_huge_height, "height must be a finite number"),
+    (_case_bool_fx, "fx must be a finite number, got True"),
+    (_case_dangling_link, "broken link"),
+]
+
+
+@pytest.mark.parametrize("build, message", CASES, ids=[c[0].__name__[6:] for c in CASES])
+def test_bad_capture_is_one_error_line_naming_the_file(build, message, tmp_path, capsys):
+    path = build(tmp_path)
+    assert main(["info", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("t4d: error: ") and err.count("\n") == 1, err
+    assert message in err and "Traceback" not in err, err
+
+
+def test_output_folder_that_cannot_be_created_fails_before_the_work(tmp_path, capsys):
+    capture = _folder(tmp_path)
+    np.savetxt(capture / "intrinsics.txt", K_SMALL)
+    (tmp_path / "file").write_text("a file where a folder should go")
+    assert main(["track", str(capture), "-o", str(tmp_path / "file" / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot" in err and "output folder" in err and err.count("\n") == 1, err
+
+
+_FUZZ = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+@_FUZZ
+@given(data=st.binary(max_size=300), suffix=st.sampled_from([".npz", ".npy"]))
+def test_random_bytes_as_a_depth_stack(tmp_path, data, suffix):
+    path = tmp_path / f"stack{suffix}"
+    path.write_bytes(data)
+    try:
+        read_capture(path)
+    except InputError:
+        pass
+
+
+@_FUZZ
+@given(data=st.binary(max_size=300))
+def test_random_bytes_as_a_depth_png(tmp_path, data):
+    folder = tmp_path / "cap"
+    (folder / "depth").mkdir(parents=True, exist_ok=True)
+    np.savetxt(folder / "intrinsics.txt", K_SMALL)
+    (folder / "depth" / "frame_0.png").write_bytes(b"\x89PNG\r\n\x1a\n" + data)
+    try:
+        read_capture(folder)
+    except InputError:
+        pass
+
+
+_JSON_VALUES = st.one_of(
+    st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True), st.text(max_size=5),
+    st.lists(st.integers(), max_size=3),
+)  # fmt: skip
+
+
+@_FUZZ
+@given(
+    fields=st.dictionaries(st.sampled_from(["fx", "fy", "cx", "cy", "width", "height", "x"]), _JSON_VALUES),
+    raw=st.binary(max_size=80),
+    as_json=st.booleans(),
+)
+def test_random_intrinsics(tmp_path, fields, raw, as_json):
+    path = tmp_path / ("intrinsics.json" if as_json else "intrinsics.txt")
+    path.write_bytes(json.dumps(fields).encode() if as_json else raw)
+    try:
+        info = read_intrinsics(path)
+    except InputError:
+        return
+    assert np.isfinite(info.K).all() and info.K[0, 0] > 0 and info.K[1, 1] > 0
+
+
+def test_a_valid_capture_still_reads(tmp_path):
+    """The checks above refuse only what is wrong."""
+    folder = _folder(tmp_path)
+    np.savetxt(folder / "intrinsics.txt", K_SMALL)
+    Image.fromarray(np.full((24, 32), 1400, np.uint16)).save(folder / "depth" / "frame_9.png")
+    capture = read_capture(folder)
+    assert capture.num_frames == 3 and capture.image_size == (24, 32)
