@@ -34,9 +34,9 @@ MOOSE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "moose_
 
 
 def _first(capture, gt, n):
-    from transfer4d.commands.track import _first_frames
+    from transfer4d.commands.track import _first_frames, _first_gt_frames
 
-    return _first_frames(capture, gt, n)
+    return _first_frames(capture, n), _first_gt_frames(gt, min(n, capture.num_frames))
 
 
 def _summary(metrics: dict) -> dict:
@@ -91,10 +91,11 @@ def bench_bear(args) -> list[tuple[str, dict]]:
         preset="bear",
         motion="walk",
         frames=args.frames,
-        vertices=30000,
+        vertices=args.vertices or 30000,
         noise="kinect",
         distance_m=2.1,
         seed=args.seed,
+        image_size=(args.height, args.width),
     )
     print(f"synthesised {args.frames} frames in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     settings = TrackSettings(sigma_m=args.sigma)
@@ -124,7 +125,7 @@ def bench_families(args) -> list[tuple[str, dict]]:
                 family=family,
                 motion=motion,
                 frames=args.frames,
-                vertices=args.vertices,
+                vertices=args.vertices or 20000,
                 noise="kinect",
                 seed=args.seed,
                 image_size=(args.height, args.width),
@@ -172,7 +173,7 @@ def main(argv=None) -> int:
     p.add_argument("--sgd-frames", type=int, default=30)
     p.add_argument("--sigma", type=float, default=None)
     p.add_argument("--sgd-only", action="store_true", help="bear: only the SGD reference run")
-    p.add_argument("--vertices", type=int, default=20000)
+    p.add_argument("--vertices", type=int, default=None, help="complete-mesh vertices (bear 30000, else 20000)")
     p.add_argument("--height", type=int, default=576)
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--seed", type=int, default=0)

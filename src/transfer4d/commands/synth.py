@@ -25,12 +25,6 @@ from transfer4d.progress import progress_bar
 log = logging.getLogger(__name__)
 
 
-def _family_names() -> list[str]:
-    from transfer4d.synth.creatures import FAMILIES
-
-    return list(FAMILIES)
-
-
 def _motion_names() -> list[str]:
     from transfer4d.synth.motions import MOTIONS
 

@@ -84,11 +84,6 @@ def _fraction_by_owner(ins: np.ndarray, owner: np.ndarray, J: int) -> np.ndarray
     return np.where(total > 0, hits / np.maximum(total, 1), 1.0)
 
 
-def _bone_inside_fraction(V, F, joints, parents, step) -> np.ndarray:
-    pts, owner, _ = bone_samples(joints, parents, step=step)
-    return _fraction_by_owner(inside(V, F, pts), owner, joints.shape[0])
-
-
 def _articulation(initial: np.ndarray, final: np.ndarray, parents: np.ndarray) -> float:
     """Mean bone-direction change (radians, bone-length weighted) once the best similarity is
     removed: how much

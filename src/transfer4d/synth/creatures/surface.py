@@ -72,15 +72,6 @@ def lipschitz(prims: dict) -> np.ndarray:
     return 1.0 + np.where(length > 1e-12, slope, 0.0)
 
 
-def field_at(points: np.ndarray, prims: dict) -> np.ndarray:
-    """Full smooth-union field at ``points`` (N, 3) → (N,) metres (no culling; for small point sets)."""
-    f = np.full(points.shape[0], np.inf)
-    for i in range(len(prims["ra"])):
-        d = primitive_distance(points, prims, i)
-        f = d if i == 0 else smin(f, d, prims["blend"][i])
-    return f
-
-
 def _bounds(prims: dict, pad: float) -> tuple[np.ndarray, np.ndarray]:
     reach = np.maximum(prims["ra"], prims["rb"])[:, None] * prims["scale"]
     lo = np.minimum(prims["a"], prims["b"]) - reach

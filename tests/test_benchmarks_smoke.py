@@ -1,0 +1,31 @@
+"""Each quick benchmark script runs end to end on a tiny configuration (a script that crashes is found here, not
+by the person who needs its figures). The figures themselves are reported by running the scripts, not tested."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+@pytest.mark.parametrize(
+    "script, args, expect",
+    [
+        # the bear case used to crash when it cut the capture to the reference optimiser's frames
+        ("bench_track.py", ["bear", "--frames", "3", "--sgd-frames", "2", "--height", "144", "--width", "160",
+                            "--vertices", "4000"], "SGD, published setting"),
+        ("bench_render.py", ["--faces", "2000", "--repeats", "1", "--frames", "2"], "ms/frame"),
+        ("bench_creatures.py", ["--vertices", "5000", "--repeats", "1"], "hexapod"),
+    ],  # fmt: skip
+    ids=["bench_track-bear", "bench_render", "bench_creatures"],
+)
+def test_benchmark_script_runs(script, args, expect):
+    proc = subprocess.run(
+        [sys.executable, str(BENCHMARKS / script), *args], capture_output=True, text=True, timeout=300, check=False
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert expect in proc.stdout, proc.stdout[-2000:]
