@@ -175,3 +175,47 @@ def test_a_valid_capture_still_reads(tmp_path):
     Image.fromarray(np.full((24, 32), 1400, np.uint16)).save(folder / "depth" / "frame_9.png")
     capture = read_capture(folder)
     assert capture.num_frames == 3 and capture.image_size == (24, 32)
+
+
+def _small_track():
+    from transfer4d.records import Track
+
+    V, T, N = 4, 3, 2
+    vertices = np.array([[0, 0, 1], [0.1, 0, 1], [0, 0.1, 1], [0.1, 0.1, 1.0]])
+    return Track(
+        vertices=vertices, faces=np.array([[0, 1, 2], [1, 3, 2]]), normals=np.tile([0, 0, -1.0], (V, 1)),
+        source_frame=0, vertex_pixel=np.zeros((V, 2), np.int64), trajectory=np.stack([vertices] * T),
+        node_positions=vertices[:N], node_edges=np.array([[0, 1]]), node_rotations=np.tile(np.eye(3), (T, N, 1, 1)),
+        node_translations=np.zeros((T, N, 3)),
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"faces": np.array([[0, 1, 10_000_000]])}, "faces index vertices outside 0..3"),
+        ({"trajectory": np.full((3, 4, 3), np.nan)}, "trajectory contains NaN"),
+        ({"node_edges": np.array([[0, 5]])}, "node_edges index nodes outside"),
+        ({"source_frame": np.array(7)}, "source_frame 7 outside 0..2"),
+    ],
+)
+def test_a_damaged_track_is_refused_on_load(tmp_path, capsys, change, message):
+    from transfer4d.track.track import save_track, track_arrays
+
+    out = tmp_path / "run"
+    out.mkdir()
+    save_track(out / "track.npz", _small_track())
+    arrays = {**track_arrays(_small_track()), **change}
+    np.savez(out / "track.npz", **arrays)
+    assert main(["skeleton", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "track.npz" in err and message in err, err
+
+
+def test_a_garbage_track_archive_is_one_error(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "track.npz").write_bytes(b"PK\x03\x04" + b"\x00" * 50)
+    assert main(["skeleton", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not a readable .npz archive" in err, err

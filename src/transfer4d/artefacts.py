@@ -11,6 +11,7 @@ import json
 import os
 import tempfile
 import zipfile
+import zlib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
@@ -88,8 +89,9 @@ def load_npz(
         with np.load(path, allow_pickle=False) as data:
             present = set(data.files)
             arrays = {k: data[k] for k in data.files if k not in skip}
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise ArtefactError(f"{path}: not a readable .npz archive ({exc})") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        reason = str(exc) or type(exc).__name__
+        raise ArtefactError(f"{path}: not a readable .npz archive ({reason})") from None
     missing = [k for k in required if k not in present]
     if missing:
         raise ArtefactError(f"{path}: missing keys {', '.join(missing)}")

@@ -317,7 +317,7 @@ def load_track(path) -> Track:
 
     a = load_npz(path, required=TRACK_KEYS)
     try:
-        return Track(
+        track = Track(
             vertices=np.asarray(a["vertices"], dtype=np.float64),
             faces=np.asarray(a["faces"], dtype=np.int64),
             normals=np.asarray(a["normals"], dtype=np.float64),
@@ -331,3 +331,24 @@ def load_track(path) -> Track:
         )
     except ShapeError as exc:
         raise ArtefactError(f"{path}: inconsistent track arrays ({exc})") from None
+    _check_track_values(track, path)
+    return track
+
+
+def _check_track_values(tr: Track, path) -> None:
+    """What shapes cannot say: indices within range and finite positions (a NaN would surface seconds later as
+    'SVD did not converge' in the skeleton stage)."""
+    from transfer4d.errors import ArtefactError
+
+    V, T = tr.vertices.shape[0], tr.trajectory.shape[0]
+    N = tr.node_positions.shape[0]
+    if tr.faces.size and (tr.faces.min() < 0 or tr.faces.max() >= V):
+        raise ArtefactError(f"{path}: faces index vertices outside 0..{V - 1}")
+    if tr.node_edges.size and (tr.node_edges.min() < 0 or tr.node_edges.max() >= N):
+        raise ArtefactError(f"{path}: node_edges index nodes outside 0..{N - 1}")
+    if not 0 <= tr.source_frame < T:
+        raise ArtefactError(f"{path}: source_frame {tr.source_frame} outside 0..{T - 1}")
+    for name in ("vertices", "trajectory", "node_positions", "node_rotations", "node_translations"):
+        values = getattr(tr, name)
+        if not np.isfinite(values).all():
+            raise ArtefactError(f"{path}: {name} contains NaN or infinite values")
