@@ -219,3 +219,19 @@ def test_a_garbage_track_archive_is_one_error(tmp_path, capsys):
     assert main(["skeleton", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "not a readable .npz archive" in err, err
+
+
+def test_a_track_too_small_for_a_skeleton_and_a_bad_capture_json(tmp_path, capsys):
+    from transfer4d.track.track import save_track
+
+    out = tmp_path / "run"
+    out.mkdir()
+    save_track(out / "track.npz", _small_track())
+    assert main(["skeleton", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no curve skeleton found for the tracked mesh (4 vertices" in err, err
+    (out / "capture.json").write_text("[1, 2]")
+    from transfer4d.artefacts import recorded_capture_path
+
+    with pytest.raises(InputError, match='expected a JSON object with "capture"'):
+        recorded_capture_path(out)

@@ -123,8 +123,10 @@ def read_json(path: str | os.PathLike):
         return json.loads(path.read_text())
     except FileNotFoundError:
         raise ArtefactError(f"{path}: file not found") from None
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ArtefactError(f"{path}: invalid JSON ({exc})") from None
+    except OSError as exc:
+        raise ArtefactError(f"{path}: unreadable ({exc.strerror})") from None
 
 
 def record_capture_path(
@@ -146,5 +148,8 @@ def record_capture_path(
 
 def recorded_capture_path(out_dir: str | os.PathLike) -> Path:
     """The capture folder recorded in ``OUT/capture.json``; ``ArtefactError`` if none was recorded."""
-    info = read_json(Path(out_dir) / "capture.json")
+    path = Path(out_dir) / "capture.json"
+    info = read_json(path)
+    if not isinstance(info, dict) or not isinstance(info.get("capture"), str):
+        raise ArtefactError(f'{path}: expected a JSON object with "capture": "<folder>", got {str(info)[:60]}')
     return Path(info["capture"])

@@ -194,6 +194,11 @@ def curve_skeleton(
         skel, mapping = graph.MSLS_skeleton_and_map(g, grow_thresh=grow_thresh)
     node_ids = np.asarray(list(skel.nodes()), dtype=np.int64)
     positions_all = np.asarray(skel.positions(), dtype=np.float64)
+    if node_ids.size == 0:
+        raise InputError(
+            f"no curve skeleton found for the tracked mesh ({len(V)} vertices, {len(F)} faces): too small or "
+            "degenerate (check the source frame's mask and depth range)"
+        )
     work_node = np.asarray(mapping, dtype=np.int64)[: len(work_V)]
     # Compact node indices (some may be unused after MSLS merges).
     remap = -np.ones(max(positions_all.shape[0], int(node_ids.max(initial=0)) + 1), dtype=np.int64)
