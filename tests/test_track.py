@@ -245,3 +245,18 @@ def test_flow_matches_are_used_only_where_they_say_more_than_the_prediction():
     assert _flow_needed(Matches(vid, swung, vid.size), start, FlowSettings())
     assert _flow_needed(gentle, start, FlowSettings(gate_m=0.0))  # gate off: always
     assert not _flow_needed(None, start, FlowSettings()) and not _flow_needed(Matches.empty(), start, FlowSettings())
+
+
+def test_stage_packages_export_their_entry_points():
+    import transfer4d.skeleton as skeleton_pkg
+    import transfer4d.track as track_pkg
+    import transfer4d.transfer as transfer_pkg
+    from transfer4d.skeleton.skeleton import skeletonize as skeletonize_impl
+    from transfer4d.track import TrackSettings as Settings
+    from transfer4d.track import run_track as entry
+
+    assert entry is run_track and Settings is TrackSettings
+    assert skeleton_pkg.skeletonize is skeletonize_impl and callable(transfer_pkg.transfer)
+    assert set(track_pkg.__all__) >= {"run_track", "TrackSettings", "load_track", "save_track"}
+    with pytest.raises(AttributeError):
+        track_pkg.no_such_entry_point  # noqa: B018

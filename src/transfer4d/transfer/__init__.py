@@ -1,0 +1,22 @@
+"""The transfer stage: embed the motion skeleton into a target mesh, skin it, retarget the motion, export.
+
+The stage's entry points, importable from the package (``from transfer4d.transfer import transfer``);
+loaded on first use, so that importing one module of the package does not load the whole stage.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_ENTRY_POINTS = {
+    "TransferSettings": "transfer4d.transfer.transfer",
+    "transfer": "transfer4d.transfer.transfer",
+}
+
+__all__ = sorted(_ENTRY_POINTS)
+
+
+def __getattr__(name: str):
+    if name in _ENTRY_POINTS:
+        return getattr(importlib.import_module(_ENTRY_POINTS[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
