@@ -46,7 +46,7 @@ SKELETON_KEYS = (
 
 @dataclass(frozen=True)
 class SkeletonSettings:
-    """Stage settings (defaults follow the issue / the Transfer4D paper where it gives values)."""
+    """Stage settings (defaults are the Transfer4D paper's values where it gives them)."""
 
     grow_thresh: int = 64  # MSLS separator growth limit
     max_skeleton_vertices: int = 10000  # simplify denser meshes before MSLS
