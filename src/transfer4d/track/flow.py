@@ -11,13 +11,15 @@ displacements are found), independently of the tracker's state:
 2. DIS flow (OpenCV, Kroeger et al. 2016) forward and backward; a pixel whose round trip misses by more than
    ``fb_max_px`` is dropped (occlusions, wrong matches);
 3. model vertices visible in the previous frame (their projection lands on depth within ``visible_m``) follow the
-   flow to a target pixel with depth: one match (vertex → 3-D target point) each;
+   flow from their exact projection: one match each, the point on the flow's sub-pixel ray at the depth of the
+   target pixel it lands on;
 4. a match whose displacement differs from the median displacement of its neighbouring matches by more than
    ``consistency_m`` is dropped (a match that disagrees with the locally smooth motion is an error, not a
    measurement to be averaged in).
 
 The solver (``GraphRegistration``) adds the kept matches as a point-to-point term with robust (IRLS) weights, in
 the same Gauss–Newton energy as the data and ARAP terms, and drops matches that the fitted motion cannot explain.
+The track loop leaves a frame's matches out where its predicted pose already agrees with them (``gate_m``).
 """
 
 from __future__ import annotations
