@@ -256,7 +256,9 @@ def test_stage_packages_export_their_entry_points():
     from transfer4d.track import run_track as entry
 
     assert entry is run_track and Settings is TrackSettings
-    assert skeleton_pkg.skeletonize is skeletonize_impl and callable(transfer_pkg.transfer)
+    from transfer4d.transfer.transfer import transfer as transfer_impl
+
+    assert skeleton_pkg.skeletonize is skeletonize_impl and transfer_pkg.run_transfer is transfer_impl
     assert set(track_pkg.__all__) >= {"run_track", "TrackSettings", "load_track", "save_track"}
     with pytest.raises(AttributeError):
         track_pkg.no_such_entry_point  # noqa: B018

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import importlib
 
+# names of submodules (``track``, ``transfer``) are not entry points: importing the submodule binds the name to it
+
 _ENTRY_POINTS = {
     "SkeletonSettings": "transfer4d.skeleton.skeleton",
     "skeletonize": "transfer4d.skeleton.skeleton",

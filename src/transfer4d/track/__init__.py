@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import importlib
 
+# names of submodules (``track``, ``transfer``) are not entry points: importing the submodule binds the name to it
+
 _ENTRY_POINTS = {
     "TrackSettings": "transfer4d.track.settings",
     "run_track": "transfer4d.track.track",
-    "track": "transfer4d.track.track",
     "save_track": "transfer4d.track.track",
     "load_track": "transfer4d.track.track",
 }

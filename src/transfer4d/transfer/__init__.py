@@ -1,6 +1,6 @@
 """The transfer stage: embed the motion skeleton into a target mesh, skin it, retarget the motion, export.
 
-The stage's entry points, importable from the package (``from transfer4d.transfer import transfer``);
+The stage's entry points, importable from the package (``from transfer4d.transfer import run_transfer``);
 loaded on first use, so that importing one module of the package does not load the whole stage.
 """
 
@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import importlib
 
+# names of submodules (``track``, ``transfer``) are not entry points: importing the submodule binds the name to it
+
 _ENTRY_POINTS = {
     "TransferSettings": "transfer4d.transfer.transfer",
-    "transfer": "transfer4d.transfer.transfer",
+    "run_transfer": "transfer4d.transfer.transfer",
 }
 
 __all__ = sorted(_ENTRY_POINTS)

@@ -273,3 +273,8 @@ def transfer(
         vertices=vertices,
         seconds=seconds,
     )
+
+
+# the stage's entry point under the package-level name (``from transfer4d.transfer import run_transfer``): the
+# package cannot export ``transfer`` itself, which is also the name of this module
+run_transfer = transfer
