@@ -6,9 +6,7 @@ loaded on first use, so that importing one module of the package does not load t
 
 from __future__ import annotations
 
-import importlib
-
-# names of submodules (``track``, ``transfer``) are not entry points: importing the submodule binds the name to it
+from transfer4d._entry_points import lazy_attributes
 
 _ENTRY_POINTS = {
     "TrackSettings": "transfer4d.track.settings",
@@ -18,9 +16,4 @@ _ENTRY_POINTS = {
 }
 
 __all__ = sorted(_ENTRY_POINTS)
-
-
-def __getattr__(name: str):
-    if name in _ENTRY_POINTS:
-        return getattr(importlib.import_module(_ENTRY_POINTS[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_attributes(__name__, _ENTRY_POINTS)
