@@ -129,12 +129,14 @@ class FrameFitter:
             m.vertices, m.normals, self.graph, gn, seed=self.settings.seed + t, coarse_graph=coarse_graph
         )
 
-    def is_distant(self, mask: np.ndarray, R0, T0) -> tuple[bool, float]:
-        """Whether the frame's silhouette overlaps the starting pose's less than ``distant_iou`` (and that overlap)."""
+    def is_distant(self, mask: np.ndarray, R0, T0, start: np.ndarray | None = None) -> tuple[bool, float]:
+        """Whether the frame's silhouette overlaps the starting pose's less than ``distant_iou`` (and that overlap).
+
+        start : the vertices deformed by (R0, T0), if the caller has them already"""
         s = self.settings
         if s.solver != "gn" or s.large_motion or s.distant_iou <= 0:
             return False, float("nan")
-        q0 = quick_iou(self.deform(R0, T0), mask, self.K)
+        q0 = quick_iou(self.deform(R0, T0) if start is None else start, mask, self.K)
         return q0 < s.distant_iou, q0
 
     def local(self, target: TargetFrame, mask: np.ndarray, R0, T0) -> FrameFit:
@@ -176,13 +178,14 @@ class FrameFitter:
         return fit.quick_iou < s.poor_iou and fit.quick_iou < previous_quick - s.retry_drop
 
     def fit(
-        self, t: int, target: TargetFrame, mask: np.ndarray, R0, T0, previous_quick: float
+        self, t: int, target: TargetFrame, mask: np.ndarray, R0, T0, previous_quick: float, start=None
     ) -> tuple[FrameFit, list[FrameFit]]:
         """Fit frame ``t`` from the starting node transforms (R0, T0): the kept fit and every fit tried.
 
         previous_quick : the quick check of the neighbouring (previous in tracking order) frame
+        start          : (V, 3) the vertices deformed by (R0, T0), if the caller has them already
         """
-        distant, q0 = self.is_distant(mask, R0, T0)
+        distant, q0 = self.is_distant(mask, R0, T0, start)
         if distant:
             log.info("frame %d: silhouette overlap at start %.3f: registered as a distant frame", t, q0)
             tried = self.distant(t, target, mask, R0, T0)

@@ -162,9 +162,10 @@ def run_track(
         already = (prev2 >= s) if t > s else (prev2 <= s)
         if predict and 0 <= prev2 < T and already:
             R0, T0 = predict_constant_velocity(rotations[prev2], translations[prev2], R0, T0)
-        if use_flow and not _flow_needed(target.matches, fitter.deform(R0, T0), settings.flow_settings):
+        start = fitter.deform(R0, T0) if use_flow else None  # the predicted pose, for the gate and the fitter
+        if use_flow and not _flow_needed(target.matches, start, settings.flow_settings):
             target.matches = None  # the prediction already agrees with the flow: its matches would add only noise
-        fit, fits = fitter.fit(t, target, masks[t], R0, T0, quick[prev])
+        fit, fits = fitter.fit(t, target, masks[t], R0, T0, quick[prev], start)
         if len(fits) > 1:
             tried[int(t)] = [f.strategy for f in fits]
         if use_flow and target.matches is not None:
