@@ -1,6 +1,6 @@
 """Render frames of a run's animated target, shaded by edge stretch, to look at the result (not just numbers).
 
-    .venv/bin/python benchmarks/render_transfer.py OUT --target MESH -o PNG [--frames 0,12,24] [--retarget delta]
+    .venv/bin/python benchmarks/render_transfer.py OUT --target MESH -o PNG [--frames 0,12,24] [--up +y]
 
 Re-runs the transfer of ``OUT/skeleton.npz`` onto MESH in-process (the same ``transfer`` call as ``t4d
 transfer``) and draws, per chosen frame (default: first, worst-stretch, last), the animated target seen from the
@@ -56,17 +56,19 @@ def _panel(V, F, vertex_stretch, K, H, W) -> np.ndarray:
     return (255 * img).astype(np.uint8)
 
 
-def render(out: Path, target: Path, png: Path, *, frames=None, retarget: str = "delta") -> dict:
+def render(out: Path, target: Path, png: Path, *, frames=None, retarget: str = "delta", up: str | None = None) -> dict:
     from PIL import Image, ImageDraw
 
     from transfer4d.io.mesh_io import read_mesh
     from transfer4d.metrics.transfer import edge_stretch
     from transfer4d.skeleton.skeleton import load_motion_skeleton
+    from transfer4d.transfer.prepare import parse_axis
     from transfer4d.transfer.transfer import TransferSettings, transfer
 
     skeleton = load_motion_skeleton(out / "skeleton.npz")
     V0, F0 = read_mesh(target)
-    r = transfer(skeleton, V0, F0, settings=TransferSettings(retarget=retarget), name=str(target))
+    settings = TransferSettings(retarget=retarget, up=parse_axis(up) if up else None)
+    r = transfer(skeleton, V0, F0, settings=settings, name=str(target))
     # seen from 3 sizes away, straight ahead (the capture's camera may be close or oblique)
     size = float(np.linalg.norm(np.ptp(r.rest_vertices, axis=0)))
     shift = np.array([0.0, 0.0, 3.0 * size]) - r.rest_vertices.mean(0)
@@ -107,9 +109,10 @@ def main() -> None:
     parser.add_argument("-o", "--png", type=Path, required=True)
     parser.add_argument("--frames", default=None, help="comma-separated frame numbers")
     parser.add_argument("--retarget", choices=["delta", "absolute"], default="delta")
+    parser.add_argument("--up", default=None, help="the target file's up axis, as for t4d transfer --up")
     args = parser.parse_args()
     frames = [int(x) for x in args.frames.split(",")] if args.frames else None
-    print(render(args.out, args.target, args.png, frames=frames, retarget=args.retarget))
+    print(render(args.out, args.target, args.png, frames=frames, retarget=args.retarget, up=args.up))
 
 
 if __name__ == "__main__":

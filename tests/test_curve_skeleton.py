@@ -93,3 +93,60 @@ def test_prune_short_leaf_branches():
     assert np.sum(p.degrees() == 1) == 3
     assert p.vertex_node[12] == p.vertex_node[5] and p.vertex_node[13] == p.vertex_node[5]
     assert prune_leaf_branches(s, max_prune_nodes=1).num_nodes == 19
+
+
+def _body_limb_spur(frames: int = 1, spur_turn_rad: float = 0.0):
+    """A tree of rings: a thick body along x (radius 0.2 m, 11 nodes), a leg hanging from its middle
+    (1 m, radius 0.05), and a 0.1 m spur (radius 0.05) on top; the spur turns about its junction by
+    ``spur_turn_rad`` × t at frame t. Returns (CurveSkeleton, vertices (V, 3), trajectory (T, V, 3), spur nodes)."""
+    body = np.stack([np.linspace(-1, 1, 11), np.zeros(11), np.zeros(11)], axis=1)
+    leg = np.stack([np.zeros(10), np.linspace(0.1, 1.0, 10), np.zeros(10)], axis=1)  # y down: hanging
+    spur = np.array([[0.0, -0.05, 0.0], [0.0, -0.1, 0.0]])
+    P = np.concatenate([body, leg, spur])
+    edges = [(i, i + 1) for i in range(10)] + [(5, 11)] + [(11 + i, 12 + i) for i in range(9)] + [(5, 21), (21, 22)]
+    ring = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    V, lab = [], []
+    for n, p in enumerate(P):
+        r, axis = (0.2, 0) if n < 11 else (0.05, 1)
+        circle = np.stack([np.zeros(24), np.cos(ring), np.sin(ring)], axis=1) * r
+        if axis == 1:
+            circle = circle[:, [1, 0, 2]]
+        V.append(p + circle)
+        lab.append(np.full(24, n))
+    V, lab = np.concatenate(V), np.concatenate(lab)
+    Y = np.repeat(V[None], frames, axis=0).copy()
+    on_spur = np.isin(lab, [21, 22])
+    for t in range(frames):
+        a = spur_turn_rad * t
+        R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        Y[t, on_spur] = (V[on_spur] - P[5]) @ R.T + P[5]
+    skel = CurveSkeleton(node_positions=P, edges=canonical_edges(np.array(edges)), vertex_node=lab)
+    return skel, V, Y
+
+
+def test_spur_that_does_not_stick_out_is_pruned_and_the_limb_stays():
+    from transfer4d.skeleton.cleanup import prune_spurs
+
+    skel, V, _ = _body_limb_spur()
+    pruned, kept, report = prune_spurs(skel, V)
+    assert report["spurs_removed"] == 1
+    assert np.sum(pruned.degrees() == 1) == 3  # the body's two ends and the leg's foot
+    assert 21 not in kept and 22 not in kept and 20 in kept  # the spur's nodes went, the foot stayed
+    np.testing.assert_array_equal(pruned.node_positions, skel.node_positions[kept])  # nodes did not move
+    assert len(pruned.edges) == pruned.num_nodes - 1
+    spur_vertices = np.isin(skel.vertex_node, [21, 22])
+    junction = int(np.flatnonzero(kept == 5)[0])
+    assert np.all(pruned.vertex_node[spur_vertices] == junction)  # the map stays complete
+
+
+def test_short_branch_that_moves_on_its_own_is_kept():
+    from transfer4d.skeleton.cleanup import prune_spurs
+    from transfer4d.skeleton.split import node_moments
+
+    skel, V, Y = _body_limb_spur(frames=6, spur_turn_rad=0.3)
+    moments = node_moments(V, Y, skel.vertex_node, skel.num_nodes)
+    _, kept, report = prune_spurs(skel, V, moments=moments, min_misfit_m=0.005)
+    assert report["spurs_removed"] == 0 and 22 in kept
+    still, _, _ = _body_limb_spur(frames=6, spur_turn_rad=0.0)
+    moments = node_moments(V, Y * 0 + V, skel.vertex_node, skel.num_nodes)
+    assert prune_spurs(still, V, moments=moments, min_misfit_m=0.005)[2]["spurs_removed"] == 1

@@ -71,3 +71,22 @@ def test_reposed_target_legs_spread_head_down(creature):
     # the spread toes were reached: far from where the straight-legged source put them
     for leg in ("front_left_toe", "hind_right_toe"):
         assert err[names.index(leg)] < 0.06
+
+
+def test_a_limb_ending_far_from_every_tip_of_the_target_is_reported():
+    """A capsule has two tips (its ends): the legs reaching them are hosted, a third limb ending in the middle
+    of the body is a part the target does not have."""
+    from transfer4d.transfer.embed import _limbs_without_a_tip
+    from transfer4d.transfer.fixtures import tube_mesh
+
+    V, F = tube_mesh(length=2.0, radius=0.2)
+    P = np.array([
+        [0, 0, 0], [0, 0, 0.5], [0, 0, 1.1],  # root, a leg to the +z end
+        [0, 0, -0.5], [0, 0, -1.1],  # a leg to the −z end
+        [0.05, 0, 0.25], [0.05, 0, 0.45],  # a short side limb ending mid-body
+    ], dtype=np.float64)  # fmt: skip
+    parents = np.array([-1, 0, 1, 0, 3, 0, 5])
+    aligned = align_target_candidates(prepare_target(V, F), P, parents, top_k=1)[0]
+    diag = float(np.linalg.norm(np.ptp(aligned.vertices, axis=0)))
+    far = _limbs_without_a_tip(aligned, P, parents, diag)
+    assert [list(c) for c in far] == [[5, 6]]

@@ -121,3 +121,28 @@ def test_star_tree_helper_joints_and_exact_motion():
     leaf_of_bone = [ms.joint_names.index(f"joint_{b + 1:02d}") for b in range(3)]
     assert np.allclose(world[:, leaf_of_bone][:, :, :3, 3], tips, atol=1e-3)
     assert len(set(ms.joint_names)) == len(ms.joint_names)
+
+
+def test_a_twist_the_data_cannot_see_is_not_invented():
+    """A bone whose vertices lie on its axis shows no twist in the data; a twist in its SSDR transform (what a
+    thin, half-seen trunk gets from noise) must not reach the motion skeleton, where it would spin a target's
+    thick part (a 90–170° local spin on a real elephant's trunk tore a wolf's chest)."""
+    n = 10
+    positions = np.stack([np.arange(n) * 0.1, np.zeros(n), np.zeros(n)], axis=1)
+    node = np.repeat(np.arange(n), 5)
+    X = positions[node] + np.stack([np.tile(np.linspace(-0.02, 0.02, 5), n), np.zeros(5 * n), np.zeros(5 * n)], 1)
+    tree = build_joint_tree(positions, [np.arange(n)], [[5]], node, X)
+    W = np.eye(tree.num_bones)[tree.vertex_bone]
+    Y = np.stack([X, X])  # nothing moves
+    M = np.tile(np.eye(4), (2, tree.num_bones, 1, 1))
+    end_bone = int(tree.vertex_bone[np.argmax(X[:, 0])])
+    pivot = tree.joint_positions[tree.bone_joints[end_bone, 0]]
+    R = axis_angle_to_matrix(np.array([np.radians(120.0), 0.0, 0.0]))  # about the bone's own axis
+    M[1, end_bone, :3, :3] = R
+    M[1, end_bone, :3, 3] = pivot - R @ pivot
+    twist = {}
+    for prior in (0.0, 0.02):
+        sm = skeletal_motion(tree, W, M, X, Y, source_frame=0, rest_prior=prior)
+        twist[prior] = np.degrees(_angle(sm.skeleton.local_rotations[1, sm.bone_joint[end_bone]]))
+    assert twist[0.0] > 90.0  # without the prior the invisible twist is copied from SSDR
+    assert twist[0.02] < 45.0

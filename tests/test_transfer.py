@@ -154,3 +154,50 @@ def test_a_joint_the_target_cannot_host_is_folded_into_its_parent(capture, monke
     assert np.allclose(result.vertices[0], result.rest_vertices)  # rest frame = bind pose still
     kept_only = transfer(src, gt.vertices[0], gt.faces, settings=TransferSettings(merge_unembedded=False))
     assert name in kept_only.motion.joint_names
+
+
+def _flailing_tail(src, angle_rad: float):
+    """``src`` with its tail chain whipping through ``angle_rad`` about x at every other frame."""
+    from dataclasses import replace
+
+    local = np.array(src.local_rotations, copy=True)
+    tail = [src.joint_names.index(n) for n in ("tail1", "tail2", "tail3")]
+    for t in range(1, local.shape[0], 2):
+        local[t, tail] = axis_angle_to_matrix(np.array([angle_rad, 0.0, 0.0]))
+    return replace(src, local_rotations=local), tail
+
+
+def _as_if_the_tail_had_no_tip(monkeypatch, tail):
+    import transfer4d.transfer.transfer as stage
+
+    real = stage.embed_skeleton
+
+    def no_tail_tip(*args, **kwargs):
+        e = real(*args, **kwargs)
+        return type(e)(**{**e.__dict__, "report": {**e.report, "limbs_without_a_tip": [tail + [tail[-1] + 1]]}})
+
+    monkeypatch.setattr(stage, "embed_skeleton", no_tail_tip)
+
+
+def test_a_limb_without_a_part_that_tears_the_target_is_folded(capture, monkeypatch):
+    """A limb whose leaf ends far from every target tip is folded when its motion tears the target (the
+    elephant's trunk laid through a wolf's chest), and the result is then less stretched."""
+    gt, src = capture
+    wild, tail = _flailing_tail(src, 2.5)
+    torn = transfer(wild, gt.vertices[0], gt.faces)  # the tail has its tip here: nothing is folded
+    _as_if_the_tail_had_no_tip(monkeypatch, tail)
+    result = transfer(wild, gt.vertices[0], gt.faces)
+    report = result.report()["embedding"]
+    assert report["limbs_without_a_part_folded"] is True
+    assert "tail1" in report["not_embedded_names"] and "tail1" not in result.motion.joint_names
+    assert result.plausibility()["stretch_p99_worst"] < torn.plausibility()["stretch_p99_worst"] / 1.15
+    assert np.allclose(result.vertices[0], result.rest_vertices)  # the rest frame is still the bind pose
+
+
+def test_a_quiet_limb_without_a_part_keeps_its_joints(capture, monkeypatch):
+    gt, src = capture
+    _, tail = _flailing_tail(src, 0.0)
+    _as_if_the_tail_had_no_tip(monkeypatch, tail)
+    result = transfer(src, gt.vertices[0], gt.faces)
+    assert "tail1" in result.motion.joint_names and result.embedding.joints_embedded_pct == 100.0
+    assert "limbs_without_a_part_folded" not in result.report()["embedding"]  # stretch low: not even tried

@@ -111,7 +111,7 @@ def execute_run(
 )
 @click.option("--depth-scale", type=POSITIVE, default=None, help="Metres per depth unit (default 0.001).")
 @click.option("--rotate", default=None, help="Target rotation into the source frame, e.g. 'x-90'.")
-@click.option("--up", default=None, help="The target file's up axis, e.g. +y.")
+@click.option("--up", default=None, help="The target file's up axis (default +y), or 'any'.")
 @click.option("--keep-largest", is_flag=True, help="Keep only the target's largest connected piece.")
 @click.option("--no-viewer", is_flag=True, help="Do not write OUT/index.html.")
 def command(capture, target, out, config_file, from_stage, no_viewer, **shortcuts) -> None:

@@ -24,6 +24,18 @@ from transfer4d.errors import ArtefactError, InputError
 log = logging.getLogger(__name__)
 
 
+def _target_up(up: str | None, target: str, rotate: str | None):
+    """The target file's up axis for the orientation search: +y unless told (None: search every orientation).
+
+    Unconstrained, the search turned real artists' meshes upside down in 2 of 6 real-capture transfers (a cat
+    lying on its back, a wolf left in its file frame); files are nearly always +y up (glTF requires it).
+    """
+    from transfer4d.transfer.prepare import parse_axis
+
+    axis = None if (up or "").strip().lower() == "any" else parse_axis(up or "+y")  # checked even if unused
+    return None if target == "gt" or rotate else axis
+
+
 def _source_skeleton(out: Path, from_gt: Path | None, source_frame: int | None):
     """(MotionSkeleton, source frame index, capture path or None, GroundTruth of the capture or None)."""
     from transfer4d.io.ground_truth import find_ground_truth, motion_skeleton_from_gt
@@ -141,7 +153,10 @@ def _target(spec: str, capture_gt, source_frame: int):
     "Default: found automatically.",
 )
 @click.option(
-    "--up", default=None, help="The target file's up axis (e.g. +y, +z); narrows the automatic search."
+    "--up",
+    default=None,
+    help="The target file's up axis: +y (the default: glTF's, and Blender's OBJ export), +z, -y, …, or 'any' to "
+    "search every orientation. Not used with --target gt or --rotate.",
 )
 @click.option(
     "--scale",
@@ -191,7 +206,7 @@ def command(
     from transfer4d.io.mesh_io import write_mesh_sequence
     from transfer4d.metrics.transfer import STRETCH_WARN, transfer_metrics
     from transfer4d.progress import progress_bar
-    from transfer4d.transfer.prepare import parse_axis, parse_rotation
+    from transfer4d.transfer.prepare import parse_rotation
     from transfer4d.transfer.transfer import TransferSettings, transfer
 
     if output.suffix.lower() != ".glb":
@@ -202,7 +217,7 @@ def command(
         keep_largest=keep_largest,
         fill_holes=not no_fill_holes,
         rotate=parse_rotation(rotate) if rotate else None,
-        up=parse_axis(up) if up else None,
+        up=_target_up(up, target, rotate),
         unit_scale=unit_scale,
         retarget=retarget,
         merge_unembedded=merge_unembedded,

@@ -22,7 +22,11 @@ the joint's position p_t fixed by forward kinematics of its parent, R_t = argmin
 (y_v^t − p_t)‖² (orthogonal Procrustes about the pivot, batched over frames). The bone's end joint enters the
 fit as one more point, aimed at its SSDR-predicted position, with ``anchor_weight`` × the weight of all the
 bone's vertices together; it limits drift down long chains (hexapod/turn: skeletal RMS 6.7 → 4.2 mm; the
-deepest leg bones still reach ≈ 2 cm, see the report). The root position per frame is the SSDR-predicted
+deepest leg bones still reach ≈ 2 cm, see the report). Two points across the bone, aimed where the same bone
+would be turned with no twist of its own (the smallest rotation from where its parent carries it onto its end
+joint's anchor), with ``rest_prior`` × the vertices' weight, keep a twist the data cannot see at zero: a thin,
+half-seen trunk got 90–170° local spins from noise, harmless on the source, and they spun a target's chest. The
+root position per frame is the SSDR-predicted
 position of the rest root, averaged over the bones incident to it. The source frame is the rest pose:
 rotations identity and root at rest there, exactly.
 """
@@ -85,6 +89,31 @@ def _pivot(M: np.ndarray, pairs: list[tuple[int, int]], p0: np.ndarray, min_angl
     return np.linalg.solve(A + mu * np.eye(3), rhs + mu * p0)
 
 
+def _perpendiculars(direction: np.ndarray) -> np.ndarray:
+    """(2, 3) unit vectors perpendicular to ``direction`` (3,) and to each other."""
+    d = direction / max(float(np.linalg.norm(direction)), 1e-12)
+    helper = np.eye(3)[int(np.argmin(np.abs(d)))]
+    u = np.cross(d, helper)
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(d, u)])
+
+
+def _swing_only(parent_world: np.ndarray, rest_offset: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) world rotations of a bone that turn it from where its parent carries it onto the observed
+    direction by the smallest rotation: no twist of its own (parent_world (T, 3, 3), rest_offset (3,),
+    observed (T, 3))."""
+    a = parent_world @ (rest_offset / max(float(np.linalg.norm(rest_offset)), 1e-12))
+    b = observed / np.maximum(np.linalg.norm(observed, axis=1, keepdims=True), 1e-12)
+    v = np.cross(a, b)
+    c = np.einsum("ti,ti->t", a, b)
+    K = np.zeros((len(c), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    K = K - np.swapaxes(K, -1, -2)
+    factor = np.where(1.0 + c > 1e-6, 1.0 / np.maximum(1.0 + c, 1e-6), 0.0)  # a 180° turn: no swing prior
+    R = np.eye(3) + np.where((1.0 + c > 1e-6)[:, None, None], K, 0.0) + (K @ K) * factor[:, None, None]
+    return R @ parent_world
+
+
 def refine_joint_positions(
     tree: JointTree,
     bone_transforms: np.ndarray,
@@ -129,6 +158,7 @@ def skeletal_motion(
     min_weight: float = 0.2,
     refine_joints: bool = True,
     anchor_weight: float = 5.0,
+    rest_prior: float = 0.02,
 ) -> SkeletalMotion:
     """Motion skeleton consistent with the tree (see module docstring).
 
@@ -140,6 +170,7 @@ def skeletal_motion(
     min_weight      : vertices with W(v, b) below this do not take part in bone b's pivot fit
     refine_joints   : move joint rest positions to the bones' relative rotation centres (module docstring)
     anchor_weight   : weight of a bone's end-joint anchor in its pivot fit, relative to all its vertices
+    rest_prior      : weight of the no-own-twist points in that fit, relative to all its vertices
     """
     W = np.asarray(weights, dtype=np.float64)
     M = np.asarray(bone_transforms, dtype=np.float64)
@@ -241,13 +272,17 @@ def skeletal_motion(
         offset = joint_rest[end] - rest[j]
         length = max(float(np.linalg.norm(offset)), 1e-6)
         wsum = max(float(W[vs, b].sum()), 1.0)
-        src = [X[vs] - rest[j], offset[None], length * np.eye(3)]
+        parent_world = G[:, p] if p >= 0 else np.broadcast_to(np.eye(3), (T, 3, 3))
+        swing = _swing_only(parent_world, offset, anchor[end] - pos[:, j])
+        across = length * _perpendiculars(offset)  # (2, 3)
+        src = [X[vs] - rest[j], offset[None], length * np.eye(3), across]
         dst = [
             Y[:, vs] - pos[:, j][:, None, :],
             (anchor[end] - pos[:, j])[:, None, :],
             length * np.swapaxes(M[:, b, :3, :3], -1, -2),  # rows: R e_k
+            np.einsum("tab,kb->tka", swing, across),  # the same bone, untwisted
         ]
-        wts = [W[vs, b], np.array([anchor_weight * wsum]), np.full(3, 0.01 * wsum)]
+        wts = [W[vs, b], np.array([anchor_weight * wsum]), np.full(3, 0.01 * wsum), np.full(2, rest_prior * wsum)]
         G[:, j] = _procrustes_about_pivot(
             np.concatenate(src), np.concatenate(dst, axis=1), np.concatenate(wts)
         )

@@ -3,7 +3,8 @@
 ``skeletonize(track)`` runs, without I/O:
 1. local-separator curve skeleton with the vertex → node map (``curve_skeleton``),
 2. clean-up into one tree (``cleanup``),
-3. joint placement towards the medial axis (``joints``),
+3. joint placement towards the medial axis (``joints``), then spurs cut: leaf branches that stick out of the
+   body by less than their own thickness and do not move on their own (``cleanup.prune_spurs``),
 4.–5. initial bones between functional nodes, motion-based splitting (``split``),
 6. root and oriented tree, vertex → bone labels (``tree``),
 7. SSDR seeded by the bone labels (``ssdr``),
@@ -27,7 +28,7 @@ import numpy as np
 from transfer4d.artefacts import load_npz, save_npz
 from transfer4d.errors import ArtefactError, InputError
 from transfer4d.records import MotionSkeleton, Track
-from transfer4d.skeleton.cleanup import clean_skeleton
+from transfer4d.skeleton.cleanup import clean_skeleton, prune_spurs
 from transfer4d.skeleton.curve_skeleton import CurveSkeleton, curve_skeleton
 from transfer4d.skeleton.joints import place_joints
 from transfer4d.skeleton.motion import SkeletalMotion, skeletal_motion
@@ -51,6 +52,8 @@ class SkeletonSettings:
     grow_thresh: int = 64  # MSLS separator growth limit
     max_skeleton_vertices: int = 10000  # simplify denser meshes before MSLS
     max_prune_nodes: int = 3  # leaf branches with ≤ this many nodes are pruned
+    spur_protrusion: float = 2.0  # leaf branches sticking out of the body < this × their thickness go (0: off)…
+    spur_motion_rel: float = 0.002  # …unless they move against the body by more than this × diagonal (RMS)
     lambda_cpp: float = 0.8
     lambda_eucl: float = 0.2
     lambda_smooth: float = 200.0
@@ -82,6 +85,7 @@ class SkeletonResult:
     seconds: dict = field(default_factory=dict)
     reproducible: bool = False  # the curve skeleton ran seeded on one thread (``serial_pygel``)
     simplify_report: dict = field(default_factory=dict)  # joints folded and why (``simplify.py``)
+    spur_report: dict = field(default_factory=dict)  # leaf branches pruned as spurs (``cleanup.prune_spurs``)
 
     @property
     def skeleton(self) -> MotionSkeleton:
@@ -132,17 +136,31 @@ def skeletonize(
         cleaned.node_positions, cleaned.edges, cleaned.vertex_node, X, track.normals,
         lambda_cpp=s.lambda_cpp, lambda_eucl=s.lambda_eucl, lambda_smooth=s.lambda_smooth,
     )  # fmt: skip
-    seconds["joints"] = time.perf_counter() - t
-    tick()
-    t = time.perf_counter()
-    curves = functional_curves(cleaned.num_nodes, cleaned.edges)
     # RC sums over vertices; a uniform random subset keeps every ε (a ratio of RCs) and bounds the cost.
     sub = np.arange(len(X))
     if len(X) > s.split_sample_vertices:
         sub = np.sort(np.random.default_rng(s.seed).choice(len(X), s.split_sample_vertices, replace=False))
-    moments = node_moments(X[sub], Y[:, sub], cleaned.vertex_node[sub], cleaned.num_nodes)
     diag = bounding_diagonal(X)
     rigid = (s.rigid_rms_rel * diag) ** 2
+    moments = node_moments(X[sub], Y[:, sub], cleaned.vertex_node[sub], cleaned.num_nodes)
+    spur_report: dict = {"spurs_removed": 0}
+    if s.spur_protrusion > 0:
+        pruned, kept_nodes, spur_report = prune_spurs(
+            CurveSkeleton(node_positions=placed, edges=cleaned.edges, vertex_node=cleaned.vertex_node), X,
+            spur_protrusion=s.spur_protrusion, moments=moments, eps_keep=s.eps_split,
+            min_misfit_m=s.spur_motion_rel * diag,
+        )  # fmt: skip
+        if spur_report["spurs_removed"]:
+            cleaned = CurveSkeleton(
+                node_positions=cleaned.node_positions[kept_nodes], edges=pruned.edges,
+                vertex_node=pruned.vertex_node,
+            )  # fmt: skip
+            placed = pruned.node_positions
+            moments = node_moments(X[sub], Y[:, sub], cleaned.vertex_node[sub], cleaned.num_nodes)
+    seconds["joints"] = time.perf_counter() - t
+    tick()
+    t = time.perf_counter()
+    curves = functional_curves(cleaned.num_nodes, cleaned.edges)
     splits = [
         split_curve(
             c, moments, eps_split=s.eps_split, max_splits=s.max_splits, rigid_cost_per_vertex_m2=rigid
@@ -195,7 +213,7 @@ def skeletonize(
     return SkeletonResult(
         motion=motion, tree=tree, curve=curve, raw_node_positions=cleaned.node_positions,
         ssdr=fit, baseline=baseline, seconds=seconds, reproducible=raw.reproducible,
-        simplify_report=simplify_report,
+        simplify_report=simplify_report, spur_report=spur_report,
     )  # fmt: skip
 
 
@@ -321,6 +339,7 @@ def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
     if result.simplify_report:
         out["simplify"] = result.simplify_report
         out["joints_folded"] = len(result.simplify_report["joints_folded"])
+    out["spurs_removed"] = int(result.spur_report.get("spurs_removed", 0))
     out["bones"] = result.tree.num_bones
     out["vertices"] = int(X.shape[0])
     out["frames"] = int(Y.shape[0])

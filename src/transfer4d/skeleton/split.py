@@ -68,7 +68,7 @@ def node_moments(
     return NodeMoments(count, sx, sxx, sy, syy, sxy)
 
 
-def _rigid_cost(n, sx, sxx, sy, syy, sxy) -> np.ndarray:
+def rigid_cost(n, sx, sxx, sy, syy, sxy) -> np.ndarray:
     """Mean-over-frames Kabsch residual from summed moments. Shapes (...,), (...,3), (...,), (...,T,3),
     (...,T),
     (...,T,3,3) → (...,)."""
@@ -102,7 +102,7 @@ def segment_cost(moments: NodeMoments, nodes: np.ndarray) -> float:
     """RC of the vertex set mapped to ``nodes`` (mean over frames of the summed squared Kabsch residuals,
     m²)."""
     pre = _prefix(moments, np.asarray(nodes, dtype=np.int64))
-    return float(_rigid_cost(*_segment(pre, np.array([0]), np.array([len(nodes)])))[0])
+    return float(rigid_cost(*_segment(pre, np.array([0]), np.array([len(nodes)])))[0])
 
 
 def split_curve(
@@ -132,7 +132,7 @@ def split_curve(
             return None
         whole = _segment(pre, np.array([lo]), np.array([hi]))
         n_all = whole[0][0]
-        rc = float(_rigid_cost(*whole)[0])
+        rc = float(rigid_cost(*whole)[0])
         if n_all < 2 * min_vertices or rc <= rigid_cost_per_vertex_m2 * n_all or rc <= 0:
             return None
         r = np.arange(lo + 1, hi)
@@ -141,7 +141,7 @@ def split_curve(
         ok = (left[0] >= min_vertices) & (right[0] >= min_vertices)
         if not np.any(ok):
             return None
-        cost = _rigid_cost(*left) + _rigid_cost(*right)
+        cost = rigid_cost(*left) + rigid_cost(*right)
         cost = np.where(ok, cost, np.inf)
         k = int(np.argmin(cost))
         return 1.0 - cost[k] / rc, int(r[k])
@@ -170,7 +170,7 @@ def _refine(splits: list[int], pre, L: int, eps_split: float, min_vertices: int,
     docstring)."""
 
     def cost(lo: int, hi: int) -> float:
-        return float(_rigid_cost(*_segment(pre, np.array([lo]), np.array([hi])))[0])
+        return float(rigid_cost(*_segment(pre, np.array([lo]), np.array([hi])))[0])
 
     for _ in range(2 * len(splits) + 2):
         changed = False
@@ -183,7 +183,7 @@ def _refine(splits: list[int], pre, L: int, eps_split: float, min_vertices: int,
             ok = (left[0] >= min_vertices) & (right[0] >= min_vertices)
             if not np.any(ok):
                 continue
-            c = np.where(ok, _rigid_cost(*left) + _rigid_cost(*right), np.inf)
+            c = np.where(ok, rigid_cost(*left) + rigid_cost(*right), np.inf)
             best_r = int(r[np.argmin(c)])
             if best_r != splits[k] and c[np.argmin(c)] < c[splits[k] - lo - 1] - 1e-12:
                 splits[k] = best_r

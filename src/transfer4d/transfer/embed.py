@@ -129,6 +129,36 @@ def _assign_anchors(target: AlignedTarget, joints: np.ndarray, parents: np.ndarr
     return leaves[rows[real]], tips[cols[real]]
 
 
+def _limbs(parents: np.ndarray) -> list[np.ndarray]:
+    """Each leaf's chain up to (not including) its nearest branching ancestor (root excluded)."""
+    n_children = np.bincount(parents[parents >= 0], minlength=parents.shape[0])
+    out = []
+    for leaf in np.flatnonzero(n_children == 0):
+        chain = [int(leaf)]
+        while parents[chain[-1]] > 0 and n_children[parents[chain[-1]]] == 1:
+            chain.append(int(parents[chain[-1]]))
+        out.append(np.asarray(chain[::-1]))
+    return out
+
+
+def _limbs_without_a_tip(target: AlignedTarget, joints: np.ndarray, parents: np.ndarray, diag: float) -> list:
+    """Limbs whose embedded leaf ends far from every protrusion of the target (``medial.extremities``, two
+    more asked for than there are limbs): a part the target may not have (an elephant's trunk in a wolf),
+    whose chain the fit could only lay through another part (the chest). ``transfer`` folds them when that
+    makes the animated target more plausible. returns : joint-id chains, branch end first"""
+    from transfer4d.transfer.medial import extremities
+
+    limbs = _limbs(parents)
+    tips, _ = extremities(target.vertices, target.faces, target.medial, max_tips=len(limbs) + 2)
+    if tips.shape[0] == 0:
+        return []
+    far = [c for c in limbs if np.linalg.norm(tips - joints[c[-1]], axis=1).min() > TIP_REACH * diag]
+    return far
+
+
+TIP_REACH = 0.15  # × target diagonal: a limb whose leaf ends farther than this from every tip has no part
+
+
 def embed_skeleton(
     target: AlignedTarget,
     rest_joint_positions: np.ndarray,
@@ -275,6 +305,7 @@ def embed_skeleton(
         frac = _fraction_by_owner(ins, owner, J)
     ok_joint = ins[:J]
     embedded = ok_joint & (frac >= inside_threshold)
+    unhosted = _limbs_without_a_tip(target, joints, parents, diag) if refine and M.shape[0] >= 4 else []
     fit_cost = _fit_cost(pts, ins, M)
     bend = _articulation(s * (src - root) + root, joints, parents)
     report = {
@@ -285,6 +316,7 @@ def embed_skeleton(
         "refined": bool(refine),
         "moved_to_medial": int(moved.sum()),
         "not_embedded": [int(j) for j in np.nonzero(~embedded)[0]],
+        "limbs_without_a_tip": [[int(j) for j in c] for c in unhosted],
         "min_bone_inside_fraction": float(frac.min()),
     }
     log.info(

@@ -378,6 +378,9 @@ def fit_similarity(
     return s, R, t, cost
 
 
+UP_TOLERANCE = float(np.cos(np.radians(35.0)))  # with --up, the target's up stays within 35° of the source's
+
+
 def align_target(
     prepared: PreparedTarget,
     rest_joint_positions: np.ndarray,
@@ -428,6 +431,7 @@ def align_target_candidates(
     M0 = medial.points
     c_t, c_s = M0.mean(0), S.mean(0)
 
+    u = None if up is None else np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
     if rotate is not None:
         candidates = np.asarray(rotate, dtype=np.float64)[None]
     else:
@@ -439,8 +443,7 @@ def align_target_candidates(
         Et = Et * np.sign(np.linalg.det(Et))
         principal = np.einsum("ab,kbc,dc->kad", Es, octa, Et)
         candidates = np.concatenate([octa, principal])
-        if up is not None:
-            u = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+        if u is not None:
             ok = (candidates @ u) @ SOURCE_UP > 0.9
             candidates = candidates[ok]
             if candidates.shape[0] == 0:
@@ -473,7 +476,8 @@ def align_target_candidates(
     # inside the complete mesh.
     in_place = inside(V, F, S)
     choices = []  # (cost, s, R_final, trans, outside, label)
-    if rotate is None and in_place.mean() >= 0.85 and inside(V, F, joints).mean() >= 0.85:
+    keeps_up = u is None or float(u @ SOURCE_UP) > UP_TOLERANCE
+    if rotate is None and keeps_up and in_place.mean() >= 0.85 and inside(V, F, joints).mean() >= 0.85:
         choices.append(
             (0.0, 1.0, np.eye(3), np.zeros(3), 1.0 - in_place.mean(), "identity (skeleton already inside)")
         )
@@ -489,6 +493,9 @@ def align_target_candidates(
             if len(order) >= max(top_k, 4):
                 break
         refined = sorted(zip(score_all(candidates[order], 20), order, strict=True), key=lambda r: r[0][0])
+        if u is not None:  # the ICP turns freely: one that tipped the target's up away is not an answer
+            upright = [r for r in refined if float((r[0][1][1].T @ candidates[r[1]]) @ u @ SOURCE_UP) > UP_TOLERANCE]
+            refined = upright or refined
         for (cost, (s, Q, t, outside)), k in refined[:top_k]:
             # target (file, centred) → R → fitted frame; move so that the skeleton scaled about its root fits:
             # x_src = Qᵀ (R (x − c_t) − t) + (1 − s) root

@@ -6,10 +6,12 @@ blend skinning). Export is done by the command (``t4d transfer``)."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -170,12 +172,15 @@ def transfer(
     seconds: dict[str, float] = {}
     done = 0
 
-    def tick(step: str, t0: float) -> None:
+    def advance() -> None:
         nonlocal done
-        seconds[step] = time.perf_counter() - t0
         done += 1
         if progress is not None:
             progress(done, len(STEPS))
+
+    def tick(step: str, t0: float) -> None:
+        seconds[step] = time.perf_counter() - t0
+        advance()
 
     t0 = time.perf_counter()
     joints = np.asarray(source.rest_joint_positions, dtype=np.float64)
@@ -226,53 +231,96 @@ def transfer(
         )
     tick("embed", t0)
 
-    # A joint the target cannot host is folded into its nearest embedded ancestor rather than left floating
-    # outside the mesh, where bone heat would still hand it the vertices that see it.
-    driven, kept = source, np.arange(len(source.joint_names))
-    missing = [source.joint_names[j] for j in embedding.report["not_embedded"]]
-    embedding.report["not_embedded_names"] = missing
-    if settings.merge_unembedded and missing:
-        driven, kept = merge_joints(source, embedding.embedded)
-        log.info("merged %d joints the target cannot host into their ancestors: %s", len(missing),
-                 ", ".join(missing))  # fmt: skip
-    embedding.report["merged_into_ancestor"] = len(missing) if driven is not source else 0
-    target_rest = embedding.rest_joint_positions[kept]
-
-    t0 = time.perf_counter()
-    heat = bone_heat_weights(
-        aligned.vertices,
-        aligned.faces,
-        target_rest,
-        driven.joint_parents,
-        heat_constant=settings.heat_constant,
-    )
-    skin_joints, skin_weights = limit_influences(heat.weights, settings.max_influences)
-    tick("weights", t0)
-
-    t0 = time.perf_counter()
-    motion = retarget_motion(
-        driven,
-        target_rest,
-        size_ratio=embedding.size_ratio,
-        mode=settings.retarget,
-        max_correction_deg=settings.max_correction_deg,
-    )
-    dense = dense_from_influences(skin_joints, skin_weights, len(driven.joint_names))
-    vertices = deform(motion, aligned.vertices, dense)
-    tick("retarget", t0)
+    skinned = _skin_and_retarget(source, aligned, embedding, embedding.embedded, settings, seconds)
+    advance()
+    skinned = _fold_limbs_without_a_part(source, aligned, embedding, skinned, settings, seconds)
+    advance()
+    unhosted = np.flatnonzero(~skinned.hosted)
+    embedding.report["not_embedded"] = [int(j) for j in unhosted]
+    embedding.report["not_embedded_names"] = [source.joint_names[j] for j in unhosted]
+    embedding.report["merged_into_ancestor"] = int(unhosted.size) if skinned.driven is not source else 0
+    if not np.array_equal(skinned.hosted, embedding.embedded):
+        embedding = dataclasses.replace(embedding, embedded=skinned.hosted)
     log.info("transfer: %s", ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()))
     return TransferResult(
         prepared=prepared,
         aligned=aligned,
         embedding=embedding,
-        heat=heat,
-        skin_joints=skin_joints,
-        skin_weights=skin_weights,
-        motion=motion,
-        kept_joints=kept,
-        vertices=vertices,
+        heat=skinned.heat,
+        skin_joints=skinned.skin_joints,
+        skin_weights=skinned.skin_weights,
+        motion=skinned.motion,
+        kept_joints=skinned.kept,
+        vertices=skinned.vertices,
         seconds=seconds,
     )
+
+
+class _Skinned(NamedTuple):
+    driven: MotionSkeleton  # the source with the joints the target does not host folded away
+    kept: np.ndarray  # (J_kept,) source joint of each driven joint
+    heat: object
+    skin_joints: np.ndarray
+    skin_weights: np.ndarray
+    motion: MotionSkeleton  # retargeted
+    vertices: np.ndarray  # (T, V, 3) animated target
+    hosted: np.ndarray  # (J,) bool: source joints the target hosts
+
+
+def _skin_and_retarget(
+    source, aligned, embedding, hosted: np.ndarray, settings: TransferSettings, seconds: dict[str, float]
+) -> _Skinned:
+    """Bone-heat weights, retargeted motion and the animated target for the joints ``hosted`` (J,) bool;
+    the time of each adds to ``seconds["weights"]`` and ``seconds["retarget"]``."""
+    t0 = time.perf_counter()
+    # A joint the target cannot host is folded into its nearest embedded ancestor rather than left floating
+    # outside the mesh, where bone heat would still hand it the vertices that see it.
+    driven, kept = source, np.arange(len(source.joint_names))
+    if settings.merge_unembedded and not hosted.all():
+        driven, kept = merge_joints(source, hosted)
+        log.info("merged %d joints the target cannot host into their ancestors: %s", int((~hosted).sum()),
+                 ", ".join(source.joint_names[j] for j in np.flatnonzero(~hosted)))  # fmt: skip
+    target_rest = embedding.rest_joint_positions[kept]
+    heat = bone_heat_weights(
+        aligned.vertices, aligned.faces, target_rest, driven.joint_parents, heat_constant=settings.heat_constant
+    )
+    skin_joints, skin_weights = limit_influences(heat.weights, settings.max_influences)
+    t1 = time.perf_counter()
+    seconds["weights"] = seconds.get("weights", 0.0) + t1 - t0
+    motion = retarget_motion(
+        driven, target_rest, size_ratio=embedding.size_ratio, mode=settings.retarget,
+        max_correction_deg=settings.max_correction_deg,
+    )  # fmt: skip
+    dense = dense_from_influences(skin_joints, skin_weights, len(driven.joint_names))
+    vertices = deform(motion, aligned.vertices, dense)
+    seconds["retarget"] = seconds.get("retarget", 0.0) + time.perf_counter() - t1
+    return _Skinned(driven, kept, heat, skin_joints, skin_weights, motion, vertices, hosted)
+
+
+def _fold_limbs_without_a_part(source, aligned, embedding, skinned: _Skinned, settings, seconds) -> _Skinned:
+    """``skinned``, or the same with the limbs that end far from every target tip folded, if that is clearly
+    more plausible (worst-frame stretch p99 lower by ``FOLD_GAIN``). Only tried when the stretch is above
+    ``STRETCH_WARN``: a limb the target has no part for (a trunk laid through a wolf's chest) tears the
+    target when it moves; one that sits quietly inside costs nothing and keeps its joints."""
+    from transfer4d.metrics.transfer import STRETCH_WARN, edge_stretch
+
+    limbs = embedding.report.get("limbs_without_a_tip", [])
+    if not settings.merge_unembedded or not limbs:
+        return skinned
+    before = float(edge_stretch(aligned.vertices, aligned.faces, skinned.vertices).p99_per_frame.max())
+    if before <= STRETCH_WARN:
+        return skinned
+    hosted = skinned.hosted.copy()
+    for chain in limbs:
+        hosted[chain] = False
+    folded = _skin_and_retarget(source, aligned, embedding, hosted, settings, seconds)
+    after = float(edge_stretch(aligned.vertices, aligned.faces, folded.vertices).p99_per_frame.max())
+    log.info("limbs without a target part (%d): stretch p99 %.2f× kept, %.2f× folded", len(limbs), before, after)
+    embedding.report["limbs_without_a_part_folded"] = after < before / FOLD_GAIN
+    return folded if after < before / FOLD_GAIN else skinned
+
+
+FOLD_GAIN = 1.15  # folding limbs costs joints: it must cut the worst-frame stretch p99 by this factor
 
 
 # the stage's entry point under the package-level name (``from transfer4d.transfer import run_transfer``): the
