@@ -3,12 +3,12 @@
     .venv/bin/python benchmarks/bench_pinocchio.py RUN_DIR [--targets A.obj B.obj …] [--json OUT.json]
 
 RUN_DIR holds a ``skeleton.npz`` (e.g. a ``t4d run`` of a real gallop); its motion skeleton is embedded and
-weighted into every target (``transfer``'s prepare + embed + weights steps; its retargeting and export are not
-timed). The peer is built from ``../shared/peers/pinocchio`` (``build.sh``, once, into ``$TMPDIR``) and runs
-``AttachWeights MESH -skel quad -fit`` — its built-in 18-joint quadruped template, every joint placed by
-construction — on the same file; its wall time covers loading, embedding and bone-heat weights. Default
-targets: every ``../shared/data/real_motion/targets/*.obj``. Without the peer (or g++) it says so and exits 0.
-This is a benchmark peer, never a dependency: nothing of it goes into the product.
+weighted into every target as ``t4d transfer`` does (up +y; ``transfer``'s prepare + embed + weights steps; its
+retargeting and export are not timed). The peer is built from ``../shared/peers/pinocchio`` (``build.sh``, once,
+into ``$TMPDIR``) and runs ``AttachWeights MESH -skel quad -fit`` — its built-in 18-joint quadruped template,
+every joint placed by construction — on the same file; its wall time covers loading, embedding and bone-heat
+weights. Default targets: every ``../shared/data/real_motion/targets/*.obj``. Without the peer (or g++) it says
+so and exits 0. This is a benchmark peer, never a dependency: nothing of it goes into the product.
 """
 
 from __future__ import annotations
@@ -29,14 +29,19 @@ PEER_TIMEOUT_S = 600
 
 def build_peer() -> Path | None:
     """Path of the built ``AttachWeights``, or None (with a message) when the peer cannot be built here."""
-    script = shared_data_dir().parent / "peers" / "pinocchio" / "build.sh"
-    if not script.is_file() or shutil.which("g++") is None or shutil.which("make") is None:
-        print(f"skipped: the Pinocchio peer needs {script} and g++/make", file=sys.stderr)
+    data = shared_data_dir()  # the peers sit beside the shared data: ../shared/{data,peers}
+    script = data.parent / "peers" / "pinocchio" / "build.sh" if data else None
+    if script is None or not script.is_file() or shutil.which("g++") is None or shutil.which("make") is None:
+        print(f"skipped: the Pinocchio peer needs {script or '../shared/peers/pinocchio'} and g++/make",
+              file=sys.stderr)  # fmt: skip
         return None
     out = Path(tempfile.gettempdir()) / "pinocchio-peer"
     binary = out / "AttachWeights"
     if not binary.is_file():
-        subprocess.run(["bash", str(script), str(out)], check=True, capture_output=True, timeout=PEER_TIMEOUT_S)
+        built = subprocess.run(["bash", str(script), str(out)], capture_output=True, text=True, timeout=PEER_TIMEOUT_S)
+        if built.returncode != 0 or not binary.is_file():
+            print(f"skipped: building the Pinocchio peer failed: {built.stderr.strip()[-500:]}", file=sys.stderr)
+            return None
     return binary
 
 
@@ -59,12 +64,13 @@ def run_ours(run_dir: Path, mesh: Path) -> dict:
     """Prepare + embed + weights seconds of our transfer of ``RUN_DIR/skeleton.npz`` onto ``mesh``."""
     from transfer4d.io.mesh_io import read_mesh
     from transfer4d.skeleton import load_motion_skeleton
-    from transfer4d.transfer.transfer import transfer
+    from transfer4d.transfer.prepare import parse_axis
+    from transfer4d.transfer.transfer import TransferSettings, transfer
 
     skeleton = load_motion_skeleton(run_dir / "skeleton.npz")
     vertices, faces = read_mesh(mesh)
     t = time.perf_counter()
-    result = transfer(skeleton, vertices, faces)
+    result = transfer(skeleton, vertices, faces, settings=TransferSettings(up=parse_axis("+y")))  # as `t4d transfer`
     wall = time.perf_counter() - t
     s = result.seconds
     return {
@@ -81,10 +87,10 @@ def main() -> None:
     ap.add_argument("--targets", nargs="*", type=Path)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    targets = args.targets or sorted((shared_data_dir() / "real_motion" / "targets").glob("*.obj"))
     binary = build_peer()
     if binary is None:
         return
+    targets = args.targets or sorted((shared_data_dir() / "real_motion" / "targets").glob("*.obj"))
     rows = []
     print("| target | ours: embed + weights s | PJE % (joints) | Pinocchio s | its joints | ours ÷ peer |")
     print("|---|---|---|---|---|---|")

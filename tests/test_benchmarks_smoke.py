@@ -29,3 +29,15 @@ def test_benchmark_script_runs(script, args, expect):
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert expect in proc.stdout, proc.stdout[-2000:]
+
+
+def test_pinocchio_benchmark_skips_without_the_peer(tmp_path):
+    """Without ../shared/peers/pinocchio (a plain clone) the side-by-side benchmark says so and exits 0."""
+    import os
+
+    env = {**os.environ, "T4D_SHARED_DATA": str(tmp_path / "data")}
+    proc = subprocess.run(
+        [sys.executable, str(BENCHMARKS / "bench_pinocchio.py"), str(tmp_path)], capture_output=True, text=True,
+        timeout=120, check=False, env=env,
+    )  # fmt: skip
+    assert proc.returncode == 0 and "skipped: the Pinocchio peer needs" in proc.stderr, proc.stderr[-2000:]

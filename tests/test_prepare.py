@@ -13,6 +13,7 @@ from transfer4d.transfer.medial import inside
 from transfer4d.transfer.prepare import (
     SOURCE_UP,
     align_target,
+    align_target_candidates,
     parse_axis,
     parse_rotation,
     prepare_target,
@@ -157,3 +158,26 @@ def test_align_respects_rotate_and_up(bent_tube):
             parents,
             name="sliver.stl",
         )
+
+
+def test_up_rules_out_the_unmoved_shortcut_and_a_tipping_fit(bent_tube):
+    """A target given in a +y-up file frame that happens to hold the skeleton unmoved is not taken as is when
+    its up (+y) is not the source's (−y: camera y points down); and the ICP may not tip the up away."""
+    V, F, joints, parents = bent_tube
+    p = prepare_target(V, F)
+    assert align_target(p, joints, parents, up=SOURCE_UP).report["orientation"].startswith("identity")
+    for up in (np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])):
+        for a in align_target_candidates(p, joints, parents, up=up, top_k=3):
+            assert not a.report["orientation"].startswith("identity")
+            assert a.source_from_file[:3, :3] @ up @ SOURCE_UP > np.cos(np.radians(35.0))
+
+
+def test_the_command_reads_the_target_up_as_plus_y_unless_told():
+    from transfer4d.commands.transfer import _target_up
+
+    assert np.allclose(_target_up(None, "wolf.obj", None), [0.0, 1.0, 0.0])
+    assert np.allclose(_target_up("+z", "wolf.obj", None), [0.0, 0.0, 1.0])
+    assert _target_up("any", "wolf.obj", None) is None
+    assert _target_up(None, "gt", None) is None and _target_up(None, "wolf.obj", "x90") is None
+    with pytest.raises(InputError, match="--up"):
+        _target_up("sideways", "gt", None)

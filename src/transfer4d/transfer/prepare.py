@@ -449,7 +449,7 @@ def align_target_candidates(
             if candidates.shape[0] == 0:
                 candidates = octa[(octa @ u) @ SOURCE_UP > 0.9]
 
-    def score_all(Rs, iters):
+    def score_all(Rs, iters, turn=rotate is None):
         """Similarity ICP per candidate rotation, then one batched inside test (one winding-number tree)."""
         fits, tests = [], []
         spread_s = np.sqrt(((S - c_s) ** 2).sum(1).mean())
@@ -458,7 +458,7 @@ def align_target_candidates(
             size = np.sqrt((M**2).sum(1).mean())
             s0 = size / max(spread_s, 1e-12)
             s, Q, t, cost = fit_similarity(
-                S, M, scale=s0, translation=-s0 * c_s, iterations=iters, rotate=rotate is None
+                S, M, scale=s0, translation=-s0 * c_s, iterations=iters, rotate=turn
             )
             Y = s * S @ Q.T + t
             tests.append(Y @ R + c_t)  # back into the target's own frame
@@ -495,7 +495,10 @@ def align_target_candidates(
         refined = sorted(zip(score_all(candidates[order], 20), order, strict=True), key=lambda r: r[0][0])
         if u is not None:  # the ICP turns freely: one that tipped the target's up away is not an answer
             upright = [r for r in refined if float((r[0][1][1].T @ candidates[r[1]]) @ u @ SOURCE_UP) > UP_TOLERANCE]
-            refined = upright or refined
+            # none left: the same candidates fitted without turning (they all keep the up exactly)
+            refined = upright or sorted(
+                zip(score_all(candidates[order], 20, turn=False), order, strict=True), key=lambda r: r[0][0]
+            )
         for (cost, (s, Q, t, outside)), k in refined[:top_k]:
             # target (file, centred) → R → fitted frame; move so that the skeleton scaled about its root fits:
             # x_src = Qᵀ (R (x − c_t) − t) + (1 − s) root
