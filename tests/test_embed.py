@@ -76,7 +76,7 @@ def test_reposed_target_legs_spread_head_down(creature):
 def test_a_limb_ending_far_from_every_tip_of_the_target_is_reported():
     """A capsule has two tips (its ends): the legs reaching them are hosted, a third limb ending in the middle
     of the body is a part the target does not have."""
-    from transfer4d.transfer.embed import _limbs_without_a_tip
+    from transfer4d.transfer.embed import _limbs_without_a_tip, _target_tips
     from transfer4d.transfer.fixtures import tube_mesh
 
     V, F = tube_mesh(length=2.0, radius=0.2)
@@ -88,5 +88,5 @@ def test_a_limb_ending_far_from_every_tip_of_the_target_is_reported():
     parents = np.array([-1, 0, 1, 0, 3, 0, 5])
     aligned = align_target_candidates(prepare_target(V, F), P, parents, top_k=1)[0]
     diag = float(np.linalg.norm(np.ptp(aligned.vertices, axis=0)))
-    far = _limbs_without_a_tip(aligned, P, parents, diag)
+    far = _limbs_without_a_tip(_target_tips(aligned, parents), P, parents, diag)
     assert [list(c) for c in far] == [[5, 6]]

@@ -110,16 +110,7 @@ def prune_leaf_branches(skel: CurveSkeleton, *, max_prune_nodes: int = 3) -> Cur
             break
         removed_any = False
         for leaf in [n for n, d in deg.items() if d == 1]:
-            path = [leaf]
-            prev, cur = None, leaf
-            while True:
-                nxt = [m for m in g.neighbors(cur) if m != prev]
-                if len(nxt) != 1:
-                    break
-                prev, cur = cur, nxt[0]
-                if deg[cur] != 2:
-                    break
-                path.append(cur)
+            path, cur = _leaf_branch(g, deg, leaf)
             if deg.get(cur, 0) >= 3 and len(path) <= max_prune_nodes:
                 for n in path:
                     owner[owner == n] = cur

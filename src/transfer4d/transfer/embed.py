@@ -108,17 +108,24 @@ def _fit_cost(pts: np.ndarray, ins: np.ndarray, M: np.ndarray) -> float:
     return float((d1.mean() + d2.mean()) / 2 / max(spread, 1e-12) + 0.5 * (1.0 - float(ins.mean())))
 
 
-def _assign_anchors(target: AlignedTarget, joints: np.ndarray, parents: np.ndarray, diag: float) -> tuple:
+def _target_tips(target: AlignedTarget, parents: np.ndarray) -> np.ndarray:
+    """(n, 3) the target's most persistent tips (``medial.extremities``), most persistent first: two more than
+    the skeleton has leaves (the anchors use the first ones; the limb check looks at all)."""
+    from transfer4d.transfer.medial import extremities
+
+    leaves = np.setdiff1d(np.arange(parents.shape[0]), parents[parents >= 0])
+    return extremities(target.vertices, target.faces, target.medial, max_tips=leaves.size + 2)[0]
+
+
+def _assign_anchors(tips: np.ndarray, joints: np.ndarray, parents: np.ndarray, diag: float) -> tuple:
     """Match leaf joints to the target's most persistent tips (as many as there are leaves;
     Hungarian on distance;
     leaves farther than 0.3 × diag from every free tip stay unanchored). returns joint ids (n,),
     points (n, 3)."""
     from scipy.optimize import linear_sum_assignment
 
-    from transfer4d.transfer.medial import extremities
-
     leaves = np.setdiff1d(np.arange(joints.shape[0]), parents[parents >= 0])
-    tips, _ = extremities(target.vertices, target.faces, target.medial, max_tips=leaves.size)
+    tips = tips[: leaves.size]
     if tips.shape[0] == 0 or leaves.size == 0:
         return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
     cost = np.linalg.norm(joints[leaves][:, None] - tips[None], axis=-1)
@@ -141,19 +148,14 @@ def _limbs(parents: np.ndarray) -> list[np.ndarray]:
     return out
 
 
-def _limbs_without_a_tip(target: AlignedTarget, joints: np.ndarray, parents: np.ndarray, diag: float) -> list:
-    """Limbs whose embedded leaf ends far from every protrusion of the target (``medial.extremities``, two
-    more asked for than there are limbs): a part the target may not have (an elephant's trunk in a wolf),
-    whose chain the fit could only lay through another part (the chest). ``transfer`` folds them when that
-    makes the animated target more plausible. returns : joint-id chains, branch end first"""
-    from transfer4d.transfer.medial import extremities
-
-    limbs = _limbs(parents)
-    tips, _ = extremities(target.vertices, target.faces, target.medial, max_tips=len(limbs) + 2)
+def _limbs_without_a_tip(tips: np.ndarray, joints: np.ndarray, parents: np.ndarray, diag: float) -> list:
+    """Limbs whose embedded leaf ends far from every protrusion of the target (``_target_tips``, two more than
+    there are limbs): a part the target may not have (an elephant's trunk in a wolf), whose chain the fit could
+    only lay through another part (the chest). ``transfer`` folds them when that makes the animated target more
+    plausible. returns : joint-id chains, branch end first"""
     if tips.shape[0] == 0:
         return []
-    far = [c for c in limbs if np.linalg.norm(tips - joints[c[-1]], axis=1).min() > TIP_REACH * diag]
-    return far
+    return [c for c in _limbs(parents) if np.linalg.norm(tips - joints[c[-1]], axis=1).min() > TIP_REACH * diag]
 
 
 TIP_REACH = 0.15  # × target diagonal: a limb whose leaf ends farther than this from every tip has no part
@@ -197,11 +199,13 @@ def embed_skeleton(
         refine = not target.report.get("orientation", "").startswith("identity")
     cumulative = np.ones(J)
     anchor_joint, anchor_point = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    tips = np.zeros((0, 3))  # found only when the skeleton is refined (the limb check needs them too)
     # subtree steps: every inner joint (not the root: the whole-skeleton step moves it), root outward. Turning
     # each chain below the root on its own was tried and fitted worse (more freedom, worse local minima).
     steps = [j for j in range(1, J) if desc[j].size > 1]
     if refine and M.shape[0] >= 4:
-        anchor_joint, anchor_point = _assign_anchors(target, joints, parents, diag)
+        tips = _target_tips(target, parents)
+        anchor_joint, anchor_point = _assign_anchors(tips, joints, parents, diag)
         # only leaves that stick out of the target need pulling to a tip; a leaf already inside keeps to the
         # medial samples around it (a tip can be a wrong one: an ear rather than the snout)
         out_leaf = ~inside(V, F, joints[anchor_joint]) if anchor_joint.size else np.zeros(0, dtype=bool)
@@ -305,7 +309,7 @@ def embed_skeleton(
         frac = _fraction_by_owner(ins, owner, J)
     ok_joint = ins[:J]
     embedded = ok_joint & (frac >= inside_threshold)
-    unhosted = _limbs_without_a_tip(target, joints, parents, diag) if refine and M.shape[0] >= 4 else []
+    unhosted = _limbs_without_a_tip(tips, joints, parents, diag)
     fit_cost = _fit_cost(pts, ins, M)
     bend = _articulation(s * (src - root) + root, joints, parents)
     report = {
