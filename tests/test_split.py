@@ -91,3 +91,18 @@ def test_functional_curves_of_a_star_tree():
     # A simple path is one curve between its two leaves.
     path = functional_curves(4, np.array([[0, 1], [1, 2], [2, 3]]))
     assert len(path) == 1 and sorted([path[0][0], path[0][-1]]) == [0, 3]
+
+
+def test_regrouped_moments_equal_recomputed_ones():
+    """Merging nodes (the spur cut) regroups their moments instead of summing over the vertices again."""
+    from transfer4d.skeleton.split import node_moments, regroup_moments
+
+    rng = np.random.default_rng(0)
+    X, Y = rng.normal(size=(300, 3)), rng.normal(size=(4, 300, 3))
+    lab = rng.integers(0, 9, 300)
+    lab[lab == 4] = 3  # node 4 has no vertices
+    new_of_old = np.array([0, 1, 1, 2, -1, 2, 3, 0, 4])
+    merged = regroup_moments(node_moments(X, Y, lab, 9), new_of_old, 5)
+    direct = node_moments(X, Y, new_of_old[lab], 5)
+    for a, b in zip(merged.__dict__.values(), direct.__dict__.values(), strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-9)

@@ -4,7 +4,7 @@
 1. local-separator curve skeleton with the vertex → node map (``curve_skeleton``),
 2. clean-up into one tree (``cleanup``),
 3. joint placement towards the medial axis (``joints``), then spurs cut: leaf branches that stick out of the
-   body by less than their own thickness and do not move on their own (``cleanup.prune_spurs``),
+   body by less than twice their own thickness and do not move on their own (``cleanup.prune_spurs``),
 4.–5. initial bones between functional nodes, motion-based splitting (``split``),
 6. root and oriented tree, vertex → bone labels (``tree``),
 7. SSDR seeded by the bone labels (``ssdr``),
@@ -32,7 +32,7 @@ from transfer4d.skeleton.cleanup import clean_skeleton, prune_spurs
 from transfer4d.skeleton.curve_skeleton import CurveSkeleton, curve_skeleton
 from transfer4d.skeleton.joints import place_joints
 from transfer4d.skeleton.motion import SkeletalMotion, skeletal_motion
-from transfer4d.skeleton.split import functional_curves, node_moments, split_curve
+from transfer4d.skeleton.split import functional_curves, node_moments, regroup_moments, split_curve
 from transfer4d.skeleton.ssdr import SSDRResult, motion_cluster_labels, ssdr
 from transfer4d.skeleton.tree import JointTree, build_joint_tree
 from transfer4d.track.track import load_track, save_track  # noqa: F401 (re-exported)
@@ -151,12 +151,14 @@ def skeletonize(
             min_misfit_m=s.spur_motion_rel * diag,
         )  # fmt: skip
         if spur_report["spurs_removed"]:
+            new_of_old = np.full(cleaned.num_nodes, -1, dtype=np.int64)
+            new_of_old[cleaned.vertex_node] = pruned.vertex_node
+            moments = regroup_moments(moments, new_of_old, pruned.num_nodes)
             cleaned = CurveSkeleton(
                 node_positions=cleaned.node_positions[kept_nodes], edges=pruned.edges,
                 vertex_node=pruned.vertex_node,
             )  # fmt: skip
             placed = pruned.node_positions
-            moments = node_moments(X[sub], Y[:, sub], cleaned.vertex_node[sub], cleaned.num_nodes)
     seconds["joints"] = time.perf_counter() - t
     tick()
     t = time.perf_counter()

@@ -68,6 +68,18 @@ def node_moments(
     return NodeMoments(count, sx, sxx, sy, syy, sxy)
 
 
+def regroup_moments(moments: NodeMoments, new_of_old: np.ndarray, num_nodes: int) -> NodeMoments:
+    """Moments of merged nodes: old node n's sums go to node ``new_of_old[n]`` (−1: a node with no vertices,
+    nothing to add). Moments add over disjoint vertex sets, so this equals recomputing them."""
+    keep = new_of_old >= 0
+    parts = []
+    for a in (moments.count, moments.sx, moments.sxx, moments.sy, moments.syy, moments.sxy):
+        out = np.zeros((num_nodes,) + a.shape[1:])
+        np.add.at(out, new_of_old[keep], a[keep])
+        parts.append(out)
+    return NodeMoments(*parts)
+
+
 def rigid_cost(n, sx, sxx, sy, syy, sxy) -> np.ndarray:
     """Mean-over-frames Kabsch residual from summed moments. Shapes (...,), (...,3), (...,), (...,T,3),
     (...,T),
