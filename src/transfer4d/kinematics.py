@@ -213,3 +213,22 @@ def merge_joints(skeleton, keep: np.ndarray):
         joint_positions=positions,
     )
     return merged, kept
+
+
+def limb_chains(joint_parents: np.ndarray) -> list[np.ndarray]:
+    """For each leaf, the chain of joints from just below its nearest branching ancestor down to the leaf.
+
+    joint_parents : (J,) parent index, −1 for the root (parents precede children)
+    A chain that climbs to the root without meeting a branch is the whole body, not a limb: left out.
+    returns : (L,) joint ids per limb, branch end first
+    """
+    parents = np.asarray(joint_parents, dtype=np.int64)
+    n_children = np.bincount(parents[parents >= 0], minlength=parents.shape[0])
+    limbs = []
+    for leaf in np.flatnonzero(n_children == 0):
+        chain = [int(leaf)]
+        while parents[chain[-1]] >= 0 and n_children[parents[chain[-1]]] == 1:
+            chain.append(int(parents[chain[-1]]))
+        if parents[chain[-1]] >= 0:
+            limbs.append(np.asarray(chain[::-1], dtype=np.int64))
+    return limbs

@@ -88,23 +88,14 @@ def source_vertex_gt_joints(gt, vertex_pixel: np.ndarray, source_frame: int) -> 
 
 
 def gt_limbs(joint_names, joint_parents: np.ndarray) -> dict[str, np.ndarray]:
-    """GT limbs: for each leaf, the chain of joints up to (not including) the nearest branching ancestor.
+    """GT limbs: for each leaf, the chain of joints up to (not including) the nearest branching ancestor
+    (``kinematics.limb_chains``).
 
     returns : {first joint's name: (L,) joint ids}
     """
-    parents = np.asarray(joint_parents, dtype=np.int64)
-    n_children = np.bincount(parents[parents >= 0], minlength=len(parents))
-    limbs = {}
-    for leaf in np.flatnonzero(n_children == 0):
-        chain = [int(leaf)]
-        j = int(leaf)
-        while parents[j] >= 0 and n_children[parents[j]] == 1:
-            j = int(parents[j])
-            chain.append(j)
-        if parents[j] < 0:  # the chain reached the root: a whole body without branches, not a limb
-            continue
-        limbs[str(joint_names[j])] = np.asarray(chain[::-1], dtype=np.int64)
-    return limbs
+    from transfer4d.kinematics import limb_chains
+
+    return {str(joint_names[c[0]]): c for c in limb_chains(joint_parents)}
 
 
 def limb_coverage(

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from transfer4d.kinematics import limb_chains
 from transfer4d.transfer.medial import inside
 from transfer4d.transfer.prepare import AlignedTarget, _umeyama, bone_samples
 
@@ -136,18 +137,6 @@ def _assign_anchors(tips: np.ndarray, joints: np.ndarray, parents: np.ndarray, d
     return leaves[rows[real]], tips[cols[real]]
 
 
-def _limbs(parents: np.ndarray) -> list[np.ndarray]:
-    """Each leaf's chain up to (not including) its nearest branching ancestor (root excluded)."""
-    n_children = np.bincount(parents[parents >= 0], minlength=parents.shape[0])
-    out = []
-    for leaf in np.flatnonzero(n_children == 0):
-        chain = [int(leaf)]
-        while parents[chain[-1]] > 0 and n_children[parents[chain[-1]]] == 1:
-            chain.append(int(parents[chain[-1]]))
-        out.append(np.asarray(chain[::-1]))
-    return out
-
-
 def _limbs_without_a_tip(tips: np.ndarray, joints: np.ndarray, parents: np.ndarray, diag: float) -> list:
     """Limbs whose embedded leaf ends far from every protrusion of the target (``_target_tips``, two more than
     there are limbs): a part the target may not have (an elephant's trunk in a wolf), whose chain the fit could
@@ -155,7 +144,7 @@ def _limbs_without_a_tip(tips: np.ndarray, joints: np.ndarray, parents: np.ndarr
     plausible. returns : joint-id chains, branch end first"""
     if tips.shape[0] == 0:
         return []
-    return [c for c in _limbs(parents) if np.linalg.norm(tips - joints[c[-1]], axis=1).min() > TIP_REACH * diag]
+    return [c for c in limb_chains(parents) if np.linalg.norm(tips - joints[c[-1]], axis=1).min() > TIP_REACH * diag]
 
 
 TIP_REACH = 0.15  # × target diagonal: a limb whose leaf ends farther than this from every tip has no part
