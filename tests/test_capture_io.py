@@ -137,3 +137,27 @@ def test_write_read_round_trip(small_capture_dir, tmp_path):
     write_capture_folder(tmp_path / "copy", cap)
     again = read_capture(tmp_path / "copy")
     assert np.array_equal(again.depth_m, cap.depth_m) and np.allclose(again.K, cap.K)
+
+
+def test_background_of_the_empty_scene_is_the_median_of_its_frames(small_capture_dir, tmp_path):
+    empty = np.full((3, 24, 32), 3000, dtype=np.uint16)
+    empty[0] = 2000  # one odd frame: the median ignores it
+    empty[:, 0, 0] = 0  # never read
+    empty[1:, 1, 1] = 0  # read in one frame only
+    write_depth_folder(tmp_path / "empty", empty)
+    cap = read_capture(small_capture_dir, background=tmp_path / "empty")
+    assert cap.background_m.shape == (24, 32) and cap.background_source == str(tmp_path / "empty")
+    assert cap.background_m[5, 5] == pytest.approx(3.0) and cap.background_m[0, 0] == 0.0
+    assert cap.background_m[1, 1] == pytest.approx(2.0)
+    one = read_capture(small_capture_dir, background=tmp_path / "empty" / "depth" / "frame_1.png")
+    assert one.background_m[5, 5] == pytest.approx(3.0)
+
+
+def test_background_errors_name_the_file(small_capture_dir, tmp_path):
+    _expect(small_capture_dir, "no such background", background=tmp_path / "nothing")
+    write_depth_folder(tmp_path / "small", np.full((1, 12, 16), 3000, dtype=np.uint16))
+    _expect(small_capture_dir, "background frames are 16×12", background=tmp_path / "small")
+    write_depth_folder(tmp_path / "zeros", np.zeros((2, 24, 32), dtype=np.uint16))
+    _expect(small_capture_dir, "no depth readings", background=tmp_path / "zeros")
+    (tmp_path / "note.txt").write_text("x")
+    _expect(small_capture_dir, "16-bit depth PNG", background=tmp_path / "note.txt")

@@ -22,10 +22,15 @@ def tiny_capture(tmp_path_factory):
 
 def test_resolve_and_args_round_trip():
     spec = STAGES["track"]
-    resolved = resolve_settings(spec, {"sigma": "0.07", "remove_floor": True})
-    assert resolved["sigma"] == 0.07 and resolved["remove_floor"] is True and resolved["solver"] == "gn"
+    resolved = resolve_settings(spec, {"sigma": "0.07", "remove_planes": False, "pick": [12, 30]})
+    assert resolved["sigma"] == 0.07 and resolved["remove_planes"] is False and resolved["solver"] == "gn"
+    assert resolved["pick"] == (12, 30)
     args = settings_to_args(spec, resolved)
-    assert "--remove-floor" in args and args[args.index("--sigma") + 1] == "0.07"
+    assert "--keep-planes" in args and args[args.index("--sigma") + 1] == "0.07"
+    assert args[args.index("--pick") + 1] == "12,30"
+    assert resolve_settings(spec, {})["remove_planes"] is True and "--remove-planes" in settings_to_args(
+        spec, resolve_settings(spec, {})
+    )
     with pytest.raises(InputError, match="unknown setting"):
         resolve_settings(spec, {"sigmaa": 1})
     with pytest.raises(InputError, match="sigma"):

@@ -1,4 +1,4 @@
-"""Segmentation: depth range, largest component, floor plane removal, erosion (hand-made depth images)."""
+"""Segmentation: depth range, largest component, erosion (hand-made depth images); the scene: test_scene.py."""
 
 import numpy as np
 import pytest
@@ -8,11 +8,9 @@ from transfer4d.track.segment import (
     auto_depth_range,
     depth_continuous_components,
     largest_component,
-    remove_floor_plane,
     segment_frame,
 )
 
-K = np.array([[100.0, 0.0, 32.0], [0.0, 100.0, 24.0], [0.0, 0.0, 1.0]])
 
 
 def _scene():
@@ -24,14 +22,14 @@ def _scene():
 
 
 def test_depth_range_keeps_largest_component():
-    m = segment_frame(_scene(), K, near_m=0.5, far_m=1.5, erode_px=0)
+    m = segment_frame(_scene(), near_m=0.5, far_m=1.5, erode_px=0)
     assert m.sum() == 400
     assert m[10:30, 10:30].all()
     assert not m[40:42, 50:52].any()
 
 
 def test_erosion_removes_border_ring():
-    m = segment_frame(_scene(), K, near_m=0.5, far_m=1.5, erode_px=1)
+    m = segment_frame(_scene(), near_m=0.5, far_m=1.5, erode_px=1)
     assert m.sum() == 18 * 18
     assert m[11:29, 11:29].all() and not m[10, 10:30].any()
 
@@ -41,11 +39,11 @@ def test_mask_overrides_depth_range_and_invalid_depth_is_dropped():
     d[15, 15] = 0.0
     mask = np.zeros(d.shape, bool)
     mask[0:5, 0:64] = True  # part of the wall
-    m = segment_frame(d, K, mask=mask, erode_px=0)
+    m = segment_frame(d, mask=mask, erode_px=0)
     assert m.sum() == 5 * 64
     mask2 = np.zeros(d.shape, bool)
     mask2[10:30, 10:30] = True
-    assert segment_frame(d, K, mask=mask2, erode_px=0).sum() == 399
+    assert segment_frame(d, mask=mask2, erode_px=0).sum() == 399
 
 
 def test_auto_range_picks_largest_depth_continuous_piece():
@@ -55,7 +53,7 @@ def test_auto_range_picks_largest_depth_continuous_piece():
     d[42:46, 0:4] = 4.0  # small far piece
     near, far = auto_depth_range(d, margin_m=0.05)
     assert near == pytest.approx(1.95) and far == pytest.approx(2.05)
-    m = segment_frame(d, K, erode_px=0)
+    m = segment_frame(d, erode_px=0)
     assert m.sum() == 35 * 55
 
 
@@ -75,36 +73,15 @@ def test_largest_component_fraction():
     assert largest_component(np.zeros((3, 3), bool)).sum() == 0
 
 
-def test_floor_plane_removed():
-    # a floor plane y = 0.5 m (below the camera) seen in perspective, with a box standing on it
-    H, W = 48, 64
-    rows, cols = np.mgrid[:H, :W]
-    y_ray = (rows - K[1, 2]) / K[1, 1]
-    with np.errstate(divide="ignore"):
-        floor_z = np.where(y_ray > 0.05, 0.5 / y_ray, 0.0)
-    d = np.where((floor_z > 0) & (floor_z < 6), floor_z, 0.0)
-    d[12:30, 20:44] = 2.0  # a box in front
-    from transfer4d.camera import backproject_image
-
-    valid = d > 0
-    out = remove_floor_plane(backproject_image(d, K), valid, threshold_m=0.02)
-    assert out[12:30, 20:44].sum() >= 0.95 * 18 * 24
-    floor_px = valid.copy()
-    floor_px[12:30, 20:44] = False
-    assert out[floor_px].mean() < 0.05
-    m = segment_frame(d, K, near_m=0.1, far_m=6.0, remove_floor=True, erode_px=0)
-    assert m[12:30, 20:44].mean() > 0.95 and m.sum() <= 18 * 24
-
-
 def test_errors():
     with pytest.raises(InputError):
-        segment_frame(_scene(), K, near_m=2.0, far_m=1.0)
+        segment_frame(_scene(), near_m=2.0, far_m=1.0)
     with pytest.raises(InputError):
         auto_depth_range(np.zeros((4, 4)))
     with pytest.raises(ShapeError):
-        segment_frame(np.zeros((4, 4, 1)), K)
+        segment_frame(np.zeros((4, 4, 1)))
     with pytest.raises(ShapeError):
-        segment_frame(_scene(), K, mask=np.ones((3, 3), bool))
+        segment_frame(_scene(), mask=np.ones((3, 3), bool))
 
 
 def test_grow_region_keeps_object_that_left_the_predicted_region():
@@ -113,12 +90,12 @@ def test_grow_region_keeps_object_that_left_the_predicted_region():
     d = _scene()
     region = np.zeros((48, 64), dtype=bool)
     region[5:25, 5:18] = True  # overlaps the box's left part only
-    cut = segment_frame(d, K, near_m=0.5, far_m=1.5, erode_px=0, region=region)
+    cut = segment_frame(d, near_m=0.5, far_m=1.5, erode_px=0, region=region)
     assert cut.sum() == 15 * 8  # rows 10..24, cols 10..17
     grow = np.ones((48, 64), dtype=bool)
-    whole = segment_frame(d, K, near_m=0.5, far_m=1.5, erode_px=0, region=region, grow_region=grow)
+    whole = segment_frame(d, near_m=0.5, far_m=1.5, erode_px=0, region=region, grow_region=grow)
     assert whole.sum() == 400 and whole[10:30, 10:30].all()
     assert not whole[40:42, 50:52].any()  # the speck touches no seed
     grow[:, 25:] = False
-    bounded = segment_frame(d, K, near_m=0.5, far_m=1.5, erode_px=0, region=region, grow_region=grow)
+    bounded = segment_frame(d, near_m=0.5, far_m=1.5, erode_px=0, region=region, grow_region=grow)
     assert bounded.sum() == 20 * 15

@@ -82,6 +82,33 @@ def test_floor_is_background_geometry():
     capture, gt = make_synthetic_capture(family="quadruped", preset="bear", floor=True, **SMALL)
     floor_px = (capture.depth_m[0] > 0) & (gt.pixel_face[0] < 0)
     assert floor_px.sum() > 1000
+    # the camera looks down at the creature: the floor fills the bottom rows, nearer than the creature
+    creature_depth = np.median(capture.depth_m[0][gt.pixel_face[0] >= 0])
+    assert floor_px[-10:].mean() > 0.9 and np.median(capture.depth_m[0][-10:]) < creature_depth
+
+
+def test_camera_looks_down_from_above_the_feet():
+    """camera_from_creature puts the camera above the creature when it looks down (elevation > 0), so higher
+    points of the creature are nearer (before 0.3.0 the tilt had the other sign and the camera looked up)."""
+    _, gt = make_synthetic_capture(family="quadruped", preset="bear", **SMALL)
+    M = np.array(gt.metadata["camera_from_creature"])
+    camera_in_creature = -M[:3, :3].T @ M[:3, 3]
+    assert camera_in_creature[1] > 0.9  # above the bear's back (≈ 1.1 m)
+    up_in_camera = M[:3, :3] @ [0.0, 1.0, 0.0]
+    assert up_in_camera[1] < 0 and up_in_camera[2] < 0  # up is image-up and towards the camera
+
+
+def test_room_and_bystander_are_background_and_leave_the_creature_as_it_was():
+    plain, plain_gt = make_synthetic_capture(family="biped", **SMALL)
+    room, room_gt = make_synthetic_capture(family="biped", room=True, bystander=True, **SMALL)
+    truth, plain_truth = room_gt.pixel_face >= 0, plain_gt.pixel_face >= 0
+    assert (truth != plain_truth).mean() < 1e-3  # the same camera; clutter only behind the creature
+    clutter = (room.depth_m > 0) & ~truth
+    assert clutter.mean() > 0.5 and (plain.depth_m[~plain_truth] == 0).all()
+    assert room_gt.metadata["room"] and room_gt.metadata["bystander"]
+    # the room is still and the bystander shifts weight: background pixels change depth between frames
+    background = ~truth[0] & ~truth[-1] & (room.depth_m[0] > 0) & (room.depth_m[-1] > 0)
+    assert (np.abs(room.depth_m[0] - room.depth_m[-1])[background] > 0.01).sum() > 5
 
 
 def test_cli_synth_writes_readable_capture(tmp_path, capsys):

@@ -96,7 +96,7 @@ def test_oracle_is_below_one_when_the_source_frame_hides_surface():
 def test_auto_source_frame_is_the_largest_silhouette():
     # the creature comes closer, then goes back: frame 2 is nearest, so largest
     capture, _ = _rigid_capture([0.0] * 5, [(0, 0, 0), (0, 0, -0.2), (0, 0, -0.4), (0, 0, -0.3), (0, 0, 0)])
-    sizes = [int(segment_source(capture, TrackSettings(source_frame=t)).sum()) for t in range(5)]
+    sizes = [int(segment_source(capture, TrackSettings(source_frame=t)).mask.sum()) for t in range(5)]
     assert int(np.argmax(sizes)) == 2 and sorted(sizes)[-2] < sizes[2]
     assert resolve_source_frame(capture, TrackSettings(source_frame="auto")) == 2
     assert resolve_source_frame(capture, TrackSettings(source_frame=3)) == 3
@@ -117,9 +117,9 @@ def test_auto_source_frame_on_a_long_capture_uses_a_grid_and_refines():
     calls = []
     real = tt.segment_source
 
-    def counting(cap, settings):
+    def counting(cap, settings, scene=None):
         calls.append(settings.source_frame)
-        return real(cap, settings)
+        return real(cap, settings, scene)
 
     tt.segment_source = counting
     try:

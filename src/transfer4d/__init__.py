@@ -1,3 +1,3 @@
 """transfer4d: CPU-first motion capture from one depth camera, retargeted onto any mesh."""
 
-__version__ = "0.2.0"  # part of every stage's settings hash: a release whose stages changed reruns them
+__version__ = "0.3.0"  # part of every stage's settings hash: a release whose stages changed reruns them

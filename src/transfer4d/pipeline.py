@@ -120,7 +120,7 @@ def resolve_settings(spec: StageSpec, overrides: dict) -> dict:
         if key in overrides:
             _check_setting_type(spec.name, key, option, overrides[key])
         value = overrides[key] if key in overrides else option.get_default(ctx, call=True)
-        if not isinstance(value, str | int | float | bool | Path | None):
+        if not isinstance(value, str | int | float | bool | Path | tuple | list | None):
             value = None  # click's "unset" sentinel
         if value is not None and option.type is not None and not option.is_flag:
             try:
@@ -144,6 +144,8 @@ def settings_to_args(spec: StageSpec, settings: dict) -> list[str]:
                 args.append(max(option.opts, key=len) if value else max(option.secondary_opts, key=len))
             elif value:
                 args.append(max(option.opts, key=len))
+        elif isinstance(value, tuple | list):  # ROW,COL
+            args += [max(option.opts, key=len), ",".join(str(v) for v in value)]
         else:
             args += [max(option.opts, key=len), str(value)]
     return args
@@ -230,6 +232,8 @@ def _toml_value(value) -> str:
         return "true" if value else "false"
     if isinstance(value, int | float):
         return repr(value)
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     return json.dumps(str(value))  # a JSON string is a valid TOML basic string
 
 
@@ -275,6 +279,8 @@ def run_pipeline(
     forced = STAGE_ORDER.index(from_stage) if from_stage else len(STAGE_ORDER)
     target_path = Path(config.target)
     inputs = {"track": fingerprint(config.capture)}
+    if resolved["track"].get("background"):  # an empty-scene recording is an input of the track stage too
+        inputs["track"] = inputs["track"] + fingerprint(Path(resolved["track"]["background"]))
     outcomes: list[StageOutcome] = []
     upstream = ""
     started = time.perf_counter()

@@ -124,6 +124,9 @@ class Capture:
     mask_present: (T,) bool — which frames had a mask file (all False when ``masks`` is None)
     source      : where it was read from (folder or file), for messages
     color       : (T, H, W, 3) uint8 RGB registered to depth (same size and camera), or None
+    background_m: (H, W) float32 — depth of the empty scene (a recording without the object, ``--background``;
+                  0 = no reading), or None
+    background_source : where ``background_m`` was read from, for messages
     """
 
     depth_m: np.ndarray
@@ -133,10 +136,14 @@ class Capture:
     mask_present: np.ndarray | None = None
     source: str = ""
     color: np.ndarray | None = None
+    background_m: np.ndarray | None = None
+    background_source: str = ""
 
     def __post_init__(self):
         dims: dict[str, int] = {}
         _check("depth_m", self.depth_m, ("T", "H", "W"), dims)
+        if self.background_m is not None:
+            _check("background_m", self.background_m, ("H", "W"), dims)
         _check("K", self.K, (3, 3), dims)
         if len(self.frame_names) != dims["T"]:
             raise ShapeError(f"frame_names has {len(self.frame_names)} names for {dims['T']} frames")

@@ -35,6 +35,28 @@ class SourceFrameType(click.ParamType):
 SOURCE_FRAME = SourceFrameType()
 
 
+class PixelType(click.ParamType):
+    """``--pick ROW,COL``: a pixel (two whole numbers ≥ 0). Whether it lies in the image is checked later."""
+
+    name = "ROW,COL"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, tuple | list) and len(value) == 2:
+            parts = [str(v) for v in value]
+        else:
+            parts = str(value).replace(" ", "").split(",")
+        try:
+            row, col = (int(p) for p in parts)
+        except ValueError:
+            raise InputError(f"--pick must be ROW,COL (two whole numbers, e.g. 240,320), got {value!r}") from None
+        if row < 0 or col < 0:
+            raise InputError(f"--pick must be ROW,COL with both ≥ 0, got {value!r}")
+        return row, col
+
+
+PIXEL = PixelType()
+
+
 class FiniteFloat(click.ParamType):
     """A finite number (no nan/inf), above ``minimum`` (or at least it, with ``inclusive``). click's own FLOAT
     takes "inf" and "nan", which the stages then turn into a 1-node graph or a NaN in the metrics."""

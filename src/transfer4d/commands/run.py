@@ -17,7 +17,9 @@ SHORTCUTS = {
     "source_frame": "track",
     "near": "track",
     "far": "track",
-    "remove_floor": "track",
+    "keep_planes": "track",
+    "background": "track",
+    "pick": "track",
     "sigma": "track",
     "intrinsics": "track",
     "depth_scale": "track",
@@ -59,7 +61,10 @@ def execute_run(
         raise InputError("no target mesh given (--target MESH, 'gt', or `target = ...` in --config)")
     stages = {name: dict(data.get(name, {})) for name in STAGE_ORDER}
     for key, value in shortcuts.items():
-        if value is not None and value is not False:
+        if key == "keep_planes":  # the run's --keep-planes is the track stage's remove_planes = false
+            if value:
+                stages["track"]["remove_planes"] = False
+        elif value is not None and value is not False:
             stages[SHORTCUTS[key]][key] = value
     config = RunConfig(capture=Path(capture), target=str(target), out=out, stages=stages)
     prepare_out(out)
@@ -101,7 +106,14 @@ def execute_run(
 )
 @click.option("--near", type=POSITIVE, default=None, help="Near depth limit (m) for segmentation.")
 @click.option("--far", type=POSITIVE, default=None, help="Far depth limit (m) for segmentation.")
-@click.option("--remove-floor", is_flag=True, help="Remove a dominant floor plane (RANSAC).")
+@click.option("--keep-planes", is_flag=True, help="Do not remove the floor and walls found in the scene.")
+@click.option(
+    "--background",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="A recording of the empty scene (depth PNG or folder), same camera.",
+)
+@click.option("--pick", default=None, help="ROW,COL of a pixel on the animal in the source frame.")
 @click.option("--sigma", type=POSITIVE, default=None, help="Deformation graph node spacing (m).")
 @click.option(
     "--intrinsics",

@@ -99,6 +99,16 @@ def _write_target(out: Path, target_of: Path, preset: str, vertices: int | None,
     help="Also write color/: RGB registered to depth, a procedural albedo fixed to the surface (no shading).",
 )
 @click.option("--floor", is_flag=True, help="Render a ground plane under the creature.")
+@click.option(
+    "--room",
+    is_flag=True,
+    help="Render a room around the creature: floor, back wall, side wall and a box (not object in the truth).",
+)
+@click.option(
+    "--bystander",
+    is_flag=True,
+    help="Add a standing person who shifts weight, behind the creature (not object in the truth).",
+)
 @click.option("--width", type=int, default=640, show_default=True, help="Image width (px).")
 @click.option("--height", type=int, default=576, show_default=True, help="Image height (px).")
 @click.option(
@@ -140,6 +150,8 @@ def command(
     masks,
     write_color,
     floor,
+    room,
+    bystander,
     width,
     height,
     target_of,
@@ -186,6 +198,9 @@ def command(
                 masks=masks,
                 max_frames=frames,
                 frame_step=step,
+                floor=floor,
+                room=room,
+                bystander=bystander,
                 progress=progress,
             )
         else:
@@ -204,6 +219,8 @@ def command(
                 image_size=image_size,
                 masks=masks,
                 floor=floor,
+                room=room,
+                bystander=bystander,
                 progress=progress,
             )
     if write_color:

@@ -12,6 +12,7 @@ import click
 from transfer4d.artefacts import record_capture_path, write_json
 from transfer4d.commands._common import (
     NON_NEGATIVE_INT,
+    PIXEL,
     POSITIVE,
     POSITIVE_INT,
     SOURCE_FRAME,
@@ -63,7 +64,26 @@ log = logging.getLogger(__name__)
     show_default=True,
     help="Longest triangle edge of the source mesh (m).",
 )
-@click.option("--remove-floor", is_flag=True, help="Remove a dominant plane (floor) from depth-range masks.")
+@click.option(
+    "--remove-planes/--keep-planes",
+    default=True,
+    show_default=True,
+    help="Frames without a mask: find the floor and the walls (RANSAC) and leave them out of the object.",
+)
+@click.option(
+    "--background",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="A recording of the empty scene (a depth PNG, a folder of them, or a capture folder), same camera: "
+    "what is in front of it is the object. Default: the background is estimated from the capture itself.",
+)
+@click.option(
+    "--pick",
+    type=PIXEL,
+    default=None,
+    help="ROW,COL of a pixel on the animal in the source frame (default: the component that moves most; "
+    "see `t4d info --segment`).",
+)
 @click.option(
     "--erode", "erode_px", type=NON_NEGATIVE_INT, default=1, show_default=True, help="Mask border erosion (px)."
 )
@@ -100,7 +120,9 @@ def command(
     far_m,
     sigma_m,
     max_edge_m,
-    remove_floor,
+    remove_planes,
+    background,
+    pick,
     erode_px,
     iterations,
     points,
@@ -118,7 +140,7 @@ def command(
 
     auto_source = source_frame == "auto"
 
-    capture = read_capture(capture_path, intrinsics=intrinsics, depth_scale=depth_scale)
+    capture = read_capture(capture_path, intrinsics=intrinsics, depth_scale=depth_scale, background=background)
     prepare_out(out)
     if max_frames is not None:
         capture = _first_frames(capture, max_frames)
@@ -128,7 +150,8 @@ def command(
         far_m=far_m,
         sigma_m=sigma_m,
         max_edge_m=max_edge_m,
-        remove_floor=remove_floor,
+        remove_planes=remove_planes,
+        pick=pick,
         erode_px=erode_px,
         solver=solver,
         metrics=not no_metrics,
@@ -168,18 +191,15 @@ def command(
 
 
 def _first_frames(capture, n: int):
-    from transfer4d.records import Capture
-
     if n < 1:
         raise InputError(f"--frames must be ≥ 1, got {n}")
     n = min(n, capture.num_frames)
-    return Capture(
+    return replace(
+        capture,
         depth_m=capture.depth_m[:n],
-        K=capture.K,
         frame_names=capture.frame_names[:n],
         masks=None if capture.masks is None else capture.masks[:n],
         mask_present=None if capture.mask_present is None else capture.mask_present[:n],
-        source=capture.source,
         color=None if capture.color is None else capture.color[:n],
     )
 

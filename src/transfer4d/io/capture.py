@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import re
+import warnings
 import zipfile
 import zlib
 from concurrent.futures import ThreadPoolExecutor
@@ -197,8 +198,42 @@ def _read_stack(path: Path, depth_scale: float) -> tuple[np.ndarray, np.ndarray 
     return depth, K
 
 
+def read_background(path: str | Path, *, depth_scale: float, image_hw: tuple[int, int]) -> np.ndarray:
+    """Depth of the empty scene from a recording without the object: one depth PNG, a folder of them, or a capture
+    folder (its ``depth/``). Several frames give their per-pixel median (of the pixels with a reading).
+
+    returns : (H, W) float32 metres, 0 = no reading in any frame
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such background frame or folder")
+    if path.is_file():
+        if path.suffix.lower() not in IMAGE_SUFFIXES:
+            raise InputError(f"{path}: a background is a 16-bit depth PNG or a folder of them")
+        depth = read_depth_png(path)[None].astype(np.float32) * np.float32(depth_scale)
+    else:
+        folder = path / "depth" if (path / "depth").is_dir() else path
+        depth, _ = _read_folder_depth(folder, depth_scale)
+    if depth.shape[1:] != tuple(image_hw):
+        raise InputError(
+            f"{path}: background frames are {depth.shape[2]}×{depth.shape[1]} but the capture's are "
+            f"{image_hw[1]}×{image_hw[0]}"
+        )
+    stack = np.where(depth > 0, depth, np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels: no reading in any frame
+        median = np.nanmedian(stack, axis=0)
+    if not np.isfinite(median).any():
+        raise InputError(f"{path}: the background has no depth readings")
+    return np.nan_to_num(median, nan=0.0).astype(np.float32)
+
+
 def read_capture(
-    path: str | Path, *, intrinsics: str | Path | None = None, depth_scale: float = DEFAULT_DEPTH_SCALE
+    path: str | Path,
+    *,
+    intrinsics: str | Path | None = None,
+    depth_scale: float = DEFAULT_DEPTH_SCALE,
+    background: str | Path | None = None,
 ) -> Capture:
     """Read a capture folder or depth stack into a ``Capture`` (depth in metres = raw × ``depth_scale``).
 
@@ -244,8 +279,19 @@ def read_capture(
     else:
         K = _valid_stack_intrinsics(K, path)
     log.info("read %d frames of %d×%d from %s", depth.shape[0], depth.shape[2], depth.shape[1], path)
+    background_m = None
+    if background is not None:
+        background_m = read_background(background, depth_scale=depth_scale, image_hw=depth.shape[1:])
     return Capture(
-        depth_m=depth, K=K, frame_names=names, masks=masks, mask_present=present, source=str(path), color=color
+        depth_m=depth,
+        K=K,
+        frame_names=names,
+        masks=masks,
+        mask_present=present,
+        source=str(path),
+        color=color,
+        background_m=background_m,
+        background_source="" if background is None else str(background),
     )
 
 

@@ -19,6 +19,7 @@ from transfer4d.errors import ShapeError
 
 __all__ = [
     "depth_inverse_cost",
+    "mask_iou",
     "render_sequence_masks",
     "silhouette_iou",
     "silhouette_metrics",
@@ -37,6 +38,17 @@ def silhouette_iou(rendered_mask: np.ndarray, input_mask: np.ndarray) -> float:
     if union == 0:
         return 1.0
     return float(np.count_nonzero(a & b) / union)
+
+
+def mask_iou(mask: np.ndarray, truth: np.ndarray, *, band_px: int = 2) -> float:
+    """IoU of a segmentation ``mask`` against the ``truth`` (H, W) bool, pixels within ``band_px`` of the true
+    boundary excluded (the tracker erodes masks by a pixel and sensors lose edge pixels: neither is a
+    segmentation error); 1.0 when both are empty there."""
+    from scipy import ndimage
+
+    truth = np.asarray(truth, dtype=bool)
+    band = ndimage.binary_dilation(truth, iterations=band_px) & ~ndimage.binary_erosion(truth, iterations=band_px)
+    return silhouette_iou(np.asarray(mask, dtype=bool) & ~band, truth & ~band)
 
 
 def depth_inverse_cost(

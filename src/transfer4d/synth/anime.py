@@ -21,6 +21,7 @@ from transfer4d.synth.capture import (
     camera_matrix,
     place_in_camera,
     render_sequence,
+    scenery_in_camera,
     to_camera_frame,
 )
 
@@ -93,11 +94,16 @@ def render_anime_capture(
     masks: bool = False,
     max_frames: int | None = None,
     frame_step: int = 1,
+    floor: bool = False,
+    room: bool = False,
+    bystander: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[Capture, GroundTruth]:
     """Render an ``.anime`` sequence to a depth capture with mesh and pixel ground truth (no skeleton).
 
     frame_step : keep every ``frame_step``-th frame of the file (then the first ``max_frames`` of those)
+    floor, room, bystander : background geometry (``capture.scenery_in_camera``; the floor at the sequence's lowest
+              point, 30 fps for the bystander's sway)
     """
     if not scale > 0:
         raise InputError(f"--scale must be positive, got {scale}")
@@ -124,10 +130,16 @@ def render_anime_capture(
         "seed": seed,
         "frames": int(vertices.shape[0]),
         "frame_step": int(frame_step),
+        "floor": floor,
+        "room": room,
+        "bystander": bystander,
         "camera_from_creature": camera_from_creature.tolist(),
         "image_size": list(image_size),
         "K": K.tolist(),
     }
     gt = GroundTruth(faces=faces, vertices=cam_vertices, rest_vertices=cam_vertices[0], metadata=metadata)
-    rendered = render_sequence(cam_vertices, faces, K, image_size, noise=noise, seed=seed, progress=progress)
+    scenery = scenery_in_camera(camera_from_creature, creature_pts, floor=floor, room=room, bystander=bystander)
+    rendered = render_sequence(
+        cam_vertices, faces, K, image_size, noise=noise, seed=seed, scenery=scenery, progress=progress
+    )
     return _capture_from(rendered, K, masks, source=str(path)), _with_pixels(gt, rendered)

@@ -27,6 +27,7 @@ from transfer4d.kinematics import (
     skinning_matrices,
 )
 from transfer4d.records import Capture, GroundTruth
+from transfer4d.synth.room import Scenery
 
 log = logging.getLogger(__name__)
 
@@ -49,8 +50,9 @@ def camera_rotation(*, yaw_deg: float, elevation_deg: float) -> np.ndarray:
     # Creature +x (forward) → camera +x (right); +y (up) → camera −y; +z (right side) → camera −z (towards us).
     side_view = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
     yaw = axis_angle_to_matrix(np.array([0.0, np.radians(yaw_deg), 0.0]))
-    # Looking down by e: rotate the scene about the camera x axis so points above move away (up = −y).
-    tilt = axis_angle_to_matrix(np.array([-np.radians(elevation_deg), 0.0, 0.0]))
+    # Looking down by e: rotate the scene about the camera x axis so that points above come nearer (up = −y).
+    # (Before 0.3.0 the sign was the other way: the camera looked *up* by e, from below the creature's feet.)
+    tilt = axis_angle_to_matrix(np.array([np.radians(elevation_deg), 0.0, 0.0]))
     return tilt @ side_view @ yaw
 
 
@@ -119,12 +121,12 @@ def render_sequence(
     *,
     noise: str = "none",
     seed: int = 0,
-    floor: tuple[np.ndarray, np.ndarray] | None = None,
+    scenery: Scenery | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> RenderedSequence:
     """Render a camera-frame mesh sequence (T, V, 3) to depth with per-pixel ground-truth correspondence.
 
-    ``floor`` optional (vertices, faces) mesh (camera frame) rendered as background geometry: it occludes and appears in
+    ``scenery``: background geometry (camera frame; a floor, a room, a bystander): it occludes and appears in
     depth but is not object (pixel_face −1 there). Pixels the noise model invalidates lose their truth too.
     """
     from transfer4d.render.rasterize import face_normals_at_pixels, rasterize
@@ -136,15 +138,14 @@ def render_sequence(
     height, width = image_size
     T = vertices.shape[0]
     n_faces = faces.shape[0]
-    if floor is not None:
-        floor_vertices, floor_faces = floor
-        faces = np.concatenate([faces, floor_faces + vertices.shape[1]])
+    if scenery is not None:
+        faces = np.concatenate([faces, scenery.faces + vertices.shape[1]])
     depth = np.zeros((T, height, width), dtype=np.float32)
     pixel_face = np.full((T, height, width), -1, dtype=np.int32)
     pixel_bary = np.zeros((T, height, width, 3), dtype=np.float32)
     rng = np.random.default_rng(seed)
     for t in range(T):
-        verts = vertices[t] if floor is None else np.concatenate([vertices[t], floor_vertices])
+        verts = vertices[t] if scenery is None else np.concatenate([vertices[t], scenery.vertices[t]])
         raster = rasterize(verts, faces, K, height, width)
         d = raster.depth_m
         if model is not None:
@@ -159,21 +160,40 @@ def render_sequence(
     return RenderedSequence(depth, pixel_face, pixel_bary)
 
 
-def floor_mesh(camera_from_creature: np.ndarray, *, half_size_m: float = 6.0, cells: int = 40):
-    """The creature frame's ground plane y = 0 as a grid mesh in the camera frame: (vertices (n, 3), faces).
+def scenery_in_camera(
+    camera_from_creature: np.ndarray,
+    vertices_creature: np.ndarray,
+    *,
+    floor: bool = False,
+    room: bool = False,
+    bystander: bool = False,
+    fps: float = 30.0,
+) -> Scenery | None:
+    """The background geometry asked for, around the creature's sequence (T, V, 3) (creature frame), in the camera
+    frame: a ground plane (``floor``), a room (floor, walls, a box) and a bystander (``synth.room``). Triangles
+    reaching behind the camera are dropped (the rasteriser skips them; the camera cannot see them)."""
+    from transfer4d.synth import room as room_mod
 
-    A grid rather than one quad because the rasteriser skips triangles reaching behind the camera; cells that
-    do so are dropped (the camera cannot see them anyway).
-    """
-    ticks = np.linspace(-half_size_m, half_size_m, cells + 1)
-    gx, gz = np.meshgrid(ticks, ticks, indexing="ij")
-    grid = np.stack([gx.ravel(), np.zeros(gx.size), gz.ravel()], axis=1)
-    vertices = to_camera_frame(camera_from_creature, grid)
-    idx = np.arange(gx.size).reshape(cells + 1, cells + 1)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
-    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    faces = faces[(vertices[faces, 2] > 0.05).all(axis=1)]
-    return vertices, faces
+    T = vertices_creature.shape[0]
+    lo = vertices_creature.reshape(-1, 3).min(axis=0)
+    hi = vertices_creature.reshape(-1, 3).max(axis=0)
+    R, t = camera_from_creature[:3, :3], camera_from_creature[:3, 3]
+    camera_position = -R.T @ t
+    parts = []
+    if room:
+        parts.append(room_mod.room(lo, hi, camera_position, T))
+    elif floor:
+        parts.append(room_mod.ground(lo, hi, camera_position, T))
+    if bystander:
+        parts.append(room_mod.bystander(lo, hi, T, fps))
+    if not parts:
+        return None
+    scenery = parts[0]
+    for part in parts[1:]:
+        scenery = scenery + part
+    vertices = to_camera_frame(camera_from_creature, scenery.vertices)
+    in_front = (vertices[:, scenery.faces, 2] > 0.05).all(axis=(0, 2))
+    return Scenery(vertices, scenery.faces[in_front])
 
 
 def _posed(creature, local_rotations, root_translations):
@@ -230,10 +250,16 @@ def make_synthetic_capture(
     image_size: tuple[int, int] = (576, 640),
     masks: bool = False,
     floor: bool = False,
+    room: bool = False,
+    bystander: bool = False,
     fps: float = 30.0,
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[Capture, GroundTruth]:
-    """An in-memory synthetic capture of an animated creature and its complete ground truth."""
+    """An in-memory synthetic capture of an animated creature and its complete ground truth.
+
+    ``floor``, ``room``, ``bystander``: background geometry (``scenery_in_camera``); the camera is framed on the
+    creature alone, so a capture with clutter shows the creature exactly as the same capture without it.
+    """
     from transfer4d.synth.creatures import make_creature
     from transfer4d.synth.motions import make_motion
 
@@ -259,15 +285,19 @@ def make_synthetic_capture(
         "yaw_deg": yaw_deg,
         "elevation_deg": elevation_deg,
         "floor": floor,
+        "room": room,
+        "bystander": bystander,
         "image_size": list(image_size),
         "K": K.tolist(),
     }
     gt = animated_ground_truth(creature, local_rotations, root_translations, camera_from_creature, metadata)
     z = gt.vertices[..., 2]
     gt.metadata["distance_m"] = float((z.min() + z.max()) / 2.0)
-    floor_geom = floor_mesh(camera_from_creature) if floor else None
+    scenery = scenery_in_camera(
+        camera_from_creature, verts_creature, floor=floor, room=room, bystander=bystander, fps=fps
+    )
     rendered = render_sequence(
-        gt.vertices, gt.faces, K, image_size, noise=noise, seed=seed, floor=floor_geom, progress=progress
+        gt.vertices, gt.faces, K, image_size, noise=noise, seed=seed, scenery=scenery, progress=progress
     )
     gt = _with_pixels(gt, rendered)
     return _capture_from(rendered, K, masks), gt

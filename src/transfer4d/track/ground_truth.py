@@ -9,6 +9,7 @@ face (sensor noise, background) are dropped, with the faces that use them. The g
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
 import numpy as np
 
@@ -16,6 +17,7 @@ from transfer4d.errors import InputError
 from transfer4d.metrics.tracking import true_trajectory
 from transfer4d.records import Capture, GroundTruth, Track
 from transfer4d.track.depth_mesh import build_depth_mesh, vertex_normals
+from transfer4d.track.settings import TrackSettings
 
 log = logging.getLogger(__name__)
 
@@ -28,12 +30,7 @@ def ground_truth_track(
     *,
     source_frame: int = 0,
     mask: np.ndarray | None = None,
-    near_m: float | None = None,
-    far_m: float | None = None,
-    remove_floor: bool = False,
-    erode_px: int = 1,
-    max_edge_m: float = 0.05,
-    min_component_vertices: int = 50,
+    settings: TrackSettings = TrackSettings(),
 ) -> Track:
     """Track of the source-frame depth mesh with the TRUE trajectory of every vertex.
 
@@ -41,10 +38,9 @@ def ground_truth_track(
     gt           : records.GroundTruth with pixel_face / pixel_bary
     source_frame : frame whose depth becomes the mesh
     mask         : (H, W) bool object mask of the source frame (default: segmented as the track stage does)
-    near_m, far_m, remove_floor, erode_px, max_edge_m, min_component_vertices : as in ``TrackSettings``
+    settings     : the track stage's settings (segmentation and depth mesh; ``source_frame`` is the argument's)
     returns      : records.Track with trajectory (T, V, 3) = true positions, N = 0 graph fields
     """
-    from transfer4d.track.settings import TrackSettings
     from transfer4d.track.source import segment_source
 
     if gt.pixel_face is None or gt.pixel_bary is None:
@@ -54,21 +50,15 @@ def ground_truth_track(
         raise InputError(f"ground truth has {gt.num_frames} frames but the capture has {T}")
     if not 0 <= source_frame < T:
         raise InputError(f"--source-frame {source_frame} is out of range: the capture has {T} frames")
+    settings = replace(settings, source_frame=source_frame)
     if mask is None:
-        settings = TrackSettings(
-            source_frame=source_frame,
-            near_m=near_m,
-            far_m=far_m,
-            remove_floor=remove_floor,
-            erode_px=erode_px,
-        )
-        mask = segment_source(capture, settings)
+        mask = segment_source(capture, settings).mask
     mesh = build_depth_mesh(
         capture.depth_m[source_frame],
         mask,
         capture.K,
-        max_edge_m=max_edge_m,
-        min_component_vertices=min_component_vertices,
+        max_edge_m=settings.max_edge_m,
+        min_component_vertices=settings.min_component_vertices,
     )
     traj, ok = true_trajectory(
         mesh.vertex_pixel, gt.pixel_face[source_frame], gt.pixel_bary[source_frame], gt.faces, gt.vertices

@@ -1,4 +1,5 @@
-"""Object segmentation of depth frames: mask or depth range, floor removal, largest component, erosion.
+"""Object segmentation of depth frames: mask or depth range, the scene's foreground, largest component, erosion;
+and the choice of the object among the scene's components (``select_object``, see ``track.scene``).
 
 All functions are pure and vectorised over pixels (scipy.ndimage for labelling and erosion).
 """
@@ -6,12 +7,13 @@ All functions are pure and vectorised over pixels (scipy.ndimage for labelling a
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
 
-from transfer4d.camera import backproject_image
 from transfer4d.errors import InputError, ShapeError
+from transfer4d.track.scene import sensor_window, side_bands
 
 log = logging.getLogger(__name__)
 
@@ -19,8 +21,12 @@ __all__ = [
     "auto_depth_range",
     "depth_continuous_components",
     "largest_component",
-    "remove_floor_plane",
+    "ObjectChoice",
+    "OtherObjects",
+    "depth_window",
+    "other_object_pixels",
     "segment_frame",
+    "select_object",
 ]
 
 _FOUR = ndimage.generate_binary_structure(2, 1)
@@ -106,63 +112,13 @@ def auto_depth_range(
     return float(z.min() - margin_m), float(z.max() + margin_m)
 
 
-def remove_floor_plane(
-    points: np.ndarray,
-    mask: np.ndarray,
-    *,
-    threshold_m: float = 0.02,
-    min_fraction: float = 0.2,
-    iterations: int = 200,
-    seed: int = 0,
-) -> np.ndarray:
-    """Remove a dominant plane (RANSAC) from a mask if it holds at least ``min_fraction`` of the pixels.
-
-    The plane must also be seen roughly edge-on or below the object: any dominant plane is removed, which is
-    what a floor in a depth range is. Returns the mask unchanged when no plane is dominant.
-
-    points  : (H, W, 3) camera-frame points (metres)
-    mask    : (H, W) bool
-    returns : (H, W) bool
-    """
-    mask = np.asarray(mask, dtype=bool)
-    P = points[mask]
-    n = P.shape[0]
-    if n < 100:
-        return mask.copy()
-    rng = np.random.default_rng(seed)
-    sample = P[rng.choice(n, size=min(n, 20000), replace=False)]
-    tri = sample[rng.integers(0, sample.shape[0], size=(iterations, 3))]
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    length = np.linalg.norm(normal, axis=1)
-    good = length > 1e-12
-    if not good.any():
-        return mask.copy()
-    normal = normal[good] / length[good, None]
-    offset = np.einsum("ki,ki->k", normal, tri[good, 0])
-    # inlier counts of every hypothesis on the sample, in one matrix product (iterations × samples)
-    counts = (np.abs(sample @ normal.T - offset[None, :]) < threshold_m).sum(axis=0)
-    best = int(np.argmax(counts))
-    if counts[best] < min_fraction * sample.shape[0]:
-        return mask.copy()
-    # refine the plane by least squares on its inliers
-    inl = np.abs(P @ normal[best] - offset[best]) < threshold_m
-    centre = P[inl].mean(axis=0)
-    _, _, vt = np.linalg.svd(P[inl] - centre, full_matrices=False)
-    nrm = vt[2]
-    dist = np.abs((points - centre) @ nrm)
-    out = mask & ~(dist < threshold_m)
-    log.info("floor plane removed: %d of %d pixels", int(mask.sum() - out.sum()), int(mask.sum()))
-    return out
-
-
 def segment_frame(
     depth_m: np.ndarray,
-    K: np.ndarray,
     *,
     mask: np.ndarray | None = None,
     near_m: float | None = None,
     far_m: float | None = None,
-    remove_floor: bool = False,
+    foreground: np.ndarray | None = None,
     erode_px: int = 1,
     component_fraction: float = 1.0,
     region: np.ndarray | None = None,
@@ -170,14 +126,14 @@ def segment_frame(
 ) -> np.ndarray:
     """Object mask of one depth frame.
 
-    Order: valid depth ∧ (``mask`` if given, else near ≤ z ≤ far), ∧ ``region`` if given, optional floor
-    plane removal (RANSAC), the largest 4-connected component (plus any others of at least
-    ``component_fraction`` of its size), then erosion of the border by
-    ``erode_px`` pixels (removes flying pixels at depth edges).
+    Order: valid depth ∧ (``mask`` if given, else near ≤ z ≤ far ∧ ``foreground``), ∧ ``region`` if given, the
+    largest 4-connected component (plus any others of at least ``component_fraction`` of its size), then
+    erosion of the border by ``erode_px`` pixels (removes flying pixels at depth edges).
 
     depth_m : (H, W) metres, 0 = no reading
-    K       : (3, 3) intrinsics (used for floor removal)
     mask    : (H, W) bool object mask, or None
+    foreground : (H, W) bool, where the object can be when there is no mask (``SceneModel.foreground``: off the
+              floor and walls, in front of a given background), or None (anywhere)
     near_m, far_m : depth range in metres (used when ``mask`` is None; auto from this frame when None)
     region  : (H, W) bool, optional image region the object must lie in (e.g. around the tracked object)
     grow_region : (H, W) bool, optional wider region (containing ``region``): with it, ``region`` only seeds
@@ -201,6 +157,8 @@ def segment_frame(
         if not far_m > near_m:
             raise InputError(f"depth range is empty: near {near_m} m ≥ far {far_m} m")
         m = valid & (depth >= near_m) & (depth <= far_m)
+        if foreground is not None:
+            m &= np.asarray(foreground, dtype=bool)
     if region is not None and grow_region is not None:
         m &= np.asarray(grow_region, dtype=bool)
         labels, n = ndimage.label(m, structure=_FOUR)
@@ -210,9 +168,251 @@ def segment_frame(
         m = keep[labels]
     elif region is not None:
         m &= np.asarray(region, dtype=bool)
-    if remove_floor:
-        m = remove_floor_plane(backproject_image(depth, K), m)
     m = largest_component(m, fraction=component_fraction)
     if erode_px > 0:
         m = ndimage.binary_erosion(m, structure=_FOUR, iterations=int(erode_px))
     return m
+
+
+@dataclass(frozen=True)
+class ObjectChoice:
+    """The object found in a frame without a mask (``select_object``).
+
+    mask   : (H, W) bool — the object (eroded like ``segment_frame``'s)
+    report : what was chosen and why, for ``track_metrics.json`` and ``t4d info``: ``rule`` ("pick", "moving",
+             "largest"), the chosen component's ``pixels``, ``depth_range_m``, ``moving_px``, ``border_sides``, and
+             the ``rejected`` larger components with their reason
+    others : the rejected components (at least the minimum object size), to keep them out of later frames
+    """
+
+    mask: np.ndarray
+    report: dict
+    others: OtherObjects | None = None
+
+
+def _components(depth: np.ndarray, foreground: np.ndarray, moving: np.ndarray, max_step_m: float):
+    """Depth-continuous components of the foreground with their size, depth range, moving pixels and how many image
+    sides they reach (a pixel within 3 px of the side of the sensor's window, ``scene.sensor_window``)."""
+    window = sensor_window(depth > 0)
+    labels = depth_continuous_components(depth, foreground, max_step_m=max_step_m)
+    n = int(labels.max())
+    flat = labels.ravel()
+    sizes = np.bincount(flat, minlength=n + 1)
+    moving_px = np.bincount(flat, weights=moving.ravel().astype(np.float64), minlength=n + 1)
+    z = depth.ravel()
+    zmin = np.full(n + 1, np.inf)
+    zmax = np.full(n + 1, -np.inf)
+    np.minimum.at(zmin, flat, z)
+    np.maximum.at(zmax, flat, z)
+    sides = np.zeros(n + 1, dtype=np.int64)
+    for band in side_bands(labels, window, 3):
+        sides[np.unique(band)] += 1
+    stats = [
+        {
+            "label": label,
+            "pixels": int(sizes[label]),
+            "depth_range_m": [round(float(zmin[label]), 3), round(float(zmax[label]), 3)],
+            "moving_px": int(moving_px[label]),
+            "border_sides": int(sides[label]),
+        }
+        for label in range(1, n + 1)
+    ]
+    return labels, stats
+
+
+def _picked_label(labels: np.ndarray, pick: tuple[int, int], radius_px: int = 5) -> int:
+    """The component under pixel ``pick`` (row, col), or the nearest one within ``radius_px`` (a click on an edge)."""
+    H, W = labels.shape
+    row, col = pick
+    if not (0 <= row < H and 0 <= col < W):
+        raise InputError(f"--pick {row},{col} is outside the {W}×{H} image (ROW,COL, from 0)")
+    r0, c0 = max(row - radius_px, 0), max(col - radius_px, 0)
+    window = labels[r0 : row + radius_px + 1, c0 : col + radius_px + 1]
+    if not (window > 0).any():
+        raise InputError(
+            f"--pick {row},{col}: no object there in the source frame (no depth, or the floor, a wall or the "
+            "background); pick a pixel on the animal"
+        )
+    rr, cc = np.nonzero(window > 0)
+    nearest = np.argmin((rr + r0 - row) ** 2 + (cc + c0 - col) ** 2)
+    return int(window[rr[nearest], cc[nearest]])
+
+
+def _choose(stats: list[dict], min_pixels: int) -> tuple[dict, str, list[dict]]:
+    """The subject among the components: most moving pixels among those reaching at most one image side (see
+    ``track.scene``); without motion the largest of those; if every one reaches several sides, the largest."""
+    big = [c for c in stats if c["pixels"] >= min_pixels] or stats
+    inside = [c for c in big if c["border_sides"] <= 1] or big
+    movers = [c for c in inside if c["moving_px"] >= max(30, 0.02 * c["pixels"])]
+    if movers:
+        chosen, rule = max(movers, key=lambda c: (c["moving_px"], c["pixels"])), "moving"
+    else:
+        chosen, rule = max(inside, key=lambda c: c["pixels"]), "largest"
+    rejected = []
+    for c in sorted(big, key=lambda c: -c["pixels"]):
+        if c is chosen:
+            continue
+        if c["border_sides"] > 1 and chosen["border_sides"] <= 1:
+            reason = f"reaches {c['border_sides']} image sides"
+        elif rule == "moving" and c in movers:
+            reason = "moves less"
+        elif rule == "moving":
+            reason = "does not move"
+        else:
+            reason = "smaller"
+        rejected.append({**c, "reason": reason})
+    return chosen, rule, rejected
+
+
+def select_object(
+    depth_m: np.ndarray,
+    foreground: np.ndarray,
+    moving: np.ndarray,
+    *,
+    pick: tuple[int, int] | None = None,
+    near_m: float | None = None,
+    far_m: float | None = None,
+    erode_px: int = 1,
+    margin_m: float = 0.05,
+    max_step_m: float = 0.05,
+    seeds: np.ndarray | None = None,
+    others_radius_px: int = 12,
+) -> ObjectChoice:
+    """The object in a frame without a mask: one depth-continuous component of the foreground, grown into the
+    whole 4-connected blob within its depth range (± ``margin_m``), so that legs in front of the body (a depth step)
+    stay with it.
+
+    The component: the one under ``pick`` (row, col); else, with ``seeds``, every component overlapping
+    ``seeds`` (the previous frame's object, ``segment_sequence``); else the rule of ``_choose``. Components of at
+    least the minimum object size that the object did not take in are its ``others`` (within ``others_radius_px``).
+
+    depth_m    : (H, W) metres
+    foreground : (H, W) bool — ``SceneModel.foreground`` (∧ near/far when given)
+    moving     : (H, W) bool — ``SceneModel.moving``
+    near_m, far_m : a depth range given by the user, used instead of the chosen component's
+    returns    : ObjectChoice
+    """
+    depth = _check_depth(depth_m)
+    fg = np.asarray(foreground, dtype=bool) & (depth > 0)
+    if near_m is not None:
+        fg &= depth >= near_m
+    if far_m is not None:
+        fg &= depth <= far_m
+    if not fg.any():
+        raise InputError("no object left to segment: every pixel is without depth, outside --near/--far or scene")
+    labels, stats = _components(depth, fg, moving, max_step_m)
+    min_pixels = max(50, int(5e-4 * depth.size))
+    rejected: list[dict] = []
+    if pick is not None:
+        chosen_labels, rule = [_picked_label(labels, pick)], "pick"
+    elif seeds is not None and (labels[seeds] > 0).any():
+        hit = np.bincount(labels[seeds], minlength=len(stats) + 1)
+        hit[0] = 0
+        chosen_labels, rule = [int(k) for k in np.flatnonzero(hit >= max(1, 0.05 * hit.max()))], "previous frame"
+    else:
+        chosen, rule, rejected = _choose(stats, min_pixels)
+        chosen_labels = [chosen["label"]]
+    seed = np.isin(labels, chosen_labels)
+    z = depth[seed]
+    lo = z.min() - margin_m if near_m is None else near_m
+    hi = z.max() + margin_m if far_m is None else far_m
+    blobs, _ = ndimage.label(fg & (depth >= lo) & (depth <= hi), structure=_FOUR)
+    keep = np.unique(blobs[seed])
+    mask = np.isin(blobs, keep[keep > 0])
+    chosen_stats = [stats[k - 1] for k in chosen_labels]
+    # components that the grown object took in (legs behind a depth step) were not rejected
+    inside = set(np.unique(labels[mask]).tolist())
+    rejected = [c for c in rejected if c["label"] not in inside]
+    other_labels = np.zeros(len(stats) + 1, dtype=bool)
+    other_labels[[c["label"] for c in stats if c["pixels"] >= min_pixels and c["label"] not in inside]] = True
+    others = OtherObjects.from_labels(depth, labels, other_labels, others_radius_px) if other_labels.any() else None
+    rejected = [{k: v for k, v in c.items() if k != "label"} for c in rejected][:5]
+    if erode_px > 0:
+        mask = ndimage.binary_erosion(mask, structure=_FOUR, iterations=int(erode_px))
+    if not mask.any():
+        raise InputError("the object is gone after --erode; use a smaller --erode or check the depth frames")
+    report = {
+        "rule": rule,
+        "pixels": int(mask.sum()),
+        "depth_range_m": [round(float(depth[mask].min()), 3), round(float(depth[mask].max()), 3)],
+        "moving_px": int(sum(c["moving_px"] for c in chosen_stats)),
+        "border_sides": max(c["border_sides"] for c in chosen_stats),
+        "components": len(stats),
+        "rejected": rejected,
+    }
+    return ObjectChoice(mask=mask, report=report, others=others)
+
+
+@dataclass(frozen=True)
+class OtherObjects:
+    """Objects beside the subject in the source frame (a bystander, furniture): where they were, how deep.
+
+    depth_lo_m, depth_hi_m : (H, W) float32 metres — per pixel, the depth range of the other objects found within
+                             ``radius_px`` of it (+inf / −inf where there are none), so that one that sways in
+                             place is still covered in later frames
+    """
+
+    depth_lo_m: np.ndarray
+    depth_hi_m: np.ndarray
+
+    @classmethod
+    def from_labels(cls, depth: np.ndarray, labels: np.ndarray, keep: np.ndarray, radius_px: int) -> OtherObjects:
+        """From the components ``keep`` (bool per label, 0 = none) of a labelled frame."""
+        lo = np.full(depth.shape, np.inf, dtype=np.float32)
+        hi = np.full(depth.shape, -np.inf, dtype=np.float32)
+        on = keep[labels]
+        if on.any():
+            n = labels.max() + 1
+            zmin = np.full(n, np.inf)
+            zmax = np.full(n, -np.inf)
+            np.minimum.at(zmin, labels[on], depth[on])
+            np.maximum.at(zmax, labels[on], depth[on])
+            lo[on], hi[on] = zmin[labels[on]], zmax[labels[on]]
+            size = 2 * radius_px + 1
+            lo = ndimage.minimum_filter(lo, size=size)
+            hi = ndimage.maximum_filter(hi, size=size)
+        return cls(depth_lo_m=lo, depth_hi_m=hi)
+
+    def explains(self, depth_m: np.ndarray, margin_m: float) -> np.ndarray:
+        """(H, W) bool: pixels where an other object was, at its depth (± ``margin_m``)."""
+        return (depth_m >= self.depth_lo_m - margin_m) & (depth_m <= self.depth_hi_m + margin_m)
+
+
+def depth_window(
+    rows: np.ndarray, cols: np.ndarray, z: np.ndarray, shape: tuple[int, int], radius_px: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, the depth range of the points (pixel ``rows``, ``cols``, depth ``z`` (n,)) within ``radius_px``
+    (a square window): (lo, hi) (H, W) float32, +inf / −inf where there are none."""
+    lo = np.full(shape, np.inf, dtype=np.float32)
+    hi = np.full(shape, -np.inf, dtype=np.float32)
+    inside = (rows >= 0) & (rows < shape[0]) & (cols >= 0) & (cols < shape[1])
+    np.minimum.at(lo, (rows[inside], cols[inside]), z[inside])
+    np.maximum.at(hi, (rows[inside], cols[inside]), z[inside])
+    size = 2 * radius_px + 1
+    return ndimage.minimum_filter(lo, size=size), ndimage.maximum_filter(hi, size=size)
+
+
+def other_object_pixels(
+    depth_m: np.ndarray,
+    candidate: np.ndarray,
+    others: OtherObjects,
+    supported: np.ndarray,
+    *,
+    margin_m: float,
+    max_step_m: float,
+) -> np.ndarray:
+    """(H, W) bool: the depth-continuous components of ``candidate`` that are an other object again: at least half
+    of their pixels where one was (``OtherObjects.explains``) and less than half ``supported`` (where the tracked
+    object is predicted to be, at that depth)."""
+    explained = others.explains(depth_m, margin_m)
+    if not (explained & candidate).any():
+        return np.zeros(depth_m.shape, dtype=bool)
+    labels = depth_continuous_components(depth_m, candidate, max_step_m=max_step_m)
+    flat = labels.ravel()
+    n = int(labels.max()) + 1
+    size = np.maximum(np.bincount(flat, minlength=n), 1)
+    share_other = np.bincount(flat, weights=explained.ravel().astype(np.float64), minlength=n) / size
+    share_support = np.bincount(flat, weights=supported.ravel().astype(np.float64), minlength=n) / size
+    drop = (share_other >= 0.5) & (share_support < 0.5)
+    drop[0] = False
+    return drop[labels]

@@ -30,7 +30,10 @@ class TrackSettings:
     source_frame      : index of the frame whose depth becomes the source mesh, or "auto": the frame whose
                         segmented object silhouette is largest (see ``resolve_source_frame``)
     near_m, far_m     : depth range for frames without a mask (None: auto from the source frame)
-    remove_floor      : remove a dominant plane (RANSAC) from masks made by depth range
+    remove_planes     : frames without a mask: the floor and the walls are found (RANSAC on the background
+                        depth) and are not object (``track.scene``)
+    pick              : (row, col) of a pixel on the object in the source frame (frames without a mask; None:
+                        the scene's rule, see ``track.scene``)
     erode_px          : mask border erosion (removes flying pixels)
     max_edge_m        : longest triangle edge of the depth mesh
     min_component_vertices : smaller connected pieces of the depth mesh are dropped
@@ -73,7 +76,8 @@ class TrackSettings:
     source_frame: int | str = 0
     near_m: float | None = None
     far_m: float | None = None
-    remove_floor: bool = False
+    remove_planes: bool = True
+    pick: tuple[int, int] | None = None
     erode_px: int = 1
     max_edge_m: float = 0.05
     min_component_vertices: int = 50

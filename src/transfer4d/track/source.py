@@ -1,5 +1,6 @@
-"""Which frame becomes the source mesh, and the object mask of every frame (given, or found around the object as
-tracked in the neighbouring frame)."""
+"""Which frame becomes the source mesh, and the object mask of every frame: given, or found in the scene (the
+source frame: ``segment.select_object`` on ``scene.SceneModel``'s foreground), or around the object as tracked
+in the neighbouring frame (``segment_tracked``)."""
 
 from __future__ import annotations
 
@@ -9,37 +10,113 @@ from dataclasses import replace
 
 import numpy as np
 
+from transfer4d.camera import backproject_pixels
 from transfer4d.errors import InputError
 from transfer4d.records import Capture
 from transfer4d.track.frame_fit import project
-from transfer4d.track.segment import segment_frame
+from transfer4d.track.scene import SceneModel, build_scene
+from transfer4d.track.segment import (
+    ObjectChoice,
+    OtherObjects,
+    depth_window,
+    other_object_pixels,
+    segment_frame,
+    select_object,
+)
 from transfer4d.track.settings import AUTO_SOURCE_GRID, TrackSettings
 
 log = logging.getLogger(__name__)
 
-__all__ = ["resolve_source_frame", "segment_source", "segment_tracked"]
+__all__ = ["resolve_source_frame", "scene_of", "segment_sequence", "segment_source", "segment_tracked"]
 
 
-def segment_source(capture: Capture, settings: TrackSettings) -> np.ndarray:
-    """(H, W) bool object mask of the source frame (capture mask where present, else depth range)."""
-    s = settings.source_frame
-    if s == "auto":
-        s = resolve_source_frame(capture, settings)
-    mask = None
-    if capture.masks is not None and capture.mask_present[s]:
-        mask = capture.masks[s]
-    return segment_frame(
-        capture.depth_m[s],
+def scene_of(capture: Capture, settings: TrackSettings) -> SceneModel | None:
+    """The capture's scene model (``track.scene``), or None when every frame has its mask (nothing to find)."""
+    if capture.masks is not None and capture.mask_present.all():
+        return None
+    return build_scene(
+        capture.depth_m,
         capture.K,
-        mask=mask,
-        near_m=settings.near_m,
-        far_m=settings.far_m,
-        remove_floor=settings.remove_floor and mask is None,
-        erode_px=settings.erode_px,
+        remove_planes=settings.remove_planes,
+        background_m=capture.background_m,
+        background_source=capture.background_source or None,
+        seed=settings.seed,
     )
 
 
-def resolve_source_frame(capture: Capture, settings: TrackSettings) -> int:
+def _has_mask(capture: Capture, t: int) -> bool:
+    return capture.masks is not None and bool(capture.mask_present[t])
+
+
+def _masked(capture: Capture, t: int, settings: TrackSettings) -> ObjectChoice:
+    mask = segment_frame(capture.depth_m[t], mask=capture.masks[t], erode_px=settings.erode_px)
+    return ObjectChoice(mask=mask, report={"rule": "mask", "pixels": int(mask.sum())})
+
+
+def _in_scene(
+    capture: Capture, t: int, settings: TrackSettings, scene: SceneModel, seeds: np.ndarray | None = None
+) -> ObjectChoice:
+    depth = capture.depth_m[t]
+    return select_object(
+        depth,
+        scene.foreground(depth, capture.K),
+        scene.moving(depth),
+        pick=settings.pick if seeds is None else None,
+        near_m=settings.near_m,
+        far_m=settings.far_m,
+        erode_px=settings.erode_px,
+        max_step_m=settings.max_edge_m,
+        seeds=seeds,
+    )
+
+
+def segment_source(capture: Capture, settings: TrackSettings, scene: SceneModel | None = None) -> ObjectChoice:
+    """The object of the source frame: its mask where the capture has one, else found in the scene (``scene``:
+    ``scene_of(capture, settings)``, built here when None)."""
+    s = settings.source_frame
+    if s == "auto":
+        s = resolve_source_frame(capture, settings, scene)
+    if _has_mask(capture, s):
+        return _masked(capture, s, settings)
+    return _in_scene(capture, s, settings, scene if scene is not None else scene_of(capture, settings))
+
+
+def segment_sequence(
+    capture: Capture, settings: TrackSettings, scene: SceneModel | None = None, progress=None
+) -> tuple[np.ndarray, list[dict]]:
+    """Object masks of every frame without tracking (``t4d info --segment``): the source frame's as the tracker
+    finds it, then outwards frame by frame as the tracker segments a frame (``segment_tracked``), with the
+    neighbouring frame's object pixels standing in for the tracked vertices there.
+
+    returns : masks (T, H, W) bool, and one report per frame (the source frame's ``ObjectChoice.report``; for the
+              others ``rule`` "mask", "previous frame" or "none" and their ``pixels``)
+    """
+    T = capture.num_frames
+    scene = scene if scene is not None else scene_of(capture, settings)
+    s = resolve_source_frame(capture, settings, scene)
+    source = segment_source(capture, replace(settings, source_frame=s), scene)
+    masks = np.zeros((T,) + capture.image_size, dtype=bool)
+    masks[s] = source.mask
+    reports: list[dict] = [{} for _ in range(T)]
+    reports[s] = source.report
+    order = [(t, t - 1) for t in range(s + 1, T)] + [(t, t + 1) for t in range(s - 1, -1, -1)]
+    if progress is not None:
+        progress(1, T)
+    for done, (t, prev) in enumerate(order, start=2):
+        if not masks[prev].any():
+            reports[t] = {"rule": "none", "pixels": 0}
+        else:
+            rows, cols = np.nonzero(masks[prev])
+            points = backproject_pixels(rows, cols, capture.depth_m[prev][rows, cols], capture.K)
+            masks[t] = segment_tracked(capture, t, points, settings, scene, source.others)
+            rule = "mask" if _has_mask(capture, t) else "previous frame"
+            reports[t] = {"rule": rule if masks[t].any() else "none", "pixels": int(masks[t].sum())}
+        if progress is not None:
+            progress(done, T)
+    return masks, reports
+
+
+def resolve_source_frame(capture: Capture, settings: TrackSettings, scene: SceneModel | None = None) -> int:
     """The source frame of ``settings``: its index, or for ``"auto"`` the frame whose object silhouette is largest.
 
     A frame's silhouette is ``segment_source`` with that frame as the source (its mask where the capture has
@@ -59,11 +136,13 @@ def resolve_source_frame(capture: Capture, settings: TrackSettings) -> int:
         return int(settings.source_frame)
     t0 = time.perf_counter()
     sizes: dict[int, int] = {}
+    scene = scene if scene is not None else scene_of(capture, settings)
 
     def size(t: int) -> int:
         if t not in sizes:
             try:
-                sizes[t] = int(np.count_nonzero(segment_source(capture, replace(settings, source_frame=t))))
+                choice = segment_source(capture, replace(settings, source_frame=t), scene)
+                sizes[t] = int(np.count_nonzero(choice.mask))
             except InputError:
                 sizes[t] = 0
         return sizes[t]
@@ -94,10 +173,19 @@ def resolve_source_frame(capture: Capture, settings: TrackSettings) -> int:
     return best
 
 
-def segment_tracked(capture: Capture, t: int, previous_vertices: np.ndarray, settings: TrackSettings):
-    """Mask of frame t: its own mask if present, else depth range + image region around the tracked object."""
-    if capture.masks is not None and capture.mask_present[t]:
-        return segment_frame(capture.depth_m[t], capture.K, mask=capture.masks[t], erode_px=settings.erode_px)
+def segment_tracked(
+    capture: Capture,
+    t: int,
+    previous_vertices: np.ndarray,
+    settings: TrackSettings,
+    scene: SceneModel | None = None,
+    others: OtherObjects | None = None,
+) -> np.ndarray:
+    """Mask of frame t: its own mask if present, else the scene's foreground within the depth range and image
+    region around the tracked object, less the pieces that are the source frame's ``others`` again (where one
+    was, at its depth, and not where the tracked object is predicted: ``segment.other_object_pixels``)."""
+    if _has_mask(capture, t):
+        return _masked(capture, t, settings).mask
     z = previous_vertices[:, 2]
     near = float(z.min() - settings.range_margin_m)
     far = float(z.max() + settings.range_margin_m)
@@ -117,12 +205,26 @@ def segment_tracked(capture: Capture, t: int, previous_vertices: np.ndarray, set
         g = max(pad, int(np.ceil(settings.region_grow * max(r1 - r0, c1 - c0))))
         grow = np.zeros((H, W), dtype=bool)
         grow[max(r0 - g, 0) : max(r1 + g + 1, 0), max(c0 - g, 0) : max(c1 + g + 1, 0)] = True
+    depth = capture.depth_m[t]
+    far = max(far, near + 1e-3)
+    foreground = None if scene is None else scene.foreground(depth, capture.K)
+    if others is not None:
+        candidate = (depth >= near) & (depth <= far) & (grow if grow is not None else region)
+        if foreground is not None:
+            candidate &= foreground
+        cols, rows = np.round(uv).astype(int).T
+        lo, hi = depth_window(rows, cols, z.astype(np.float32), (H, W), pad)
+        margin = settings.range_margin_m
+        supported = (depth >= lo - margin) & (depth <= hi + margin)
+        drop = other_object_pixels(
+            depth, candidate, others, supported, margin_m=margin, max_step_m=settings.max_edge_m
+        )
+        foreground = ~drop if foreground is None else foreground & ~drop
     return segment_frame(
-        capture.depth_m[t],
-        capture.K,
+        depth,
         near_m=near,
-        far_m=max(far, near + 1e-3),
-        remove_floor=settings.remove_floor,
+        far_m=far,
+        foreground=foreground,
         erode_px=settings.erode_px,
         region=region,
         grow_region=grow,

@@ -1,12 +1,12 @@
 """The Track stage: non-rigid registration of the incomplete source mesh through a whole depth video.
 
-Steps: segment the source frame (``source``: mask, or depth range + largest component, optional floor removal,
-border erosion) → triangulate it (``depth_mesh``) → embedded deformation graph (``deformation_graph``) → for
-every other frame, outwards from the source frame: its mask (``source.segment_tracked``), its image-flow matches
-from the previous frame (``flow``), and a fit starting from a constant-velocity prediction from the two
-neighbouring frames' results, by the strategies of ``frame_fit`` (a local Gauss–Newton fit, a large-motion retry,
-or the two fits of a distant frame; the best kept, the strategy recorded per frame). Options and solver recipes:
-``settings``; metrics: ``evaluate``. Pure function: no I/O.
+Steps: segment the source frame (``source``: its mask, or the object found in the scene: floor and walls removed,
+the component that moves, border erosion; ``scene``, ``segment``) → triangulate it (``depth_mesh``) → embedded
+deformation graph (``deformation_graph``) → for every other frame, outwards from the source frame: its mask
+(``source.segment_tracked``), its image-flow matches from the previous frame (``flow``), and a fit starting from a
+constant-velocity prediction from the two neighbouring frames' results, by the strategies of ``frame_fit`` (a local
+Gauss–Newton fit, a large-motion retry, or the two fits of a distant frame; the best kept, the strategy recorded
+per frame). Options and solver recipes: ``settings``; metrics: ``evaluate``. Pure function: no I/O.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from transfer4d.track.evaluate import ground_truth_error, oracle_silhouette, sil
 from transfer4d.track.flow import FlowSettings, flow_matches, frame_image
 from transfer4d.track.frame_fit import FrameFitter, predict_constant_velocity
 from transfer4d.track.settings import TrackSettings
-from transfer4d.track.source import resolve_source_frame, segment_source, segment_tracked
+from transfer4d.track.source import resolve_source_frame, scene_of, segment_source, segment_tracked
 from transfer4d.track.target import TargetFrame
 
 log = logging.getLogger(__name__)
@@ -94,11 +94,13 @@ def run_track(
     T = capture.num_frames
     auto_source = settings.source_frame == "auto"
     t_select = time.perf_counter()
-    settings = replace(settings, source_frame=resolve_source_frame(capture, settings))  # checks the range
+    scene = scene_of(capture, settings)
+    settings = replace(settings, source_frame=resolve_source_frame(capture, settings, scene))  # checks the range
     select_seconds = time.perf_counter() - t_select
     s = settings.source_frame
     t_start = time.perf_counter()
-    source_mask = segment_source(capture, settings)
+    source_choice = segment_source(capture, settings, scene)
+    source_mask = source_choice.mask
     mesh: DepthMesh = build_depth_mesh(
         capture.depth_m[s],
         source_mask,
@@ -140,7 +142,7 @@ def run_track(
     for t, prev in _frame_order(T, s):
         t0 = time.perf_counter()
         c0 = time.process_time()
-        masks[t] = segment_tracked(capture, t, trajectory[prev], settings)
+        masks[t] = segment_tracked(capture, t, trajectory[prev], settings, scene, source_choice.others)
         target = TargetFrame.from_depth(capture.depth_m[t], masks[t], capture.K, max_step_m=settings.max_edge_m)
         if use_flow:
             images[t] = frame_image(target, None if capture.color is None else capture.color[t])
@@ -223,6 +225,7 @@ def run_track(
         "retried_frames": [t for t, names in tried.items() if "retry" in names],
         "distant_frames": [t for t, names in tried.items() if "distant-global" in names],
         "distant_local_frames": [t for t in range(T) if strategy[t] == "distant-local"],
+        "segmentation": {**source_choice.report, **({} if scene is None else scene.summary())},
     }
     if use_flow:
         metrics["flow_image"] = "color" if capture.color is not None else "depth shading"
