@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 FAMILIES = ("quadruped", "biped", "hexapod")
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"  # ../shared beside the checkout
 
 
 def _track(capture, gt):
@@ -67,7 +67,7 @@ def real_pair(args) -> dict:
     from transfer4d.io.capture import read_capture
     from transfer4d.track.track import TrackSettings, run_track
 
-    folder = SHARED / "real_sensor_pair"
+    folder = Path(args.shared) / "real_sensor_pair"
     if not folder.is_dir():
         print(f"skipped: {folder} is absent", file=sys.stderr)
         return {}
@@ -113,6 +113,7 @@ def main(argv=None) -> int:
     parser.add_argument("--height", type=int, default=288)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--real", action="store_true", help="also the real sensor pair (../shared)")
+    parser.add_argument("--shared", default=str(SHARED), help="the shared data folder (for --real)")
     parser.add_argument("--image", default=None, help="with --real: write the masks drawn on the depth here")
     parser.add_argument("--json", default=None, help="write every number to this file")
     args = parser.parse_args(argv)

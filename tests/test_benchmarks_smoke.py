@@ -20,8 +20,10 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
                             "--vertices", "4000"], "SGD, published setting"),
         ("bench_render.py", ["--faces", "2000", "--repeats", "1", "--frames", "2"], "ms/frame"),
         ("bench_creatures.py", ["--vertices", "5000", "--repeats", "1"], "hexapod"),
+        ("bench_scene.py", ["--families", "hexapod", "--frames", "3", "--width", "160", "--height", "144",
+                            "--vertices", "5000"], "hexapod/walk"),
     ],  # fmt: skip
-    ids=["bench_track-bear", "bench_render", "bench_creatures"],
+    ids=["bench_track-bear", "bench_render", "bench_creatures", "bench_scene"],
 )
 def test_benchmark_script_runs(script, args, expect):
     proc = subprocess.run(

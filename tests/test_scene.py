@@ -121,7 +121,7 @@ def test_the_mover_is_chosen_over_a_bystander_and_a_cabinet_and_the_choice_is_re
     report = choice.report
     assert report["rule"] == "moving" and report["depth_range_m"] == [3.0, 3.0]
     reasons = {r["reason"] for r in report["rejected"]}
-    assert "reaches 2 image sides" in reasons and "moves less" in reasons
+    assert any("reaches 2 image sides" in r for r in reasons) and "moves less" in reasons
     assert choice.others is not None and choice.others.explains(depth[2], 0.05)[np.isclose(depth[2], 4.0)].all()
 
 

@@ -12,7 +12,6 @@ from transfer4d.track.segment import (
 )
 
 
-
 def _scene():
     """48×64: a near box (1.0 m, 20×20 px), a small near speck (1.0 m, 2×2 px) and a far wall (3 m)."""
     d = np.full((48, 64), 3.0)

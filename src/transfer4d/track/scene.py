@@ -12,11 +12,12 @@ A real recording shows the animal in a room. Three things tell the animal from t
 - **Background depth.** The camera is still, so per pixel the farthest depth seen over the sequence (a high
   percentile, robust to noise and to the animal passing) is the room. Pixels clearly in front of it are *moving*;
   they say which object is the subject, not where it ends (an animal standing still for a while is part of
-  that background, so its extent comes from connectivity, ``select``). A recording of the empty scene
+  that background, so its extent comes from connectivity, ``segment.select_object``). A recording of the empty scene
   (``--background``) is better: pixels in front of it are the foreground outright.
-- **Which object** (``select``): the depth-continuous components of what is left; the one under ``--pick``, else
-  the one with the most moving pixels among those that do not touch the image border on several sides (furniture
-  in a corner does; the animal and a bystander do not, and the bystander moves less).
+- **Which object** (``segment.select_object``): the depth-continuous components of what is left; the one under
+  ``--pick``, else the one with the most moving pixels (a bystander moves less than the animal), those that reach
+  several image sides counting a quarter (furniture in a corner does; an animal close enough to fill the view
+  still wins); with no motion, the largest by the same count.
 
 Depth noise grows with the square of depth (structured light, time of flight), so every tolerance is
 ``base + DEPTH_NOISE_QUAD · z²``.
@@ -28,7 +29,6 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from transfer4d.camera import backproject_image
 from transfer4d.errors import InputError
@@ -40,7 +40,6 @@ __all__ = [
     "SceneModel",
     "build_scene",
     "depth_tolerance",
-    "dilate",
     "find_planes",
     "sensor_window",
     "sequence_background",
@@ -325,10 +324,3 @@ def build_scene(
         tolerance_m=tolerance_m,
         source=background_source if given else "sequence",
     )
-
-
-def dilate(mask: np.ndarray, radius_px: int) -> np.ndarray:
-    """Binary dilation by a disc of ``radius_px`` (distance transform: one pass whatever the radius)."""
-    if radius_px <= 0:
-        return mask.copy()
-    return ndimage.distance_transform_edt(~mask) <= radius_px

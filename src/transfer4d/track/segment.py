@@ -30,6 +30,8 @@ __all__ = [
 ]
 
 _FOUR = ndimage.generate_binary_structure(2, 1)
+BORDER_DISCOUNT = 0.25  # share of its pixels that a component reaching several image sides counts for
+OTHER_SHARE = 0.1  # an other object (kept out of later frames) has at least this share of the object's pixels
 
 
 def _check_depth(depth_m: np.ndarray) -> np.ndarray:
@@ -239,27 +241,29 @@ def _picked_label(labels: np.ndarray, pick: tuple[int, int], radius_px: int = 5)
 
 
 def _choose(stats: list[dict], min_pixels: int) -> tuple[dict, str, list[dict]]:
-    """The subject among the components: most moving pixels among those reaching at most one image side (see
-    ``track.scene``); without motion the largest of those; if every one reaches several sides, the largest."""
+    """The subject among the components (see ``track.scene``): the one with the most moving pixels, else (nothing
+    moves) the largest; a component that reaches several image sides counts ``BORDER_DISCOUNT`` of its pixels,
+    because furniture in a corner does — but an animal close to the camera fills the view and still wins."""
     big = [c for c in stats if c["pixels"] >= min_pixels] or stats
-    inside = [c for c in big if c["border_sides"] <= 1] or big
-    movers = [c for c in inside if c["moving_px"] >= max(30, 0.02 * c["pixels"])]
+
+    def weight(c: dict) -> float:
+        return BORDER_DISCOUNT if c["border_sides"] > 1 else 1.0
+
+    movers = [c for c in big if c["moving_px"] >= max(30, 0.02 * c["pixels"])]
     if movers:
-        chosen, rule = max(movers, key=lambda c: (c["moving_px"], c["pixels"])), "moving"
+        chosen, rule = max(movers, key=lambda c: (weight(c) * c["moving_px"], c["pixels"])), "moving"
     else:
-        chosen, rule = max(inside, key=lambda c: c["pixels"]), "largest"
+        chosen, rule = max(big, key=lambda c: weight(c) * c["pixels"]), "largest"
     rejected = []
     for c in sorted(big, key=lambda c: -c["pixels"]):
         if c is chosen:
             continue
-        if c["border_sides"] > 1 and chosen["border_sides"] <= 1:
-            reason = f"reaches {c['border_sides']} image sides"
-        elif rule == "moving" and c in movers:
-            reason = "moves less"
-        elif rule == "moving":
-            reason = "does not move"
+        if rule == "moving":
+            reason = "moves less" if c in movers else "does not move"
         else:
             reason = "smaller"
+        if c["border_sides"] > 1:
+            reason += f", reaches {c['border_sides']} image sides"
         rejected.append({**c, "reason": reason})
     return chosen, rule, rejected
 
@@ -275,16 +279,15 @@ def select_object(
     erode_px: int = 1,
     margin_m: float = 0.05,
     max_step_m: float = 0.05,
-    seeds: np.ndarray | None = None,
     others_radius_px: int = 12,
 ) -> ObjectChoice:
     """The object in a frame without a mask: one depth-continuous component of the foreground, grown into the
     whole 4-connected blob within its depth range (± ``margin_m``), so that legs in front of the body (a depth step)
     stay with it.
 
-    The component: the one under ``pick`` (row, col); else, with ``seeds``, every component overlapping
-    ``seeds`` (the previous frame's object, ``segment_sequence``); else the rule of ``_choose``. Components of at
-    least the minimum object size that the object did not take in are its ``others`` (within ``others_radius_px``).
+    The component: the one under ``pick`` (row, col), else the rule of ``_choose``. Components of at
+    least ``OTHER_SHARE`` of the object's size that it did not take in are its ``others`` (within
+    ``others_radius_px``).
 
     depth_m    : (H, W) metres
     foreground : (H, W) bool — ``SceneModel.foreground`` (∧ near/far when given)
@@ -305,10 +308,6 @@ def select_object(
     rejected: list[dict] = []
     if pick is not None:
         chosen_labels, rule = [_picked_label(labels, pick)], "pick"
-    elif seeds is not None and (labels[seeds] > 0).any():
-        hit = np.bincount(labels[seeds], minlength=len(stats) + 1)
-        hit[0] = 0
-        chosen_labels, rule = [int(k) for k in np.flatnonzero(hit >= max(1, 0.05 * hit.max()))], "previous frame"
     else:
         chosen, rule, rejected = _choose(stats, min_pixels)
         chosen_labels = [chosen["label"]]
@@ -324,7 +323,10 @@ def select_object(
     inside = set(np.unique(labels[mask]).tolist())
     rejected = [c for c in rejected if c["label"] not in inside]
     other_labels = np.zeros(len(stats) + 1, dtype=bool)
-    other_labels[[c["label"] for c in stats if c["pixels"] >= min_pixels and c["label"] not in inside]] = True
+    # an other object is a sizeable piece (a bystander, furniture): small ones are more likely the animal's own
+    # (a far leg behind a depth step), which later frames should be free to take in
+    big = max(min_pixels, OTHER_SHARE * int(mask.sum()))
+    other_labels[[c["label"] for c in stats if c["pixels"] >= big and c["label"] not in inside]] = True
     others = OtherObjects.from_labels(depth, labels, other_labels, others_radius_px) if other_labels.any() else None
     rejected = [{k: v for k, v in c.items() if k != "label"} for c in rejected][:5]
     if erode_px > 0:
@@ -373,8 +375,8 @@ class OtherObjects:
             hi = ndimage.maximum_filter(hi, size=size)
         return cls(depth_lo_m=lo, depth_hi_m=hi)
 
-    def explains(self, depth_m: np.ndarray, margin_m: float) -> np.ndarray:
-        """(H, W) bool: pixels where an other object was, at its depth (± ``margin_m``)."""
+    def explains(self, depth_m: np.ndarray, margin_m: float | np.ndarray) -> np.ndarray:
+        """(H, W) bool: pixels where an other object was, at its depth (± ``margin_m``, metres or per pixel)."""
         return (depth_m >= self.depth_lo_m - margin_m) & (depth_m <= self.depth_hi_m + margin_m)
 
 
@@ -398,7 +400,7 @@ def other_object_pixels(
     others: OtherObjects,
     supported: np.ndarray,
     *,
-    margin_m: float,
+    margin_m: float | np.ndarray,
     max_step_m: float,
 ) -> np.ndarray:
     """(H, W) bool: the depth-continuous components of ``candidate`` that are an other object again: at least half

@@ -14,7 +14,7 @@ from transfer4d.camera import backproject_pixels
 from transfer4d.errors import InputError
 from transfer4d.records import Capture
 from transfer4d.track.frame_fit import project
-from transfer4d.track.scene import SceneModel, build_scene
+from transfer4d.track.scene import SceneModel, build_scene, depth_tolerance
 from transfer4d.track.segment import (
     ObjectChoice,
     OtherObjects,
@@ -53,20 +53,17 @@ def _masked(capture: Capture, t: int, settings: TrackSettings) -> ObjectChoice:
     return ObjectChoice(mask=mask, report={"rule": "mask", "pixels": int(mask.sum())})
 
 
-def _in_scene(
-    capture: Capture, t: int, settings: TrackSettings, scene: SceneModel, seeds: np.ndarray | None = None
-) -> ObjectChoice:
+def _in_scene(capture: Capture, t: int, settings: TrackSettings, scene: SceneModel) -> ObjectChoice:
     depth = capture.depth_m[t]
     return select_object(
         depth,
         scene.foreground(depth, capture.K),
         scene.moving(depth),
-        pick=settings.pick if seeds is None else None,
+        pick=settings.pick,
         near_m=settings.near_m,
         far_m=settings.far_m,
         erode_px=settings.erode_px,
         max_step_m=settings.max_edge_m,
-        seeds=seeds,
     )
 
 
@@ -216,8 +213,10 @@ def segment_tracked(
         lo, hi = depth_window(rows, cols, z.astype(np.float32), (H, W), pad)
         margin = settings.range_margin_m
         supported = (depth >= lo - margin) & (depth <= hi + margin)
+        # an other object is where it was to within the depth noise (it may sway): the animal can pass close by
+        noise = 2.0 * depth_tolerance(depth, scene.tolerance_m if scene is not None else 0.02)
         drop = other_object_pixels(
-            depth, candidate, others, supported, margin_m=margin, max_step_m=settings.max_edge_m
+            depth, candidate, others, supported, margin_m=noise, max_step_m=settings.max_edge_m
         )
         foreground = ~drop if foreground is None else foreground & ~drop
     return segment_frame(
