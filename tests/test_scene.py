@@ -225,3 +225,24 @@ def test_cli_track_records_the_choice_and_takes_pick_and_keep_planes(room_captur
         assert main(["track", str(room_capture), "-o", str(tmp_path / "x"), "--pick", bad]) == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith("t4d: error:") and "\n" not in err and "--pick" in err, err
+
+
+def test_a_mask_for_some_frames_wins_there_and_the_scene_does_the_rest():
+    depth = _sequence()
+    T = len(depth)
+    masks = np.zeros(depth.shape, dtype=bool)
+    masks[0] = _truth_of_mover(0)
+    present = np.zeros(T, dtype=bool)
+    present[0] = True
+    names = tuple(f"f{t}" for t in range(T))
+    capture = Capture(depth_m=depth, K=K, frame_names=names, masks=masks, mask_present=present)
+    out, reports = segment_sequence(capture, TrackSettings(erode_px=0))
+    assert reports[0]["rule"] == "mask" and np.array_equal(out[0], masks[0])  # the given mask, floor band and all
+    assert all(r["rule"] == "previous frame" for r in reports[1:])
+    for t in range(1, T):
+        assert _iou(out[t], _truth_of_mover(t) & _off_the_floor(depth[t])) > 0.97, t
+    # every frame masked: no scene is built at all
+    from transfer4d.track.source import scene_of
+
+    full = Capture(depth_m=depth, K=K, frame_names=capture.frame_names, masks=masks, mask_present=np.ones(T, bool))
+    assert scene_of(full, TrackSettings()) is None
