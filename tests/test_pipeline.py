@@ -31,6 +31,11 @@ def test_resolve_and_args_round_trip():
     assert resolve_settings(spec, {})["remove_planes"] is True and "--remove-planes" in settings_to_args(
         spec, resolve_settings(spec, {})
     )
+    # switches are positive pairs whose config key is the settings field (`retry_poor = false`, not no_retry)
+    assert resolve_settings(spec, {})["retry_poor"] is True and resolve_settings(spec, {})["metrics"] is True
+    assert "--no-retry" in settings_to_args(spec, resolve_settings(spec, {"retry_poor": False}))
+    assert resolve_settings(STAGES["skeleton"], {})["baseline"] is True
+    assert resolve_settings(STAGES["transfer"], {})["fill_holes"] is True
     with pytest.raises(InputError, match="unknown setting"):
         resolve_settings(spec, {"sigmaa": 1})
     with pytest.raises(InputError, match="sigma"):
@@ -40,7 +45,7 @@ def test_resolve_and_args_round_trip():
 def test_run_skip_and_resume(tiny_capture, capsys):
     out = tiny_capture / "out"
     config = RunConfig(
-        capture=tiny_capture / "cap", target="gt", out=out, stages={"skeleton": {"no_baseline": True}}
+        capture=tiny_capture / "cap", target="gt", out=out, stages={"skeleton": {"baseline": False}}
     )
     first = run_pipeline(config)
     assert [o.status for o in first] == ["ran", "ran", "ran"]
@@ -93,7 +98,7 @@ def test_interrupted_rerun_is_never_taken_for_unchanged(tiny_capture, monkeypatc
 
     out = tiny_capture / "out_interrupted"
     config = RunConfig(
-        capture=tiny_capture / "cap", target="gt", out=out, stages={"skeleton": {"no_baseline": True}}
+        capture=tiny_capture / "cap", target="gt", out=out, stages={"skeleton": {"baseline": False}}
     )
     assert [o.status for o in run_pipeline(config)] == ["ran", "ran", "ran"]
 
@@ -102,7 +107,7 @@ def test_interrupted_rerun_is_never_taken_for_unchanged(tiny_capture, monkeypatc
 
     other = RunConfig(
         capture=config.capture, target="gt", out=out,
-        stages={"skeleton": {"no_baseline": True, "eps_split": 0.35}},
+        stages={"skeleton": {"baseline": False, "eps_split": 0.35}},
     )
     with monkeypatch.context() as patch:
         patch.setattr(skeleton_command, "write_json", interrupted)

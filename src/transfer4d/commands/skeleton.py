@@ -61,7 +61,12 @@ def _gt_for(out: Path, source_frame: int):
 @click.option(
     "--fps", type=POSITIVE, default=None, help="Frame rate for skeleton.bvh. Default: the capture's, else 30."
 )
-@click.option("--no-baseline", is_flag=True, help="Skip the plain-SSDR baseline (re_rel_ssdr_only).")
+@click.option(
+    "--baseline/--no-baseline",
+    default=True,
+    show_default=True,
+    help="Also fit the plain-SSDR baseline with as many bones (re_rel_ssdr_only).",
+)
 @click.option(
     "--eps-split", type=POSITIVE, default=0.2, show_default=True, help="Motion-based split threshold ε."
 )
@@ -79,7 +84,7 @@ def command(
     from_gt: Path | None,
     source_frame: int,
     fps: float | None,
-    no_baseline: bool,
+    baseline: bool,
     eps_split: float,
     iterations: int,
     simplify: bool,
@@ -123,7 +128,7 @@ def command(
         gt = _gt_for(out, int(track.source_frame))
     settings = replace(
         SkeletonSettings(),
-        baseline=not no_baseline,
+        baseline=baseline,
         eps_split=eps_split,
         ssdr_iterations=iterations,
         simplify=simplify,

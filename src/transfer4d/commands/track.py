@@ -98,7 +98,11 @@ log = logging.getLogger(__name__)
     help="Frames far apart (e.g. a pair): register every frame with a chamfer-like coarse stage first.",
 )
 @click.option(
-    "--no-retry", is_flag=True, help="Do not re-register poorly fitting frames with the large-motion stage."
+    "--retry-poor/--no-retry",
+    "retry_poor",
+    default=True,
+    show_default=True,
+    help="Re-register poorly fitting frames with the large-motion stage.",
 )
 @click.option(
     "--flow/--no-flow",
@@ -107,7 +111,9 @@ log = logging.getLogger(__name__)
     help="Add image-flow matches from the previous frame (found from the images, not the previous pose) to "
     "each frame's fit: helps where parts move more than their own width per frame.",
 )
-@click.option("--no-metrics", is_flag=True, help="Skip rendering the track for IoU/DIC.")
+@click.option(
+    "--metrics/--no-metrics", default=True, show_default=True, help="Render the track into every frame for IoU/DIC."
+)
 @click.option("--seed", type=int, default=0, show_default=True, help="Point sampling seed.")
 def command(
     capture_path,
@@ -128,9 +134,9 @@ def command(
     points,
     max_frames,
     large_motion,
-    no_retry,
+    retry_poor,
     flow,
-    no_metrics,
+    metrics,
     seed,
 ) -> None:
     """Track the incomplete source mesh through every frame of CAPTURE."""
@@ -154,9 +160,9 @@ def command(
         pick=pick,
         erode_px=erode_px,
         solver=solver,
-        metrics=not no_metrics,
+        metrics=metrics,
         large_motion=large_motion,
-        retry_poor=not no_retry,
+        retry_poor=retry_poor,
         flow=flow,
         seed=seed,
     )

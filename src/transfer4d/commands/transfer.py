@@ -145,7 +145,9 @@ def _target(spec: str, capture_gt, source_frame: int):
 )
 @click.option("--sequence-format", type=click.Choice(["obj", "ply"]), default="obj", show_default=True)
 @click.option("--keep-largest", is_flag=True, help="Keep only the target's largest connected component.")
-@click.option("--no-fill-holes", is_flag=True, help="Do not close holes in the target.")
+@click.option(
+    "--fill-holes/--no-fill-holes", default=True, show_default=True, help="Close holes in the target first."
+)
 @click.option(
     "--rotate",
     default=None,
@@ -193,7 +195,7 @@ def command(
     mesh_sequence: Path | None,
     sequence_format: str,
     keep_largest: bool,
-    no_fill_holes: bool,
+    fill_holes: bool,
     rotate: str | None,
     up: str | None,
     unit_scale: float | None,
@@ -215,7 +217,7 @@ def command(
         raise InputError(f"--scale must be > 0, got {unit_scale}")
     settings = TransferSettings(
         keep_largest=keep_largest,
-        fill_holes=not no_fill_holes,
+        fill_holes=fill_holes,
         rotate=parse_rotation(rotate) if rotate else None,
         up=_target_up(up, target, rotate),
         unit_scale=unit_scale,
