@@ -8,7 +8,9 @@ Synthetic cases: ``make_synthetic_capture`` twice with the same seed and camera,
 ``room=True, bystander=True`` (floor, back and side wall, a box, a person shifting weight behind the animal),
 no masks, Kinect noise, 320×288 px; each tracked with the default settings. Columns: the tracker's masks
 against the true object mask (``metrics.tracking.mask_iou``, 2 px border band excluded: median and worst frame),
-silhouette IoU, track error ÷ diagonal, s/frame, for both captures, and the cluttered ÷ plain ratios.
+silhouette IoU, track error ÷ diagonal, s/frame, for both captures, and the cluttered ÷ plain ratios. A control,
+the cluttered capture tracked with its *true* masks, separates what segmentation costs from what the clutter does
+to the depth itself (the sensor model drops silhouette-edge pixels at depth jumps, which a room changes).
 
 ``--real``: ``../shared/data/real_sensor_pair`` (a person with a shirt in front of a wall, a real sensor, no mask):
 the scene found (planes), the object chosen, the source mesh's vertex count and the tracking time; ``--image``
@@ -55,11 +57,12 @@ def run_case(family: str, motion: str, args) -> dict:
         seed=args.seed, image_size=(args.height, args.width),
     )  # fmt: skip
     row = {"family": family, "motion": motion}
-    for name, clutter in (("plain", False), ("room", True)):
-        capture, gt = make_synthetic_capture(**common, room=clutter, bystander=clutter)
+    for name, clutter, masks in (("plain", False, False), ("room", True, False), ("room_true_masks", True, True)):
+        capture, gt = make_synthetic_capture(**common, room=clutter, bystander=clutter, masks=masks)
         row[name] = _track(capture, gt)
-    row["iou_ratio"] = row["room"]["iou_mean"] / row["plain"]["iou_mean"]
-    row["track_err_ratio"] = row["room"]["track_err_rel"] / row["plain"]["track_err_rel"]
+    for name in ("room", "room_true_masks"):
+        row[f"{name}_iou_ratio"] = row[name]["iou_mean"] / row["plain"]["iou_mean"]
+        row[f"{name}_track_err_ratio"] = row[name]["track_err_rel"] / row["plain"]["track_err_rel"]
     return row
 
 
@@ -118,7 +121,10 @@ def main(argv=None) -> int:
     parser.add_argument("--json", default=None, help="write every number to this file")
     args = parser.parse_args(argv)
     rows = []
-    print(f"{'case':<16} {'mask IoU med/min (plain → room)':>32} {'IoU plain/room':>16} {'err_rel plain/room':>20}")
+    print(
+        f"{'case':<16} {'mask IoU med/min (plain → room)':>32} {'IoU plain/room':>16} {'err_rel plain/room':>20}"
+        "   control: room with true masks, IoU, err_rel (÷ plain)"
+    )
     for family in args.families:
         for motion in args.motions:
             r = run_case(family, motion, args)
@@ -128,9 +134,11 @@ def main(argv=None) -> int:
                 f"{family + '/' + motion:<16} "
                 f"{p['mask_iou_median']:.3f}/{p['mask_iou_min']:.3f} → "
                 f"{c['mask_iou_median']:.3f}/{c['mask_iou_min']:.3f}{'':>6} "
-                f"{p['iou_mean']:.3f}/{c['iou_mean']:.3f} ({r['iou_ratio']:.3f})"
-                f" {p['track_err_rel']:.4f}/{c['track_err_rel']:.4f} ({r['track_err_ratio']:.2f})"
-                f" {p['s_per_frame']:.2f}/{c['s_per_frame']:.2f}  planes {','.join(c['planes'])}",
+                f"{p['iou_mean']:.3f}/{c['iou_mean']:.3f} ({r['room_iou_ratio']:.3f})"
+                f" {p['track_err_rel']:.4f}/{c['track_err_rel']:.4f} ({r['room_track_err_ratio']:.2f})"
+                f" {p['s_per_frame']:.2f}/{c['s_per_frame']:.2f}  planes {','.join(c['planes'])}"
+                f"   {r['room_true_masks']['iou_mean']:.3f} ({r['room_true_masks_iou_ratio']:.3f}),"
+                f" {r['room_true_masks']['track_err_rel']:.4f} ({r['room_true_masks_track_err_ratio']:.2f})",
                 flush=True,
             )
     result = {"synthetic": rows}

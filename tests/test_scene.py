@@ -6,7 +6,7 @@ import pytest
 
 from transfer4d.errors import InputError
 from transfer4d.records import Capture
-from transfer4d.track.scene import build_scene, depth_tolerance, find_planes, sequence_background
+from transfer4d.track.scene import MIN_PLANE_TOLERANCE_M, build_scene, find_planes, sequence_background
 from transfer4d.track.segment import select_object
 from transfer4d.track.settings import TrackSettings
 from transfer4d.track.source import segment_sequence, segment_source
@@ -58,9 +58,9 @@ def _truth_of_mover(t: int) -> np.ndarray:
 
 
 def _off_the_floor(depth: np.ndarray) -> np.ndarray:
-    """Pixels farther above the floor than its depth tolerance (a band at the feet is floor by design)."""
+    """Pixels more than the least plane tolerance above the floor (a band at the feet is floor by design)."""
     _, y = _rays()
-    return y * depth < CAMERA_HEIGHT - depth_tolerance(depth, 0.02)
+    return y * depth < CAMERA_HEIGHT - MIN_PLANE_TOLERANCE_M
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -106,8 +106,9 @@ def test_scene_foreground_leaves_floor_and_wall_out_and_keeps_the_objects():
     room = np.isclose(depth[2], _room())
     assert fg[room].mean() < 0.02
     mover = _truth_of_mover(2)
-    assert fg[mover & _off_the_floor(depth[2])].all()
-    assert 0.85 < fg[mover].mean() < 0.95  # the band at the feet: within the floor's depth noise
+    # a noise-free floor is measured as such: only the bottom centimetre of the mover is floor
+    assert fg[mover & _off_the_floor(depth[2])].all() and fg[mover].mean() > 0.97
+    assert scene.planes[0].noise_quad < 1e-4
     assert scene.summary()["background"] == "sequence" and scene.summary()["planes"][0]["kind"] == "floor"
     assert build_scene(depth, K, remove_planes=False).planes == ()
 
@@ -116,8 +117,7 @@ def test_the_mover_is_chosen_over_a_bystander_and_a_cabinet_and_the_choice_is_re
     depth = _sequence()
     scene = build_scene(depth, K)
     choice = select_object(depth[2], scene.foreground(depth[2], K), scene.moving(depth[2]), erode_px=0)
-    truth = _truth_of_mover(2) & _off_the_floor(depth[2])
-    assert _iou(choice.mask, truth) > 0.99
+    assert _iou(choice.mask, _truth_of_mover(2)) > 0.95
     report = choice.report
     assert report["rule"] == "moving" and report["depth_range_m"] == [3.0, 3.0]
     reasons = {r["reason"] for r in report["rejected"]}
@@ -147,8 +147,8 @@ def test_a_given_background_makes_a_still_object_foreground():
     assert scene.given and scene.summary()["background"] == "empty.png"
     truth = np.isclose(still[0], 3.0)
     moving = scene.moving(still[0])
-    assert moving[truth & _off_the_floor(still[0])].all() and not moving[~truth].any()
-    assert _iou(scene.foreground(still[0], K), truth & _off_the_floor(still[0])) > 0.99
+    assert moving[truth].mean() > 0.9 and not moving[~truth].any()  # all but where it meets the floor
+    assert _iou(scene.foreground(still[0], K), truth) > 0.95
     with pytest.raises(InputError, match="background size"):
         build_scene(still, K, background_m=empty[:-1], background_source="empty.png")
 
@@ -159,7 +159,7 @@ def test_segment_sequence_follows_the_mover_and_the_tracker_gets_the_same_source
     settings = TrackSettings(erode_px=0, source_frame=2)
     masks, reports = segment_sequence(capture, settings)
     for t in range(len(depth)):
-        assert _iou(masks[t], _truth_of_mover(t) & _off_the_floor(depth[t])) > 0.99, t
+        assert _iou(masks[t], _truth_of_mover(t)) > 0.95, t
     assert reports[2]["rule"] == "moving" and reports[3]["rule"] == "previous frame"
     assert np.array_equal(segment_source(capture, settings).mask, masks[2])
 
@@ -240,7 +240,7 @@ def test_a_mask_for_some_frames_wins_there_and_the_scene_does_the_rest():
     assert reports[0]["rule"] == "mask" and np.array_equal(out[0], masks[0])  # the given mask, floor band and all
     assert all(r["rule"] == "previous frame" for r in reports[1:])
     for t in range(1, T):
-        assert _iou(out[t], _truth_of_mover(t) & _off_the_floor(depth[t])) > 0.97, t
+        assert _iou(out[t], _truth_of_mover(t)) > 0.95, t
     # every frame masked: no scene is built at all
     from transfer4d.track.source import scene_of
 

@@ -52,6 +52,8 @@ WALL_TILT_DEG = 25.0  # a wall's normal is within this of horizontal (perpendicu
 BORDER_BAND = 0.03  # a scene plane fills at least BORDER_FILL of the outer 3% of the image along some side
 BORDER_FILL = 0.15
 BEHIND_SHARE = 0.05  # a scene plane has at most this share of its inlier count seen behind it
+PLANE_SIGMAS = 3.5  # a point within this many of a plane's measured noise σ is on it
+MIN_PLANE_TOLERANCE_M = 0.01
 BACKGROUND_PERCENTILE = 90.0
 BACKGROUND_MAX_FRAMES = 32
 
@@ -65,16 +67,25 @@ def depth_tolerance(z: np.ndarray, base_m: float) -> np.ndarray:
 class Plane:
     """A scene plane: points p with ``normal · p = offset_m``; ``normal`` (3,) unit, pointing to the camera's side
     (the camera, at the origin, has signed distance −offset_m > 0). ``kind`` "floor" or "wall"; ``pixels``: its
-    inlier count in the background depth image."""
+    inlier count in the background depth image; ``noise_quad``: its own depth noise, σ(z) = noise_quad · z²
+    (metres), measured on its inliers."""
 
     normal: np.ndarray
     offset_m: float
     kind: str
     pixels: int
+    noise_quad: float = DEPTH_NOISE_QUAD
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """(...,) metres, positive on the camera's side, for points (..., 3)."""
         return points @ self.normal - self.offset_m
+
+    def tolerance(self, z: np.ndarray, base_m: float) -> np.ndarray:
+        """Metres within which a point at depth z (metres) is on this plane: PLANE_SIGMAS × the plane's measured
+        noise, at least ``MIN_PLANE_TOLERANCE_M``, at most ``depth_tolerance(z, base_m)``: a quiet sensor cuts
+        only a thin band off an animal's feet, a noisy one (or a wall that is not quite flat) a wider one."""
+        measured = np.maximum(MIN_PLANE_TOLERANCE_M, PLANE_SIGMAS * self.noise_quad * np.square(z))
+        return np.minimum(measured, depth_tolerance(z, base_m))
 
     def summary(self) -> dict:
         return {
@@ -82,6 +93,7 @@ class Plane:
             "normal": [round(float(v), 4) for v in self.normal],
             "distance_m": round(float(-self.offset_m), 4),
             "pixels": int(self.pixels),
+            "noise_at_2m_mm": round(1000.0 * self.noise_quad * 4.0, 1),
         }
 
 
@@ -110,20 +122,23 @@ class SceneModel:
         if not self.planes or not valid.any():
             return out
         points = backproject_image(depth_m, K)[valid]
-        tol = depth_tolerance(points[:, 2], self.tolerance_m)
         hit = np.zeros(points.shape[0], dtype=bool)
         for plane in self.planes:
             s = plane.signed_distance(points)
+            tol = plane.tolerance(points[:, 2], self.tolerance_m)
             # nothing is seen below a floor (only noise and reflections); a wall may end, so only its surface goes
             hit |= (s < tol) if plane.kind == "floor" else (np.abs(s) < tol)
         out[valid] = hit
         return out
 
     def foreground(self, depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
-        """(H, W) bool: valid pixels that are not room (off the scene planes; in front of a given background)."""
-        fg = (depth_m > 0) & ~self.plane_pixels(depth_m, K)
+        """(H, W) bool: valid pixels that are not room: off the scene planes, or on one but clearly in front of the
+        background there (a foot on the floor: along a ray that meets the floor at a slant, a point a centimetre
+        above it hides floor several centimetres farther); with a given background, in front of it."""
+        in_front = self._in_front(depth_m)
+        fg = (depth_m > 0) & (~self.plane_pixels(depth_m, K) | in_front)
         if self.given:
-            fg &= self._in_front(depth_m) | (self.background_m <= 0)
+            fg &= in_front | (self.background_m <= 0)
         return fg
 
     def moving(self, depth_m: np.ndarray) -> np.ndarray:
@@ -280,7 +295,9 @@ def find_planes(
             continue
         if kind == "floor":
             floor_up = nrm
-        planes.append(Plane(normal=nrm, offset_m=off, kind=kind, pixels=int(inl.sum())))
+        # robust σ of the inliers' residuals, as a multiple of z² (MAD; the tolerance band bounds it from above)
+        noise_quad = 1.4826 * float(np.median(np.abs(distance[inl]) / np.square(points[inl, 2])))
+        planes.append(Plane(normal=nrm, offset_m=off, kind=kind, pixels=int(inl.sum()), noise_quad=noise_quad))
         if len(planes) >= max_planes:
             break
     planes.sort(key=lambda p: p.kind != "floor")
