@@ -3,6 +3,7 @@ depth images of a room (floor, back wall) ray-cast exactly, with boxes standing 
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from transfer4d.errors import InputError
 from transfer4d.records import Capture
@@ -120,8 +121,9 @@ def test_the_mover_is_chosen_over_a_bystander_and_a_cabinet_and_the_choice_is_re
     assert _iou(choice.mask, _truth_of_mover(2)) > 0.95
     report = choice.report
     assert report["rule"] == "moving" and report["depth_range_m"] == [3.0, 3.0]
-    reasons = {r["reason"] for r in report["rejected"]}
-    assert any("reaches 2 image sides" in r for r in reasons) and "moves less" in reasons
+    reasons = {tuple(r["depth_range_m"]): r["reason"] for r in report["rejected"]}
+    assert reasons[(2.0, 2.0)].endswith("reaches 2 image sides")  # the cabinet
+    assert reasons[(4.0, 4.0)] in ("moves less", "does not move")  # the bystander: a 2 cm sway is hardly motion
     assert choice.others is not None and choice.others.explains(depth[2], 0.05)[np.isclose(depth[2], 4.0)].all()
 
 
@@ -246,3 +248,25 @@ def test_a_mask_for_some_frames_wins_there_and_the_scene_does_the_rest():
 
     full = Capture(depth_m=depth, K=K, frame_names=capture.frame_names, masks=masks, mask_present=np.ones(T, bool))
     assert scene_of(full, TrackSettings()) is None
+
+
+def test_edge_flicker_is_not_motion_and_without_motion_the_largest_piece_is_the_subject():
+    """A still scene whose only change is a small box's outline flickering between the box and the wall behind
+    it (what depth sensors do at depth edges): nothing moves, so the subject is the largest piece, not the box."""
+    from transfer4d.track.segment import depth_edges
+
+    frames = []
+    for t in range(6):
+        d = _box(_room(), -0.6, 0.2, 0.8, 3.0)  # the still animal
+        d = _box(d, 0.6, 0.85, 0.4, 2.5)  # a small box beside it
+        if t % 2:  # its outline reads the room behind
+            ring = np.isclose(d, 2.5) & ~ndimage.binary_erosion(np.isclose(d, 2.5))
+            d[ring] = _room()[ring]
+        frames.append(d)
+    depth = np.stack(frames).astype(np.float32)
+    scene = build_scene(depth, K)
+    moving = scene.moving(depth[0])
+    assert moving[np.isclose(depth[0], 2.5)].sum() >= 30  # the flicker looks like motion...
+    assert not (moving & ~depth_edges(depth[0], 0.05)).any()  # ...but only at depth edges
+    choice = select_object(depth[0], scene.foreground(depth[0], K), moving, erode_px=0)
+    assert choice.report["rule"] == "largest" and np.isclose(depth[0][choice.mask], 3.0).all()

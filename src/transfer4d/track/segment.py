@@ -30,6 +30,7 @@ __all__ = [
 ]
 
 _FOUR = ndimage.generate_binary_structure(2, 1)
+MOTION_SHARE = 0.01  # the subject's moving pixels are at least this share of all the foreground's
 BORDER_DISCOUNT = 0.25  # share of its pixels that a component reaching several image sides counts for
 OTHER_SHARE = 0.1  # an other object (kept out of later frames) has at least this share of the object's pixels
 
@@ -192,15 +193,33 @@ class ObjectChoice:
     others: OtherObjects | None = None
 
 
+def depth_edges(depth_m: np.ndarray, max_step_m: float, *, width_px: int = 2) -> np.ndarray:
+    """(H, W) bool: pixels within ``width_px`` of a depth discontinuity (a 4-neighbour step of ≥ ``max_step_m``, or
+    a neighbour without a reading), where sensors flicker between the near and the far surface."""
+    valid = depth_m > 0
+    edge = np.zeros(depth_m.shape, dtype=bool)
+    for axis in (0, 1):
+        a = [slice(None)] * 2
+        b = [slice(None)] * 2
+        a[axis], b[axis] = slice(0, -1), slice(1, None)
+        a, b = tuple(a), tuple(b)
+        jump = (valid[a] != valid[b]) | (valid[a] & valid[b] & (np.abs(depth_m[a] - depth_m[b]) >= max_step_m))
+        edge[a] |= jump
+        edge[b] |= jump
+    return ndimage.binary_dilation(edge, structure=_FOUR, iterations=max(width_px - 1, 0)) if width_px > 1 else edge
+
+
 def _components(depth: np.ndarray, foreground: np.ndarray, moving: np.ndarray, max_step_m: float):
-    """Depth-continuous components of the foreground with their size, depth range, moving pixels and how many image
-    sides they reach (a pixel within 3 px of the side of the sensor's window, ``scene.sensor_window``)."""
+    """Depth-continuous components of the foreground with their size, depth range, moving pixels (away from depth
+    edges, ``depth_edges``: edge flicker is not motion) and how many image sides they reach (a pixel within 3 px of
+    the side of the sensor's window, ``scene.sensor_window``)."""
     window = sensor_window(depth > 0)
     labels = depth_continuous_components(depth, foreground, max_step_m=max_step_m)
     n = int(labels.max())
     flat = labels.ravel()
     sizes = np.bincount(flat, minlength=n + 1)
-    moving_px = np.bincount(flat, weights=moving.ravel().astype(np.float64), minlength=n + 1)
+    steady = moving & ~depth_edges(depth, max_step_m)
+    moving_px = np.bincount(flat, weights=steady.ravel().astype(np.float64), minlength=n + 1)
     z = depth.ravel()
     zmin = np.full(n + 1, np.inf)
     zmax = np.full(n + 1, -np.inf)
@@ -249,7 +268,10 @@ def _choose(stats: list[dict], min_pixels: int) -> tuple[dict, str, list[dict]]:
     def weight(c: dict) -> float:
         return BORDER_DISCOUNT if c["border_sides"] > 1 else 1.0
 
-    movers = [c for c in big if c["moving_px"] >= max(30, 0.02 * c["pixels"])]
+    # motion counts where it is more than noise: 2% of the piece itself and 1% of everything in front of the room
+    # (a camera that barely moved relative to the scene gives a few stray pixels, not a subject)
+    least = max(30.0, MOTION_SHARE * sum(c["pixels"] for c in big))
+    movers = [c for c in big if c["moving_px"] >= max(least, 0.02 * c["pixels"])]
     if movers:
         chosen, rule = max(movers, key=lambda c: (weight(c) * c["moving_px"], c["pixels"])), "moving"
     else:
