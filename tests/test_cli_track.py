@@ -114,3 +114,34 @@ def test_load_track_round_trip(capture_dir, tmp_path):
     assert tr.vertex_pixel.dtype == np.int64 and tr.trajectory.dtype == np.float64
     with pytest.raises(ArtefactError):
         load_track(tmp_path / "missing.npz")
+
+
+def test_every_track_setting_has_a_flag_whose_default_is_the_fields():
+    """Each flat TrackSettings field can be set from the command line and from a config file, under the field's
+    name less its unit suffix, and each flag's default is the field's default."""
+    import dataclasses
+
+    from transfer4d.commands.track import EXPERT_OPTIONS
+    from transfer4d.pipeline import STAGES, resolve_settings, stage_options
+    from transfer4d.track.settings import TrackSettings
+
+    defaults = TrackSettings()
+    for _flags, name, _kind, default, _help in EXPERT_OPTIONS:
+        assert getattr(defaults, name) == default, name
+    keys = set(stage_options(STAGES["track"]))
+    nested = {"gn", "sgd", "flow_settings"}  # reached through --iterations/--points and the solver recipes
+    for field in dataclasses.fields(TrackSettings):
+        key = field.name
+        for unit in ("_m", "_px"):
+            key = key.removesuffix(unit)
+        assert field.name in nested or key in keys or field.name in keys, field.name
+    resolved = resolve_settings(STAGES["track"], {"poor_iou": 0.7, "predict_motion": False, "region_margin": 20})
+    assert resolved["poor_iou"] == 0.7 and resolved["predict_motion"] is False and resolved["region_margin"] == 20
+
+
+@pytest.mark.parametrize("args", [["--poor-iou", "1.5"], ["--poor-iou", "nan"], ["--range-margin", "0"],
+                                  ["--region-margin", "-1"], ["--distant-iou", "inf"]])  # fmt: skip
+def test_track_setting_flags_reject_out_of_range_values(capture_dir, tmp_path, capsys, args):
+    assert main(["track", str(capture_dir), "-o", str(tmp_path / "x"), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("t4d: error:") and "\n" not in err, err

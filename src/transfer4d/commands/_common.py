@@ -63,8 +63,8 @@ class FiniteFloat(click.ParamType):
 
     name = "float"
 
-    def __init__(self, minimum: float | None = 0.0, *, inclusive: bool = False):
-        self.minimum, self.inclusive = minimum, inclusive
+    def __init__(self, minimum: float | None = 0.0, *, inclusive: bool = False, maximum: float | None = None):
+        self.minimum, self.inclusive, self.maximum = minimum, inclusive, maximum
 
     def convert(self, value, param, ctx):
         try:
@@ -77,11 +77,14 @@ class FiniteFloat(click.ParamType):
             below = number < self.minimum if self.inclusive else number <= self.minimum
             if below:
                 self.fail(f"{number:g} must be {'≥' if self.inclusive else '>'} {self.minimum:g}", param, ctx)
+        if self.maximum is not None and number > self.maximum:
+            self.fail(f"{number:g} must be ≤ {self.maximum:g}", param, ctx)
         return number
 
 
 POSITIVE = FiniteFloat(0.0)  # > 0, finite
 NON_NEGATIVE = FiniteFloat(0.0, inclusive=True)
+FRACTION = FiniteFloat(0.0, inclusive=True, maximum=1.0)  # in [0, 1]
 POSITIVE_INT = click.IntRange(min=1)
 NON_NEGATIVE_INT = click.IntRange(min=0)
 

@@ -11,6 +11,8 @@ import click
 
 from transfer4d.artefacts import record_capture_path, write_json
 from transfer4d.commands._common import (
+    FRACTION,
+    NON_NEGATIVE,
     NON_NEGATIVE_INT,
     PIXEL,
     POSITIVE,
@@ -24,6 +26,40 @@ from transfer4d.errors import InputError
 from transfer4d.progress import progress_bar
 
 log = logging.getLogger(__name__)
+
+# The track stage's finer settings, one flag each (named after its TrackSettings field, so the config key is the
+# field's name less its unit), with the field's default (tests/test_cli_track.py checks they agree).
+EXPERT_OPTIONS = (
+    ("--min-component-vertices", "min_component_vertices", POSITIVE_INT, 50,
+     "Smaller connected pieces of the source mesh are dropped."),
+    ("--range-margin", "range_margin_m", POSITIVE, 0.15,
+     "Frames without a mask: depth margin (m) around the tracked object."),
+    ("--region-margin", "region_margin_px", NON_NEGATIVE_INT, 12,
+     "Frames without a mask: image margin (px) around the tracked object's projection."),
+    ("--region-grow", "region_grow", NON_NEGATIVE, 0.5,
+     "The object may reach beyond that region by this share of its size (0: cut at the region)."),
+    ("--poor-iou", "poor_iou", FRACTION, 0.8, "Frames whose silhouette IoU is below this are flagged."),
+    ("--retry-drop", "retry_drop", FRACTION, 0.05,
+     "A poor frame is retried only if its quick IoU dropped by more than this from the previous frame."),
+    ("--predict-motion/--no-predict-motion", "predict_motion", None, True,
+     "Start each frame from a constant-velocity prediction of the two before."),
+    ("--coarse-iterations", "coarse_iterations", NON_NEGATIVE_INT, 40,
+     "Iterations of the large-motion stage of a retried frame."),
+    ("--distant-iou", "distant_iou", FRACTION, 0.5,
+     "A frame overlapping its start pose less than this is registered as a distant frame (0: never)."),
+    ("--coarse-sigma-factor", "coarse_sigma_factor", NON_NEGATIVE, 2.0,
+     "Distant frames: node spacing of the coarse graph ÷ --sigma (≤ 1: the fine graph)."),
+    ("--distant-local/--no-distant-local", "distant_local", None, True,
+     "Distant frames: also try a stiff local fit and keep the better."),
+)  # fmt: skip
+
+
+def expert_options(func):
+    """Add ``EXPERT_OPTIONS`` to a command."""
+    for flags, name, kind, default, help_text in reversed(EXPERT_OPTIONS):
+        extra = {} if kind is None else {"type": kind}
+        func = click.option(flags, name, default=default, show_default=True, help=help_text, **extra)(func)
+    return func
 
 
 @click.command("track")
@@ -115,6 +151,7 @@ log = logging.getLogger(__name__)
     "--metrics/--no-metrics", default=True, show_default=True, help="Render the track into every frame for IoU/DIC."
 )
 @click.option("--seed", type=int, default=0, show_default=True, help="Point sampling seed.")
+@expert_options
 def command(
     capture_path,
     out,
@@ -138,6 +175,7 @@ def command(
     flow,
     metrics,
     seed,
+    **expert,
 ) -> None:
     """Track the incomplete source mesh through every frame of CAPTURE."""
     from transfer4d.io.capture import read_capture
@@ -165,6 +203,7 @@ def command(
         retry_poor=retry_poor,
         flow=flow,
         seed=seed,
+        **expert,
     )
     overrides = {k: v for k, v in (("iterations", iterations), ("points", points)) if v is not None}
     if overrides:
