@@ -1,6 +1,6 @@
 """Render frames of a run's animated target, shaded by edge stretch, to look at the result (not just numbers).
 
-    .venv/bin/python benchmarks/render_transfer.py OUT --target MESH -o PNG [--frames 0,12,24] [--up +y]
+    .venv/bin/python benchmarks/render_transfer.py OUT --target MESH -o PNG [--frames 0,12,24] [--up +y|any]
 
 Re-runs the transfer of ``OUT/skeleton.npz`` onto MESH in-process (the same ``transfer`` call as ``t4d
 transfer``) and draws, per chosen frame (default: first, worst-stretch, last), the animated target seen from the
@@ -67,7 +67,7 @@ def render(out: Path, target: Path, png: Path, *, frames=None, retarget: str = "
 
     skeleton = load_motion_skeleton(out / "skeleton.npz")
     V0, F0 = read_mesh(target)
-    settings = TransferSettings(retarget=retarget, up=parse_axis(up) if up else None)
+    settings = TransferSettings(retarget=retarget, up=parse_axis(up) if up and up != "any" else None)
     r = transfer(skeleton, V0, F0, settings=settings, name=str(target))
     # seen from 3 sizes away, straight ahead (the capture's camera may be close or oblique)
     size = float(np.linalg.norm(np.ptp(r.rest_vertices, axis=0)))
@@ -109,7 +109,8 @@ def main() -> None:
     parser.add_argument("-o", "--png", type=Path, required=True)
     parser.add_argument("--frames", default=None, help="comma-separated frame numbers")
     parser.add_argument("--retarget", choices=["delta", "absolute"], default="delta")
-    parser.add_argument("--up", default=None, help="the target file's up axis, as for t4d transfer --up")
+    # the same default as `t4d transfer --up`: a render must show what the run made (a free search can differ)
+    parser.add_argument("--up", default="+y", help="the target file's up axis, as for t4d transfer --up; 'any'")
     args = parser.parse_args()
     frames = [int(x) for x in args.frames.split(",")] if args.frames else None
     print(render(args.out, args.target, args.png, frames=frames, retarget=args.retarget, up=args.up))
