@@ -235,3 +235,100 @@ def test_a_track_too_small_for_a_skeleton_and_a_bad_capture_json(tmp_path, capsy
 
     with pytest.raises(InputError, match='expected a JSON object with "capture"'):
         recorded_capture_path(out)
+
+
+@_FUZZ
+@given(
+    header=st.tuples(st.integers(-3, 4), st.integers(-3, 6), st.integers(-3, 4)),
+    body=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), max_size=60),
+    tail=st.binary(max_size=8),
+)
+def test_random_anime_files(tmp_path, header, body, tail):
+    """An .anime file with any header and any numbers (NaN included): one InputError, or finite vertices and
+    faces inside the vertex range."""
+    from transfer4d.synth.anime import read_anime
+
+    path = tmp_path / "x.anime"
+    path.write_bytes(np.array(header, "<i4").tobytes() + np.array(body, "<f4").tobytes() + tail)
+    try:
+        vertices, faces = read_anime(path)
+    except InputError:
+        return
+    assert np.isfinite(vertices).all() and faces.min() >= 0 and faces.max() < vertices.shape[1]
+
+
+_OBJ_LINES = st.lists(
+    st.one_of(
+        st.builds(lambda a, b, c: f"v {a} {b} {c}", *[st.floats(allow_nan=True, allow_infinity=True)] * 3),
+        st.builds(lambda a, b, c: f"f {a} {b} {c}", *[st.integers(-3, 8)] * 3),
+        st.text(max_size=12),
+    ),
+    max_size=12,
+)
+
+
+@_FUZZ
+@given(lines=_OBJ_LINES, raw=st.binary(max_size=200), suffix=st.sampled_from([".obj", ".ply", ".off", ".stl", ".glb"]))
+def test_random_mesh_files(tmp_path, lines, raw, suffix):
+    """A target mesh of random OBJ lines (NaN, bad indices) or random bytes in any format: one InputError, or a
+    finite mesh whose faces index its vertices."""
+    from transfer4d.io.mesh_io import read_mesh
+
+    path = tmp_path / f"target{suffix}"
+    path.write_bytes("\n".join(lines).encode() if suffix == ".obj" else raw)
+    try:
+        vertices, faces = read_mesh(path)
+    except InputError:
+        return
+    assert np.isfinite(vertices).all() and faces.min() >= 0 and faces.max() < len(vertices)
+
+
+_TOML_VALUES = st.one_of(
+    st.booleans(), st.integers(-10**9, 10**9), st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=6), st.lists(st.integers(-5, 5), max_size=3),
+)  # fmt: skip
+
+
+@_FUZZ
+@given(
+    stage=st.sampled_from(["track", "skeleton", "transfer"]),
+    values=st.dictionaries(st.text(alphabet="abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=12), _TOML_VALUES,
+                           max_size=3),
+    known=st.data(),
+)  # fmt: skip
+def test_random_run_settings(stage, values, known):
+    """Any value for any key (known ones included) of a stage's config section: one InputError, or settings
+    that the stage's own options accept."""
+    from transfer4d.pipeline import STAGES, resolve_settings, settings_to_args, stage_options
+
+    spec = STAGES[stage]
+    keys = sorted(stage_options(spec))
+    values = dict(values)
+    values[known.draw(st.sampled_from(keys))] = known.draw(_TOML_VALUES)
+    try:
+        resolved = resolve_settings(spec, values)
+    except InputError:
+        return
+    args = settings_to_args(spec, resolved)  # what the pipeline hands the stage: every value spelled out
+    assert all(isinstance(a, str) for a in args)
+    for key, value in resolved.items():  # and each resolved value is one its option takes again
+        option = stage_options(spec)[key]
+        if value is not None and not option.is_flag:
+            option.type.convert(",".join(map(str, value)) if isinstance(value, tuple) else value, option, None)
+
+
+def test_an_anime_file_with_nan_is_refused_naming_it(tmp_path, capsys):
+    """NaN in an .anime file used to surface as "--distance nan m is outside 0.3–20 m" (no --distance given)."""
+    from transfer4d.cli import main
+    from transfer4d.synth.anime import write_anime
+
+    vertices = np.zeros((3, 4, 3))
+    vertices[:, :, 0] = np.arange(4)
+    vertices[:, 1:, 1] = 1.0
+    vertices[2, 1, 2] = np.nan
+    path = tmp_path / "nan.anime"
+    write_anime(path, vertices, np.array([[0, 1, 2], [0, 2, 3]]))
+    assert main(["synth", "--from-anime", str(path), "-o", str(tmp_path / "cap")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("t4d: error:") and "nan.anime" in err and "frame 2" in err and "\n" not in err
+    assert not (tmp_path / "cap").exists()

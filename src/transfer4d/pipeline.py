@@ -98,6 +98,11 @@ def _check_setting_type(stage: str, key: str, option: click.Option, value) -> No
             raise InputError(f"{where}: must be true or false, got {value!r}")
         return
     kind = getattr(option.type, "name", "")
+    if isinstance(value, list | tuple) and kind != "ROW,COL":
+        raise InputError(f"{where}: must be a single value, got the list {value!r}")
+    if isinstance(option.type, click.Path | click.Choice) and not isinstance(value, str):
+        what = "a path (a string)" if isinstance(option.type, click.Path) else "one of the choices (a string)"
+        raise InputError(f"{where}: must be {what}, got {value!r}")
     if isinstance(value, bool) and kind in ("integer", "float", "integer range", "float range"):
         raise InputError(f"{where}: must be a number, got {value!r}")
     if isinstance(value, float) and not math.isfinite(value):
@@ -127,6 +132,8 @@ def resolve_settings(spec: StageSpec, overrides: dict) -> dict:
                 value = option.type.convert(value, option, None)
             except click.BadParameter as exc:
                 raise InputError(f"[{spec.name}] {key}: {exc.message}") from None
+            except (TypeError, ValueError, OSError) as exc:  # a value of a type the option's converter cannot take
+                raise InputError(f"[{spec.name}] {key}: not a valid value ({value!r}: {exc})") from None
         resolved[key] = str(value) if isinstance(value, Path) else value
     return resolved
 

@@ -52,6 +52,9 @@ def read_anime(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     if faces.min() < 0 or faces.max() >= nv:
         raise InputError(f"{path}: face indices outside 0..{nv - 1}")
     vertices = np.concatenate([first[None], first[None] + offsets]).astype(np.float64)
+    if not np.isfinite(vertices).all():
+        bad = int(np.flatnonzero(~np.isfinite(vertices).all(axis=(1, 2)))[0])
+        raise InputError(f"{path}: non-finite vertex coordinates (NaN or infinity), first in frame {bad}")
     return vertices, faces
 
 
