@@ -140,3 +140,24 @@ def test_config_values_have_the_settings_types(tiny_capture, tmp_path, capsys, t
     err = capsys.readouterr().err
     assert err.startswith("t4d: error: ") and message in err and err.count("\n") == 1, err
     assert not (out / "track.npz").exists()
+
+
+def test_the_recording_frame_rate_reaches_every_output(tiny_capture, tmp_path):
+    """`t4d run --fps 15`: the rate is kept in track.npz and times skeleton.bvh, the GLB animation and the BVH of
+    the result (all were 30 fps whatever the recording before 0.3.0)."""
+    import pygltflib
+
+    from transfer4d.artefacts import load_npz
+    from transfer4d.io.bvh import read_bvh
+
+    out = tmp_path / "run15"
+    assert main(["run", str(tiny_capture / "cap"), "--target", "gt", "-o", str(out), "--fps", "15",
+                 "--no-viewer"]) == 0  # fmt: skip
+    assert float(load_npz(out / "track.npz")["fps"]) == 15.0
+    assert read_bvh(out / "skeleton.bvh", return_fps=True)[1] == pytest.approx(15.0)
+    assert read_bvh(out / "result.bvh", return_fps=True)[1] == pytest.approx(15.0)
+    assert json.loads((out / "transfer_metrics.json").read_text())["fps"] == 15.0
+    gltf = pygltflib.GLTF2().load(str(out / "result.glb"))
+    times = gltf.accessors[gltf.animations[0].samplers[0].input]
+    frames = load_npz(out / "track.npz")["trajectory"].shape[0]
+    assert times.max[0] == pytest.approx((frames - 1) / 15.0, rel=1e-5)

@@ -127,6 +127,7 @@ class Capture:
     background_m: (H, W) float32 — depth of the empty scene (a recording without the object, ``--background``;
                   0 = no reading), or None
     background_source : where ``background_m`` was read from, for messages
+    fps         : frames per second (30 unless the user or the capture's ground truth says otherwise)
     """
 
     depth_m: np.ndarray
@@ -138,6 +139,7 @@ class Capture:
     color: np.ndarray | None = None
     background_m: np.ndarray | None = None
     background_source: str = ""
+    fps: float = 30.0
 
     def __post_init__(self):
         dims: dict[str, int] = {}
@@ -250,6 +252,7 @@ class Track:
     node_edges        : (E, 2) int64
     node_rotations    : (T, N, 3, 3) float64
     node_translations : (T, N, 3) float64
+    fps               : frames per second of the capture (the animation's timing downstream)
     """
 
     vertices: np.ndarray
@@ -262,8 +265,11 @@ class Track:
     node_edges: np.ndarray
     node_rotations: np.ndarray
     node_translations: np.ndarray
+    fps: float = 30.0
 
     def __post_init__(self):
+        if not (np.isfinite(self.fps) and self.fps > 0):
+            raise ShapeError(f"fps must be a positive number, got {self.fps}")
         dims: dict[str, int] = {}
         _check("vertices", self.vertices, ("V", 3), dims)
         _check("faces", self.faces, ("F", 3), dims)

@@ -23,6 +23,7 @@ SHORTCUTS = {
     "sigma": "track",
     "intrinsics": "track",
     "depth_scale": "track",
+    "fps": "track",
     "rotate": "transfer",
     "up": "transfer",
     "keep_largest": "transfer",
@@ -122,6 +123,7 @@ def execute_run(
     help="Intrinsics file (default: found in the capture folder).",
 )
 @click.option("--depth-scale", type=POSITIVE, default=None, help="Metres per depth unit (default 0.001).")
+@click.option("--fps", type=POSITIVE, default=None, help="Frames per second of the recording (default 30).")
 @click.option("--rotate", default=None, help="Target rotation into the source frame, e.g. 'x-90'.")
 @click.option("--up", default=None, help="The target file's up axis (default +y), or 'any'.")
 @click.option("--keep-largest", is_flag=True, help="Keep only the target's largest connected piece.")

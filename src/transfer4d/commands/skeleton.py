@@ -59,7 +59,7 @@ def _gt_for(out: Path, source_frame: int):
     "--source-frame", type=int, default=0, show_default=True, help="With --from-gt: the source frame."
 )
 @click.option(
-    "--fps", type=POSITIVE, default=None, help="Frame rate for skeleton.bvh. Default: the capture's, else 30."
+    "--fps", type=POSITIVE, default=None, help="Frame rate for skeleton.bvh. Default: the track's (t4d track --fps)."
 )
 @click.option(
     "--baseline/--no-baseline",
@@ -137,7 +137,7 @@ def command(
         result = skeletonize(track, settings=settings, progress=bar)
     save_skeleton(out / "skeleton.npz", result, settings=settings)
     if fps is None:
-        fps = float(gt.metadata.get("fps", 30.0)) if gt is not None else 30.0
+        fps = track.fps  # the recording's, kept by the track stage
     write_bvh(out / "skeleton.bvh", result.skeleton, fps=fps)
     metrics = skeleton_metrics(track, result, gt=gt)
     metrics["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

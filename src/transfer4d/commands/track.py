@@ -151,6 +151,13 @@ def expert_options(func):
     "--metrics/--no-metrics", default=True, show_default=True, help="Render the track into every frame for IoU/DIC."
 )
 @click.option("--seed", type=int, default=0, show_default=True, help="Point sampling seed.")
+@click.option(
+    "--fps",
+    type=POSITIVE,
+    default=None,
+    help="Frames per second of the recording, kept in track.npz for the animation's timing downstream. "
+    "Default: the capture's ground truth's (t4d synth), else 30.",
+)
 @expert_options
 def command(
     capture_path,
@@ -175,6 +182,7 @@ def command(
     flow,
     metrics,
     seed,
+    fps,
     **expert,
 ) -> None:
     """Track the incomplete source mesh through every frame of CAPTURE."""
@@ -213,6 +221,8 @@ def command(
     select_s = time.perf_counter() - select_s
     # the error metrics need the per-pixel truth of the source frame only: read just that frame of it
     gt = find_ground_truth(capture_path, pixel_frames=[settings.source_frame])
+    fps = fps if fps is not None else float(gt.metadata.get("fps", 30.0)) if gt is not None else 30.0
+    capture = replace(capture, fps=fps)
     if gt is not None and max_frames is not None:
         gt = _first_gt_frames(gt, capture.num_frames)
     with progress_bar("track") as progress:

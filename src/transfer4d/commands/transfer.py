@@ -37,7 +37,8 @@ def _target_up(up: str | None, target: str, rotate: str | None):
 
 
 def _source_skeleton(out: Path, from_gt: Path | None, source_frame: int | None):
-    """(MotionSkeleton, source frame index, capture path or None, GroundTruth of the capture or None)."""
+    """(MotionSkeleton, source frame index, capture path or None, GroundTruth of the capture or None, frames per
+    second: the ground truth's, else the track's (``track.npz`` since 0.3.0), else 30)."""
     from transfer4d.io.ground_truth import find_ground_truth, motion_skeleton_from_gt
 
     # transfer uses the GT meshes and skeleton, never the per-pixel truth: skip reading it (pixel_frames=[])
@@ -50,25 +51,27 @@ def _source_skeleton(out: Path, from_gt: Path | None, source_frame: int | None):
         frame = 0 if source_frame is None else source_frame
         if not 0 <= frame < gt.num_frames:
             raise InputError(f"--source-frame {frame} outside 0..{gt.num_frames - 1}")
-        return motion_skeleton_from_gt(gt, rest_frame=frame), frame, Path(from_gt), gt
+        fps = float(gt.metadata.get("fps", 30.0))
+        return motion_skeleton_from_gt(gt, rest_frame=frame), frame, Path(from_gt), gt, fps
     path = out / "skeleton.npz"
     if not path.is_file():
         raise InputError(f"{path}: not found; run `t4d skeleton` first or pass --from-gt CAPTURE")
     from transfer4d.skeleton.skeleton import load_motion_skeleton
 
     skeleton = load_motion_skeleton(path)
-    frame = source_frame
-    if frame is None:
-        frame = 0
-        track = out / "track.npz"
-        if track.is_file():
-            frame = int(load_npz(track).get("source_frame", 0))
+    frame, fps = source_frame, 30.0
+    track = out / "track.npz"
+    if track.is_file():
+        stored = load_npz(track)
+        frame = int(stored.get("source_frame", 0)) if frame is None else frame
+        fps = float(stored.get("fps", 30.0))
+    frame = 0 if frame is None else frame
     try:
         capture = recorded_capture_path(out)
     except ArtefactError:
         capture = None
     gt = find_ground_truth(capture, pixel_frames=[]) if capture is not None and capture.exists() else None
-    return skeleton, frame, capture, gt
+    return skeleton, frame, capture, gt, fps
 
 
 def _target(spec: str, capture_gt, source_frame: int):
@@ -183,7 +186,7 @@ def _target(spec: str, capture_gt, source_frame: int):
     "the embedding left them, possibly outside the mesh).",
 )
 @click.option(
-    "--fps", type=POSITIVE, default=None, help="Frame rate of the animation (default: the capture's, or 30)."
+    "--fps", type=POSITIVE, default=None, help="Frame rate of the animation (default: the track's: t4d track --fps)."
 )
 def command(
     out: Path,
@@ -225,12 +228,12 @@ def command(
         merge_unembedded=merge_unembedded,
     )
     prepare_out(out)
-    skeleton, frame, capture, capture_gt = _source_skeleton(out, from_gt, source_frame)
+    skeleton, frame, capture, capture_gt, stored_fps = _source_skeleton(out, from_gt, source_frame)
     if from_gt is not None and not (out / "capture.json").is_file():
         record_capture_path(out, from_gt)
     vertices, faces, name, gt_vertices, protocol = _target(target, capture_gt, frame)
     if fps is None:
-        fps = float(capture_gt.metadata.get("fps", 30.0)) if capture_gt is not None else 30.0
+        fps = stored_fps
 
     with progress_bar("transfer") as bar:
         result = transfer(skeleton, vertices, faces, settings=settings, name=name, progress=bar)

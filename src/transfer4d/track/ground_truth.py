@@ -87,4 +87,5 @@ def ground_truth_track(
         node_edges=np.zeros((0, 2), dtype=np.int64),
         node_rotations=np.zeros((T, 0, 3, 3)),
         node_translations=np.zeros((T, 0, 3)),
+        fps=float(gt.metadata.get("fps", capture.fps)),
     )

@@ -206,6 +206,7 @@ def run_track(
         node_edges=graph.node_edges,
         node_rotations=rotations,
         node_translations=translations,
+        fps=capture.fps,
     )
     metrics = {
         "solver": settings.solver,
@@ -296,6 +297,7 @@ def track_arrays(tr: Track, graph: DeformationGraph | None = None) -> dict[str, 
         "node_rotations": tr.node_rotations.astype(np.float32),
         "node_translations": tr.node_translations.astype(np.float32),
         "trajectory": tr.trajectory.astype(np.float32),
+        "fps": np.float64(tr.fps),
     }
     if graph is not None:
         arrays["vertex_nodes"] = graph.vertex_nodes.astype(np.int32)
@@ -332,6 +334,7 @@ def load_track(path) -> Track:
             node_edges=np.asarray(a["node_edges"], dtype=np.int64),
             node_rotations=np.asarray(a["node_rotations"], dtype=np.float64),
             node_translations=np.asarray(a["node_translations"], dtype=np.float64),
+            fps=float(a["fps"]) if "fps" in a else 30.0,  # written since 0.3.0
         )
     except ShapeError as exc:
         raise ArtefactError(f"{path}: inconsistent track arrays ({exc})") from None

@@ -295,6 +295,8 @@ def export_viewer_data(
         track = load_npz(out / "track.npz", required=("vertices", "faces", "trajectory"))
     except InputError as exc:
         missing.append(f"track.npz: {_why(exc)} — run `t4d track` (tracked source mesh)")
+    if track is not None and "fps" in track:  # the recording's rate (track.npz since 0.3.0)
+        meta["fps"] = float(np.asarray(track["fps"]).reshape(-1)[0])
     # ---- skeleton
     skel = None
     try:
