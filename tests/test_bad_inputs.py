@@ -332,3 +332,39 @@ def test_an_anime_file_with_nan_is_refused_naming_it(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("t4d: error:") and "nan.anime" in err and "frame 2" in err and "\n" not in err
     assert not (tmp_path / "cap").exists()
+
+
+def _small_skeleton_arrays() -> dict:
+    """A two-joint skeleton over 3 frames, as skeleton.npz holds it."""
+    T = 3
+    return {
+        "joint_names": np.array(["root", "tip"]),
+        "joint_parents": np.array([-1, 0]),
+        "rest_joint_positions": np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0]]),
+        "local_rotations": np.tile(np.eye(3), (T, 2, 1, 1)),
+        "root_translations": np.tile([0.0, 0.0, 1.0], (T, 1)),
+        "joint_positions": np.tile([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0]], (T, 1, 1)),
+    }
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"joint_positions": np.full((3, 2, 3), np.nan)}, "joint_positions holds non-finite"),
+        ({"local_rotations": np.tile(2 * np.eye(3), (3, 2, 1, 1))}, "not all rotations"),
+        ({"joint_parents": np.array([-1, 5])}, "inconsistent skeleton arrays"),
+        ({"rest_joint_positions": np.array([["a", "b", "c"], ["d", "e", "f"]])}, "non-numeric"),
+    ],
+)
+def test_a_damaged_skeleton_is_refused_on_load(tmp_path, change, message):
+    """skeleton.npz is checked on load (finite numbers, rotations, parent order), naming the file."""
+    from transfer4d.errors import ArtefactError
+    from transfer4d.skeleton.skeleton import load_motion_skeleton
+
+    path = tmp_path / "skeleton.npz"
+    np.savez(path, **{**_small_skeleton_arrays(), **change})
+    with pytest.raises(ArtefactError, match=message) as info:
+        load_motion_skeleton(path)
+    assert "skeleton.npz" in str(info.value)
+    np.savez(path, **_small_skeleton_arrays())
+    assert load_motion_skeleton(path).joint_names == ("root", "tip")

@@ -285,6 +285,14 @@ def motion_skeleton_from_arrays(arrays: dict, *, source: str = "skeleton.npz") -
     missing = [k for k in SKELETON_KEYS if k not in arrays]
     if missing:
         raise ArtefactError(f"{source}: missing keys {', '.join(missing)}")
+    for key in ("rest_joint_positions", "local_rotations", "root_translations", "joint_positions"):
+        values = np.asarray(arrays[key])
+        if not np.issubdtype(values.dtype, np.number) or not np.isfinite(values).all():
+            raise ArtefactError(f"{source}: {key} holds non-finite or non-numeric values")
+    rotations = np.asarray(arrays["local_rotations"], dtype=np.float64)
+    if rotations.ndim == 4 and rotations.shape[-2:] == (3, 3) and rotations.size:
+        if np.abs(np.linalg.det(rotations) - 1.0).max() > 1e-3:
+            raise ArtefactError(f"{source}: local_rotations are not all rotations (determinant ≠ 1)")
     try:
         return MotionSkeleton(
             joint_names=tuple(str(n) for n in arrays["joint_names"]),
@@ -301,9 +309,6 @@ def motion_skeleton_from_arrays(arrays: dict, *, source: str = "skeleton.npz") -
 def load_motion_skeleton(path: str | Path) -> MotionSkeleton:
     """Read the ``MotionSkeleton`` from ``skeleton.npz`` (``ArtefactError`` if missing or incomplete)."""
     return motion_skeleton_from_arrays(load_npz(path, required=SKELETON_KEYS), source=str(path))
-
-
-
 
 # ------------------------------------------------------------------------------------------------ metrics
 def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
