@@ -184,7 +184,7 @@ def test_a_limb_without_a_part_that_tears_the_target_is_folded(capture, monkeypa
     elephant's trunk laid through a wolf's chest), and the result is then less stretched."""
     gt, src = capture
     wild, tail = _flailing_tail(src, 2.5)
-    torn = transfer(wild, gt.vertices[0], gt.faces)  # the tail has its tip here: nothing is folded
+    torn = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(merge_unembedded=False))
     _as_if_the_tail_had_no_tip(monkeypatch, tail)
     result = transfer(wild, gt.vertices[0], gt.faces)
     report = result.report()["embedding"]
@@ -192,6 +192,21 @@ def test_a_limb_without_a_part_that_tears_the_target_is_folded(capture, monkeypa
     assert "tail1" in report["not_embedded_names"] and "tail1" not in result.motion.joint_names
     assert result.plausibility()["stretch_p99_worst"] < torn.plausibility()["stretch_p99_worst"] / 1.15
     assert np.allclose(result.vertices[0], result.rest_vertices)  # the rest frame is still the bind pose
+
+
+def test_the_end_of_a_chain_that_crumples_the_target_is_folded_even_where_it_has_a_tip(capture):
+    """A limb that reaches a target tip but whose motion tears the mesh there (the elephant's trunk on a wolf's
+    snout, crumpling its head) has the end of its chain folded when that clearly lowers the stretch."""
+    gt, src = capture
+    wild, tail = _flailing_tail(src, 2.5)
+    torn = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(merge_unembedded=False))
+    result = transfer(wild, gt.vertices[0], gt.faces)
+    folded = result.report()["embedding"].get("stretching_chain_folded", [])
+    assert folded and set(folded) <= {src.joint_names[j] for j in range(len(src.joint_names))} - {"root"}
+    assert any(name.startswith("tail") for name in folded)
+    assert result.plausibility()["stretch_p99_worst"] < torn.plausibility()["stretch_p99_worst"] / 1.15
+    calm = transfer(src, gt.vertices[0], gt.faces)  # the same skeleton moving as it should: nothing folded
+    assert "stretching_chain_folded" not in calm.report()["embedding"]
 
 
 def test_a_quiet_limb_without_a_part_keeps_its_joints(capture, monkeypatch):

@@ -297,30 +297,76 @@ def _skin_and_retarget(
     return _Skinned(driven, kept, heat, skin_joints, skin_weights, motion, vertices, hosted)
 
 
-def _fold_limbs_without_a_part(source, aligned, embedding, skinned: _Skinned, settings, seconds) -> _Skinned:
-    """``skinned``, or the same with the limbs that end far from every target tip folded, if that is clearly
-    more plausible (worst-frame stretch p99 lower by ``FOLD_GAIN``). Only tried when the stretch is above
-    ``STRETCH_WARN``: a limb the target has no part for (a trunk laid through a wolf's chest) tears the
-    target when it moves; one that sits quietly inside costs nothing and keeps its joints."""
-    from transfer4d.metrics.transfer import STRETCH_WARN, edge_stretch
+def _stretch(aligned, skinned: _Skinned):
+    from transfer4d.metrics.transfer import edge_stretch
 
-    limbs = embedding.report.get("limbs_without_a_tip", [])
-    if not settings.merge_unembedded or not limbs:
+    return edge_stretch(aligned.vertices, aligned.faces, skinned.vertices)
+
+
+def _fold_if_better(source, aligned, embedding, skinned, chain, settings, seconds, before: float):
+    """(the result with the source joints ``chain`` folded into their ancestors, its stretch) if that cuts the
+    worst-frame stretch p99 by ``FOLD_GAIN``, else (``skinned``, ``before``)."""
+    hosted = skinned.hosted.copy()
+    hosted[chain] = False
+    folded = _skin_and_retarget(source, aligned, embedding, hosted, settings, seconds)
+    after = float(_stretch(aligned, folded).p99_per_frame.max())
+    log.info("folding %s: stretch p99 %.2f× kept, %.2f× folded", [source.joint_names[j] for j in chain], before, after)
+    return (folded, after) if after < before / FOLD_GAIN else (skinned, before)
+
+
+def _worst_leaf_chain(source, aligned, skinned: _Skinned) -> list[int]:
+    """The source joints from the one that dominates most spiked vertices of the worst frame down to its leaf, if
+    that is an unbranched chain of at most ``FOLD_CHAIN_MAX`` hosted joints below the root ([] otherwise)."""
+    from transfer4d.metrics.transfer import SPIKE_FACTOR
+
+    spiked = _stretch(aligned, skinned).vertex_stretch > SPIKE_FACTOR
+    if not spiked.any():
+        return []
+    dominant = skinned.kept[skinned.skin_joints[np.arange(len(spiked)), np.argmax(skinned.skin_weights, axis=1)]]
+    worst = int(np.argmax(np.bincount(dominant[spiked], minlength=len(source.joint_names))))
+    children = [np.flatnonzero(source.joint_parents == j) for j in range(len(source.joint_names))]
+    chain, j = [worst], worst
+    while len(children[j]) == 1:
+        j = int(children[j][0])
+        chain.append(j)
+    if worst == 0 or len(children[j]) > 1 or len(chain) > FOLD_CHAIN_MAX or not skinned.hosted[chain].all():
+        return []
+    return chain
+
+
+def _fold_limbs_without_a_part(source, aligned, embedding, skinned: _Skinned, settings, seconds) -> _Skinned:
+    """``skinned``, or the same with limbs folded into their ancestors where that is clearly more plausible
+    (worst-frame stretch p99 lower by ``FOLD_GAIN``), tried only when the stretch is above ``STRETCH_WARN``:
+
+    1. the limbs that end far from every target tip (a trunk laid through a wolf's chest tears the target when it
+       moves; one that sits quietly inside costs nothing and keeps its joints);
+    2. then the end of the chain that dominates the spiked vertices, when it is an unbranched leaf chain (a trunk
+       that did reach the wolf's snout, and crumples its head when it swings).
+    """
+    from transfer4d.metrics.transfer import STRETCH_WARN
+
+    if not settings.merge_unembedded:
         return skinned
-    before = float(edge_stretch(aligned.vertices, aligned.faces, skinned.vertices).p99_per_frame.max())
+    before = float(_stretch(aligned, skinned).p99_per_frame.max())
     if before <= STRETCH_WARN:
         return skinned
-    hosted = skinned.hosted.copy()
-    for chain in limbs:
-        hosted[chain] = False
-    folded = _skin_and_retarget(source, aligned, embedding, hosted, settings, seconds)
-    after = float(edge_stretch(aligned.vertices, aligned.faces, folded.vertices).p99_per_frame.max())
-    log.info("limbs without a target part (%d): stretch p99 %.2f× kept, %.2f× folded", len(limbs), before, after)
-    embedding.report["limbs_without_a_part_folded"] = after < before / FOLD_GAIN
-    return folded if after < before / FOLD_GAIN else skinned
+    limbs = embedding.report.get("limbs_without_a_tip", [])
+    if limbs:
+        chain = sorted({j for limb in limbs for j in limb})
+        kept = skinned
+        skinned, before = _fold_if_better(source, aligned, embedding, skinned, chain, settings, seconds, before)
+        embedding.report["limbs_without_a_part_folded"] = skinned is not kept
+    chain = _worst_leaf_chain(source, aligned, skinned) if before > STRETCH_WARN else []
+    if chain:
+        kept = skinned
+        skinned, before = _fold_if_better(source, aligned, embedding, skinned, chain, settings, seconds, before)
+        if skinned is not kept:
+            embedding.report["stretching_chain_folded"] = [source.joint_names[j] for j in chain]
+    return skinned
 
 
 FOLD_GAIN = 1.15  # folding limbs costs joints: it must cut the worst-frame stretch p99 by this factor
+FOLD_CHAIN_MAX = 6  # the stretching chain folded is the end of a limb, not a body
 
 
 # the stage's entry point under the package-level name (``from transfer4d.transfer import run_transfer``): the
