@@ -100,14 +100,16 @@ def segment_sequence(
     if progress is not None:
         progress(1, T)
     for done, (t, prev) in enumerate(order, start=2):
-        if not masks[prev].any():
+        if _has_mask(capture, t):
+            choice = _masked(capture, t, settings)
+            masks[t], reports[t] = choice.mask, choice.report
+        elif not masks[prev].any():
             reports[t] = {"rule": "none", "pixels": 0}
         else:
             rows, cols = np.nonzero(masks[prev])
             points = backproject_pixels(rows, cols, capture.depth_m[prev][rows, cols], capture.K)
             masks[t] = segment_tracked(capture, t, points, settings, scene, source.others)
-            rule = "mask" if _has_mask(capture, t) else "previous frame"
-            reports[t] = {"rule": rule if masks[t].any() else "none", "pixels": int(masks[t].sum())}
+            reports[t] = {"rule": "previous frame" if masks[t].any() else "none", "pixels": int(masks[t].sum())}
         if progress is not None:
             progress(done, T)
     return masks, reports
@@ -117,7 +119,7 @@ def resolve_source_frame(capture: Capture, settings: TrackSettings, scene: Scene
     """The source frame of ``settings``: its index, or for ``"auto"`` the frame whose object silhouette is largest.
 
     A frame's silhouette is ``segment_source`` with that frame as the source (its mask where the capture has
-    one, else the depth range search; ~40 ms a frame at 640×576), counted in pixels. With more than
+    one, else the object found in the scene; ~55 ms a frame at 640×576, after the scene's 0.6 s), counted in pixels. With more than
     ``AUTO_SOURCE_GRID`` frames only a regular grid of at most that many frames is segmented, then the best
     grid frame is refined by bisection (the frames half a grid step either side of the best so far, then a
     quarter, … down to 1): exact for ≤ ``AUTO_SOURCE_GRID`` frames, otherwise the largest silhouette near the
