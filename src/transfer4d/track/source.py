@@ -119,8 +119,9 @@ def resolve_source_frame(capture: Capture, settings: TrackSettings, scene: Scene
     """The source frame of ``settings``: its index, or for ``"auto"`` the frame whose object silhouette is largest.
 
     A frame's silhouette is ``segment_source`` with that frame as the source (its mask where the capture has
-    one, else the object found in the scene; ~55 ms a frame at 640×576, after the scene's 0.6 s), counted in pixels. With more than
-    ``AUTO_SOURCE_GRID`` frames only a regular grid of at most that many frames is segmented, then the best
+    one, else the object found in the scene; ~55 ms a frame at 640×576, after the scene's 0.6 s), counted in
+    pixels. With more than ``AUTO_SOURCE_GRID`` frames only a regular grid of at most that many frames is
+    segmented, then the best
     grid frame is refined by bisection (the frames half a grid step either side of the best so far, then a
     quarter, … down to 1): exact for ≤ ``AUTO_SOURCE_GRID`` frames, otherwise the largest silhouette near the
     grid's best (≤ 30 + 2·log2(T / 30) frames segmented). Ties go to the earliest frame; a frame that cannot be
