@@ -3,6 +3,7 @@
 import json
 
 import click
+import numpy as np
 import pytest
 
 from conftest import write_capture_with_truth
@@ -161,3 +162,19 @@ def test_the_recording_frame_rate_reaches_every_output(tiny_capture, tmp_path):
     times = gltf.accessors[gltf.animations[0].samplers[0].input]
     frames = load_npz(out / "track.npz")["trajectory"].shape[0]
     assert times.max[0] == pytest.approx((frames - 1) / 15.0, rel=1e-5)
+
+
+def test_run_keep_planes_and_pick_reach_the_track_stage(tiny_capture, tmp_path):
+    """`t4d run --keep-planes --pick R,C` are the track stage's remove_planes = false and pick = [R, C]."""
+    out = tmp_path / "kp"
+    capture = tiny_capture / "cap"
+    from transfer4d.io.ground_truth import load_ground_truth
+
+    rows, cols = np.nonzero(load_ground_truth(capture / "gt.npz").pixel_face[0] >= 0)
+    pick = f"{int(np.median(rows))},{int(np.median(cols))}"
+    assert main(["run", str(capture), "--target", "gt", "-o", str(out), "--keep-planes", "--pick", pick,
+                 "--no-viewer"]) == 0  # fmt: skip
+    config = (out / "config.toml").read_text()
+    assert "remove_planes = false" in config and f"pick = [{pick.replace(',', ', ')}]" in config
+    seg = json.loads((out / "track_metrics.json").read_text())["segmentation"]
+    assert seg["rule"] == "pick" and seg["planes"] == []
