@@ -368,3 +368,28 @@ def test_a_damaged_skeleton_is_refused_on_load(tmp_path, change, message):
     assert "skeleton.npz" in str(info.value)
     np.savez(path, **_small_skeleton_arrays())
     assert load_motion_skeleton(path).joint_names == ("root", "tip")
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"vertices": np.full((2, 4, 3), np.nan)}, "vertices holds non-finite"),
+        ({"faces": np.array([[0, 1, 9]])}, "faces are not whole numbers indexing"),
+        ({"faces": np.array([[0.0, 1.0, 2.0]])}, "faces are not whole numbers"),
+        ({"rest_vertices": np.zeros((5, 3))}, "inconsistent ground-truth arrays"),
+    ],
+)
+def test_a_damaged_ground_truth_is_refused_on_load(tmp_path, change, message):
+    """gt.npz is checked on load (finite numbers, faces indexing the mesh, shapes that fit), naming the file."""
+    from transfer4d.errors import ArtefactError
+    from transfer4d.io.ground_truth import load_ground_truth
+
+    good = {"faces": np.array([[0, 1, 2], [0, 2, 3]]), "vertices": np.zeros((2, 4, 3))}
+    good["rest_vertices"] = np.zeros((4, 3))
+    path = tmp_path / "gt.npz"
+    np.savez(path, **{**good, **change})
+    with pytest.raises(ArtefactError, match=message) as info:
+        load_ground_truth(path)
+    assert "gt.npz" in str(info.value)
+    np.savez(path, **good)
+    assert load_ground_truth(path).num_frames == 2

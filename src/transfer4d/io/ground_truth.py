@@ -70,7 +70,23 @@ def load_ground_truth(path: str | Path, *, pixel_frames: Sequence[int] | None = 
     metadata = json.loads(str(data["metadata_json"])) if "metadata_json" in data else {}
     metadata["path"] = str(path)
     has_skeleton = "joint_parents" in data
+    for key, values in (("vertices", data["vertices"]), *f64.items()):
+        values = np.asarray(values)
+        if not np.issubdtype(values.dtype, np.number) or not np.isfinite(values).all():
+            raise ArtefactError(f"{path}: {key} holds non-finite or non-numeric values")
     vertices = data["vertices"].astype(np.float64)
+    faces = np.asarray(data["faces"])
+    if not np.issubdtype(faces.dtype, np.integer) or (
+        faces.size and (faces.min() < 0 or faces.max() >= (vertices.shape[1] if vertices.ndim == 3 else 0))
+    ):
+        raise ArtefactError(f"{path}: faces are not whole numbers indexing the mesh's vertices")
+    try:
+        return _ground_truth(data, f64, vertices, metadata, has_skeleton)
+    except ValueError as exc:  # ShapeError: arrays that do not fit together
+        raise ArtefactError(f"{path}: inconsistent ground-truth arrays ({exc})") from None
+
+
+def _ground_truth(data: dict, f64: dict, vertices: np.ndarray, metadata: dict, has_skeleton: bool) -> GroundTruth:
     return GroundTruth(
         faces=data["faces"].astype(np.int64),
         vertices=vertices,
