@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import click
@@ -115,9 +116,7 @@ def command(
     settings = TrackSettings(source_frame=source_frame, remove_planes=remove_planes, pick=pick)
     scene = scene_of(cap, settings)
     if scene is not None:
-        settings = TrackSettings(
-            source_frame=resolve_source_frame(cap, settings, scene), remove_planes=remove_planes, pick=pick
-        )
+        settings = replace(settings, source_frame=resolve_source_frame(cap, settings, scene))
         lines += summarise_scene(scene, segment_source(cap, settings, scene), settings.source_frame)
     click.echo("\n".join(lines))
     if segment_dir is not None:

@@ -134,9 +134,7 @@ class TransferResult:
         from transfer4d.metrics.transfer import edge_stretch, stretch_metrics
 
         stretch = edge_stretch(self.rest_vertices, self.faces, self.vertices)
-        rows = np.arange(self.skin_joints.shape[0])
-        dominant = self.skin_joints[rows, np.argmax(self.skin_weights, axis=1)]
-        return stretch_metrics(stretch, dominant, self.motion.joint_names)
+        return stretch_metrics(stretch, dominant_joints(self.skin_joints, self.skin_weights), self.motion.joint_names)
 
     def report(self) -> dict:
         return {
@@ -303,26 +301,33 @@ def _stretch(aligned, skinned: _Skinned):
     return edge_stretch(aligned.vertices, aligned.faces, skinned.vertices)
 
 
-def _fold_if_better(source, aligned, embedding, skinned, chain, settings, seconds, before: float):
-    """(the result with the source joints ``chain`` folded into their ancestors, its stretch) if that cuts the
-    worst-frame stretch p99 by ``FOLD_GAIN``, else (``skinned``, ``before``)."""
+def dominant_joints(skin_joints: np.ndarray, skin_weights: np.ndarray) -> np.ndarray:
+    """(V,) the joint of each vertex's largest skin weight (``skin_joints``, ``skin_weights``: (V, k))."""
+    return skin_joints[np.arange(skin_joints.shape[0]), np.argmax(skin_weights, axis=1)]
+
+
+def _fold_if_better(source, aligned, embedding, skinned, chain, settings, seconds, before):
+    """(the result with the source joints ``chain`` folded into their ancestors, its ``EdgeStretch``) if that
+    cuts the worst-frame stretch p99 by ``FOLD_GAIN``, else (``skinned``, ``before``: its ``EdgeStretch``)."""
     hosted = skinned.hosted.copy()
     hosted[chain] = False
     folded = _skin_and_retarget(source, aligned, embedding, hosted, settings, seconds)
-    after = float(_stretch(aligned, folded).p99_per_frame.max())
-    log.info("folding %s: stretch p99 %.2f× kept, %.2f× folded", [source.joint_names[j] for j in chain], before, after)
-    return (folded, after) if after < before / FOLD_GAIN else (skinned, before)
+    after = _stretch(aligned, folded)
+    names = [source.joint_names[j] for j in chain]
+    log.info("folding %s: stretch p99 %.2f× kept, %.2f× folded", names, before.p99_worst, after.p99_worst)
+    return (folded, after) if after.p99_worst < before.p99_worst / FOLD_GAIN else (skinned, before)
 
 
-def _worst_leaf_chain(source, aligned, skinned: _Skinned) -> list[int]:
-    """The source joints from the one that dominates most spiked vertices of the worst frame down to its leaf, if
-    that is an unbranched chain of at most ``FOLD_CHAIN_MAX`` hosted joints below the root ([] otherwise)."""
+def _worst_leaf_chain(source, skinned: _Skinned, stretch) -> list[int]:
+    """The source joints from the one that dominates most spiked vertices of the worst frame (``stretch``: the
+    ``EdgeStretch`` of ``skinned``) down to its leaf, if that is an unbranched chain of at most
+    ``FOLD_CHAIN_MAX`` hosted joints below the root ([] otherwise)."""
     from transfer4d.metrics.transfer import SPIKE_FACTOR
 
-    spiked = _stretch(aligned, skinned).vertex_stretch > SPIKE_FACTOR
+    spiked = stretch.vertex_stretch > SPIKE_FACTOR
     if not spiked.any():
         return []
-    dominant = skinned.kept[skinned.skin_joints[np.arange(len(spiked)), np.argmax(skinned.skin_weights, axis=1)]]
+    dominant = skinned.kept[dominant_joints(skinned.skin_joints, skinned.skin_weights)]
     worst = int(np.argmax(np.bincount(dominant[spiked], minlength=len(source.joint_names))))
     children = [np.flatnonzero(source.joint_parents == j) for j in range(len(source.joint_names))]
     chain, j = [worst], worst
@@ -347,8 +352,8 @@ def _fold_limbs_without_a_part(source, aligned, embedding, skinned: _Skinned, se
 
     if not settings.merge_unembedded:
         return skinned
-    before = float(_stretch(aligned, skinned).p99_per_frame.max())
-    if before <= STRETCH_WARN:
+    before = _stretch(aligned, skinned)  # carried along: each result's stretch is computed once
+    if before.p99_worst <= STRETCH_WARN:
         return skinned
     limbs = embedding.report.get("limbs_without_a_tip", [])
     if limbs:
@@ -356,7 +361,7 @@ def _fold_limbs_without_a_part(source, aligned, embedding, skinned: _Skinned, se
         kept = skinned
         skinned, before = _fold_if_better(source, aligned, embedding, skinned, chain, settings, seconds, before)
         embedding.report["limbs_without_a_part_folded"] = skinned is not kept
-    chain = _worst_leaf_chain(source, aligned, skinned) if before > STRETCH_WARN else []
+    chain = _worst_leaf_chain(source, skinned, before) if before.p99_worst > STRETCH_WARN else []
     if chain:
         kept = skinned
         skinned, before = _fold_if_better(source, aligned, embedding, skinned, chain, settings, seconds, before)
