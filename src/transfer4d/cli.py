@@ -15,7 +15,9 @@ import click
 from transfer4d import __version__
 from transfer4d.errors import InputError
 
-COMMANDS = ("info", "synth", "track", "skeleton", "transfer", "run", "view", "demo", "bench")
+COMMANDS = ("info", "import", "synth", "track", "skeleton", "transfer", "run", "view", "demo", "bench")
+#: Commands whose module name differs from the command's (``import`` is a Python keyword).
+MODULES = {"import": "import_recording"}
 
 
 class _Group(click.Group):
@@ -25,7 +27,7 @@ class _Group(click.Group):
     def get_command(self, ctx, name):
         if name not in COMMANDS:
             return None
-        return importlib.import_module(f"transfer4d.commands.{name}").command
+        return importlib.import_module(f"transfer4d.commands.{MODULES.get(name, name)}").command
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})

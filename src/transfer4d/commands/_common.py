@@ -102,16 +102,16 @@ def capture_options(func):
     func = click.option(
         "--depth-scale",
         type=POSITIVE,
-        default=0.001,
-        show_default=True,
-        help="Metres per depth unit of the PNGs (0.001 = millimetres; RealSense D4xx default 0.001).",
+        default=None,
+        help="Metres per depth unit. Default: the recording's own (.bag/.mkv) or capture.json's, else 0.001 "
+        "(millimetres).",
     )(func)
     func = click.option(
         "--intrinsics",
         type=click.Path(dir_okay=False, path_type=Path),
         default=None,
         help="Intrinsics file (3×3 / 4×4 text matrix or JSON with fx, fy, cx, cy, width, height). "
-        "Default: found in the capture folder.",
+        "Default: found in the capture folder (a .bag/.mkv recording carries its own calibration).",
     )(func)
     return func
 

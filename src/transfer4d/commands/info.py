@@ -9,8 +9,9 @@ import click
 import numpy as np
 
 from transfer4d.commands._common import PIXEL, SOURCE_FRAME, atomic_directory, capture_options
-from transfer4d.io.capture import read_capture
+from transfer4d.io.capture import read_capture, with_background
 from transfer4d.io.ground_truth import ground_truth_summary
+from transfer4d.io.recording import is_recording, read_recording
 from transfer4d.progress import progress_bar
 
 
@@ -110,9 +111,16 @@ def command(
     from transfer4d.track.settings import TrackSettings
     from transfer4d.track.source import resolve_source_frame, scene_of, segment_source
 
-    cap = read_capture(capture, intrinsics=intrinsics, depth_scale=depth_scale, background=background)
+    recording_lines = []
+    if is_recording(capture) and intrinsics is None:
+        with progress_bar("read") as progress:
+            cap, report = read_recording(capture, depth_scale=depth_scale, progress=progress)
+        cap = with_background(cap, background, report.depth_scale)
+        recording_lines = report.lines()
+    else:
+        cap = read_capture(capture, intrinsics=intrinsics, depth_scale=depth_scale, background=background)
     gt = ground_truth_summary(capture)
-    lines = summarise_capture(cap, gt)
+    lines = summarise_capture(cap, gt) + recording_lines
     settings = TrackSettings(source_frame=source_frame, remove_planes=remove_planes, pick=pick)
     scene = scene_of(cap, settings)
     if scene is not None:

@@ -122,8 +122,10 @@ def execute_run(
     default=None,
     help="Intrinsics file (default: found in the capture folder).",
 )
-@click.option("--depth-scale", type=POSITIVE, default=None, help="Metres per depth unit (default 0.001).")
-@click.option("--fps", type=POSITIVE, default=None, help="Frames per second of the recording (default 30).")
+@click.option(
+    "--depth-scale", type=POSITIVE, default=None, help="Metres per depth unit (default: the recording's, else 0.001)."
+)
+@click.option("--fps", type=POSITIVE, default=None, help="Frames per second (default: the recording's, else 30).")
 @click.option("--rotate", default=None, help="Target rotation into the source frame, e.g. 'x-90'.")
 @click.option("--up", default=None, help="The target file's up axis (default +y), or 'any'.")
 @click.option("--keep-largest", is_flag=True, help="Keep only the target's largest connected piece.")

@@ -156,7 +156,8 @@ def expert_options(func):
     type=POSITIVE,
     default=None,
     help="Frames per second of the recording, kept in track.npz for the animation's timing downstream. "
-    "Default: the capture's ground truth's (t4d synth), else 30.",
+    "Default: the recording's (.bag/.mkv timestamps, capture.json), else the capture's ground truth's "
+    "(t4d synth), else 30.",
 )
 @expert_options
 def command(
@@ -186,7 +187,7 @@ def command(
     **expert,
 ) -> None:
     """Track the incomplete source mesh through every frame of CAPTURE."""
-    from transfer4d.io.capture import read_capture
+    from transfer4d.io.capture import read_capture, states_frame_rate
     from transfer4d.io.ground_truth import find_ground_truth
     from transfer4d.track.track import TrackSettings, resolve_source_frame, run_track, save_track
 
@@ -221,7 +222,9 @@ def command(
     select_s = time.perf_counter() - select_s
     # the error metrics need the per-pixel truth of the source frame only: read just that frame of it
     gt = find_ground_truth(capture_path, pixel_frames=[settings.source_frame])
-    fps = fps if fps is not None else float(gt.metadata.get("fps", 30.0)) if gt is not None else 30.0
+    if fps is None and gt is not None and not states_frame_rate(capture_path):
+        fps = float(gt.metadata.get("fps", capture.fps))  # a synthetic capture's
+    fps = fps or capture.fps  # the recording's (its timestamps, capture.json), else 30
     capture = replace(capture, fps=fps)
     if gt is not None and max_frames is not None:
         gt = _first_gt_frames(gt, capture.num_frames)

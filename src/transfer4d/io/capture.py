@@ -1,5 +1,7 @@
 """Read a depth capture: a folder ``depth/*.png`` (16-bit, sensor units, 0 = no reading) + intrinsics
-(+ optional ``mask/`` and ``color/`` registered to depth), or a single ``.npz`` / ``.npy`` depth stack.
+(+ optional ``mask/`` and ``color/`` registered to depth, and ``capture.json`` with the depth unit and frame rate, as
+``t4d import`` writes it), a single ``.npz`` / ``.npy`` depth stack, or a camera's recording (``.bag``, ``.mkv``:
+``io/recording.py``).
 
 Frames are ordered by the last number in their file name (``frame_2.png`` before ``frame_10.png``).
 Masks are matched to depth frames by that number (or, failing it, by file stem); a mask may exist for only some frames.
@@ -13,6 +15,7 @@ import warnings
 import zipfile
 import zlib
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +29,7 @@ log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png",)
 DEFAULT_DEPTH_SCALE = 0.001  # metres per depth unit (millimetres)
+DEFAULT_FPS = 30.0
 
 
 def frame_number(path: Path) -> int | None:
@@ -199,17 +203,22 @@ def _read_stack(path: Path, depth_scale: float) -> tuple[np.ndarray, np.ndarray 
 
 
 def read_background(path: str | Path, *, depth_scale: float, image_hw: tuple[int, int]) -> np.ndarray:
-    """Depth of the empty scene from a recording without the object: one depth PNG, a folder of them, or a capture
-    folder (its ``depth/``). Several frames give their per-pixel median (of the pixels with a reading).
+    """Depth of the empty scene from a recording without the object: one depth PNG, a folder of them, a capture
+    folder (its ``depth/``) or a ``.bag``/``.mkv`` (in its own depth unit). Several frames give their per-pixel
+    median (of the pixels with a reading).
 
     returns : (H, W) float32 metres, 0 = no reading in any frame
     """
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such background frame or folder")
-    if path.is_file():
+    from transfer4d.io.recording import is_recording, read_recording
+
+    if path.is_file() and is_recording(path):
+        depth = read_recording(path, color=False)[0].depth_m
+    elif path.is_file():
         if path.suffix.lower() not in IMAGE_SUFFIXES:
-            raise InputError(f"{path}: a background is a 16-bit depth PNG or a folder of them")
+            raise InputError(f"{path}: a background is a 16-bit depth PNG, a folder of them, or a recording")
         depth = read_depth_png(path)[None].astype(np.float32) * np.float32(depth_scale)
     else:
         folder = path / "depth" if (path / "depth").is_dir() else path
@@ -228,28 +237,70 @@ def read_background(path: str | Path, *, depth_scale: float, image_hw: tuple[int
     return np.nan_to_num(median, nan=0.0).astype(np.float32)
 
 
+CAPTURE_INFO = "capture.json"
+
+
+def read_capture_info(folder: Path) -> dict:
+    """``capture.json`` of a capture folder (``t4d import`` writes it): ``depth_scale`` (metres per PNG unit) and
+    ``fps`` are used; the rest describes where the frames came from. ``{}`` when the folder has none."""
+    path = Path(folder) / CAPTURE_INFO
+    if not path.is_file():
+        return {}
+    from transfer4d.artefacts import read_json
+
+    info = read_json(path)
+    if not isinstance(info, dict):
+        raise InputError(f"{path}: expected a JSON object (with depth_scale, fps)")
+    for key in ("depth_scale", "fps"):
+        value = info.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)
+                                  or not np.isfinite(value) or value <= 0):
+            raise InputError(f"{path}: {key} must be a positive number, got {value!r}")
+    return info
+
+
+def states_frame_rate(path: str | Path) -> bool:
+    """Whether a capture says its own frame rate: a recording's timestamps, or ``capture.json``'s ``fps``."""
+    from transfer4d.io.recording import is_recording
+
+    path = Path(path)
+    return is_recording(path) or (path.is_dir() and read_capture_info(path).get("fps") is not None)
+
+
 def read_capture(
     path: str | Path,
     *,
     intrinsics: str | Path | None = None,
-    depth_scale: float = DEFAULT_DEPTH_SCALE,
+    depth_scale: float | None = None,
     background: str | Path | None = None,
 ) -> Capture:
-    """Read a capture folder or depth stack into a ``Capture`` (depth in metres = raw × ``depth_scale``).
+    """Read a capture folder, depth stack or recording into a ``Capture`` (depth in metres = raw × ``depth_scale``;
+    default: the recording's or ``capture.json``'s unit, else millimetres).
 
     Raises ``InputError`` (one line, naming the file) for every user mistake: missing folder, no frames,
     8-bit/colour PNGs, frames of different sizes, a mask of the wrong size, missing/ambiguous/malformed
-    intrinsics, intrinsics whose stated image size differs from the frames.
+    intrinsics, intrinsics whose stated image size differs from the frames, a damaged recording.
     """
     path = Path(path)
-    if not depth_scale > 0:
+    if depth_scale is not None and not depth_scale > 0:
         raise InputError(f"--depth-scale must be positive, got {depth_scale}")
     if not path.exists():
         raise InputError(f"{path}: no such capture folder or file")
+    from transfer4d.io.recording import is_recording, read_recording
+
+    if path.is_file() and is_recording(path):
+        if intrinsics is not None:
+            raise InputError(f"{path}: a recording carries its own calibration; --intrinsics is for capture folders")
+        capture, report = read_recording(path, depth_scale=depth_scale)
+        return with_background(capture, background, report.depth_scale)
     masks = present = color = None
+    fps = DEFAULT_FPS
     if path.is_file():
         if path.suffix.lower() not in (".npz", ".npy"):
-            raise InputError(f"{path}: a capture is a folder with depth/ or a .npz/.npy depth stack")
+            raise InputError(
+                f"{path}: a capture is a folder with depth/, a .npz/.npy depth stack, or a .bag/.mkv recording"
+            )
+        depth_scale = depth_scale or DEFAULT_DEPTH_SCALE
         depth, K = _read_stack(path, depth_scale)
         names = tuple(f"frame_{t:06d}" for t in range(depth.shape[0]))
         folder = path.parent
@@ -259,6 +310,9 @@ def read_capture(
             raise InputError(
                 f"{path}: no depth/ folder (a capture folder holds depth/*.png and an intrinsics file)"
             )
+        info = read_capture_info(path)
+        depth_scale = depth_scale or info.get("depth_scale") or DEFAULT_DEPTH_SCALE
+        fps = float(info.get("fps") or DEFAULT_FPS)
         depth, frames = _read_folder_depth(depth_dir, depth_scale)
         names = tuple(p.stem for p in frames)
         if (path / "mask").is_dir():
@@ -279,20 +333,19 @@ def read_capture(
     else:
         K = _valid_stack_intrinsics(K, path)
     log.info("read %d frames of %d×%d from %s", depth.shape[0], depth.shape[2], depth.shape[1], path)
-    background_m = None
-    if background is not None:
-        background_m = read_background(background, depth_scale=depth_scale, image_hw=depth.shape[1:])
-    return Capture(
-        depth_m=depth,
-        K=K,
-        frame_names=names,
-        masks=masks,
-        mask_present=present,
-        source=str(path),
-        color=color,
-        background_m=background_m,
-        background_source="" if background is None else str(background),
+    capture = Capture(
+        depth_m=depth, K=K, frame_names=names, masks=masks, mask_present=present, source=str(path), color=color,
+        fps=fps,
     )
+    return with_background(capture, background, depth_scale)
+
+
+def with_background(capture: Capture, background: str | Path | None, depth_scale: float) -> Capture:
+    """The capture with ``--background`` read (PNGs in ``depth_scale`` metres per unit, as the capture's)."""
+    if background is None:
+        return capture
+    background_m = read_background(background, depth_scale=depth_scale, image_hw=capture.image_size)
+    return replace(capture, background_m=background_m, background_source=str(background))
 
 
 def _valid_stack_intrinsics(K: np.ndarray, path: Path) -> np.ndarray:

@@ -115,3 +115,11 @@ def find_intrinsics(folder: str | Path) -> Path:
 def write_intrinsics_txt(path: str | Path, K: np.ndarray) -> None:
     """Write K as a 3×3 text matrix (the format ``t4d synth`` produces)."""
     np.savetxt(Path(path), np.asarray(K, dtype=np.float64), fmt="%.10g")
+
+
+def write_intrinsics_json(path: str | Path, K: np.ndarray, image_size: tuple[int, int]) -> None:
+    """Write K and the image size (height, width) as JSON with fx, fy, cx, cy, width, height."""
+    K = np.asarray(K, dtype=np.float64)
+    data = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": int(image_size[1]),
+            "height": int(image_size[0])}
+    Path(path).write_text(json.dumps({k: float(v) if k[0] in "fc" else v for k, v in data.items()}, indent=2) + "\n")
