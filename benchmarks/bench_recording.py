@@ -45,10 +45,11 @@ def realsense_vga_rig() -> Rig:
 
 
 def _frames(rig: Rig, count: int):
-    depth = [render_depth_mm(rig, t) for t in range(DISTINCT)]
-    color = [render_color(rig, t) for t in range(DISTINCT)]
+    distinct = min(DISTINCT, count)
+    depth = [render_depth_mm(rig, t) for t in range(distinct)]
+    color = [render_color(rig, t) for t in range(distinct)]
     times = [1.0 + i / 30 for i in range(count)]
-    return [depth[i % DISTINCT] for i in range(count)], [color[i % DISTINCT] for i in range(count)], times
+    return [depth[i % distinct] for i in range(count)], [color[i % distinct] for i in range(count)], times
 
 
 def _time_import(path: Path, root: Path, color: bool) -> tuple[float, int]:

@@ -22,8 +22,9 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
         ("bench_creatures.py", ["--vertices", "5000", "--repeats", "1"], "hexapod"),
         ("bench_scene.py", ["--families", "hexapod", "--frames", "3", "--width", "160", "--height", "144",
                             "--vertices", "5000"], "hexapod/walk"),
+        ("bench_recording.py", ["--frames", "2"], "RealSense .bag"),
     ],  # fmt: skip
-    ids=["bench_track-bear", "bench_render", "bench_creatures", "bench_scene"],
+    ids=["bench_track-bear", "bench_render", "bench_creatures", "bench_scene", "bench_recording"],
 )
 def test_benchmark_script_runs(script, args, expect):
     proc = subprocess.run(

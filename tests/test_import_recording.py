@@ -1,6 +1,7 @@
 """t4d import / info / run on recordings written in the cameras' formats (tests/recorders.py)."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -105,8 +106,61 @@ def test_run_takes_a_recording(tmp_path, fmt):
     else:
         write_k4a_mkv(path, rig, depth, times)
     out = tmp_path / "out"
-    assert main(["run", str(path), "--target", "gt", "-o", str(out), "--no-viewer"]) == 0
-    assert (out / "result.glb").is_file()
+    viewer = [] if fmt == "bag" else ["--no-viewer"]  # the viewer reads the recording again, for its depth frames
+    assert main(["run", str(path), "--target", "gt", "-o", str(out), *viewer]) == 0
+    assert (out / "result.glb").is_file() and (out / "index.html").is_file() == (fmt == "bag")
     assert float(load_npz(out / "track.npz")["fps"]) == pytest.approx(15.0, rel=1e-3)
     metrics = json.loads((out / "track_metrics.json").read_text())
     assert metrics["frames"] == 4 and metrics["iou_mean"] > 0.8
+
+
+@pytest.fixture(scope="module")
+def small_recordings(tmp_path_factory):
+    """A 3-frame .bag and .mkv of the synthetic creature's camera (small, for byte-level fuzzing)."""
+    from transfer4d.synth.capture import make_synthetic_capture
+
+    capture, _ = make_synthetic_capture(frames=3, vertices=2000, image_size=(288, 320), noise="none")
+    depth = [np.rint(d * 1000).astype(np.uint16) for d in capture.depth_m]
+    color = [np.dstack([np.clip(d // 8, 0, 255).astype(np.uint8)] * 3) for d in depth]
+    times = [0.1 + i / 30 for i in range(3)]
+    root = tmp_path_factory.mktemp("fuzz")
+    rig = _synthetic_rig(capture)
+    return {
+        "bag": write_realsense_bag(root / "rec.bag", rig, depth, times, color, times).read_bytes(),
+        "mkv": write_k4a_mkv(root / "rec.mkv", rig, depth, times).read_bytes(),
+    }
+
+
+@pytest.mark.parametrize("fmt", ["bag", "mkv"])
+def test_damaged_recordings_give_one_line_errors_never_a_traceback(small_recordings, tmp_path, fmt):
+    """Random byte damage anywhere in the file: either the frames that survive, or an InputError naming the file."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    from transfer4d.errors import InputError
+    from transfer4d.io.recording import read_recording
+
+    data = small_recordings[fmt]
+
+    @settings(
+        max_examples=int(os.environ.get("T4D_FUZZ_EXAMPLES", 25)),
+        deadline=None,
+        suppress_health_check=[HealthCheck.function_scoped_fixture],
+    )
+    @given(st.lists(st.tuples(st.integers(0, len(data) - 1), st.integers(0, 255)), min_size=1, max_size=8),
+           st.integers(0, len(data) // 2))  # fmt: skip
+    def damaged(flips, cut):
+        blob = bytearray(data[: len(data) - cut])
+        for at, value in flips:
+            if at < len(blob):
+                blob[at] = value
+        path = tmp_path / f"damaged.{fmt}"
+        path.write_bytes(bytes(blob))
+        try:
+            capture, _ = read_recording(path)
+        except InputError as exc:
+            assert str(path) in str(exc) and "\n" not in str(exc)
+        else:
+            assert capture.num_frames >= 1 and np.isfinite(capture.depth_m).all()
+
+    damaged()

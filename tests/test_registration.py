@@ -27,6 +27,20 @@ def test_project_matches_the_formula_and_undistort_inverts_it(x, y, z):
     np.testing.assert_allclose(undistort(pixel, lens), [[x, y]], atol=1e-6)
 
 
+def test_the_distortion_formula_is_opencvs():
+    import cv2
+
+    from transfer4d.io.registration import _apply_formula
+
+    coeffs = k4a_rig().color_coeffs
+    normalized = np.random.default_rng(0).uniform(-0.6, 0.6, (500, 2))
+    expected, _ = cv2.projectPoints(np.c_[normalized, np.ones(500)], np.zeros(3), np.zeros(3), np.eye(3), coeffs)
+    np.testing.assert_allclose(_apply_formula(normalized, coeffs), expected.reshape(-1, 2), atol=1e-9)
+    np.testing.assert_allclose(
+        _apply_formula(normalized, coeffs[:5]), _apply_formula(normalized, np.r_[coeffs[:5], 0, 0, 0])
+    )
+
+
 def test_lens_without_distortion_is_a_pinhole_and_zero_coefficients_mean_none():
     K = np.array([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]])
     lens = Lens(K, (80, 100), "brown_conrady", np.zeros(5))

@@ -148,22 +148,19 @@ class RealSenseBag(RecorderFile):
 
     def frames(self) -> Iterator[tuple[str, Frame]]:
         connections = [c for c in (self.depth_connection, self.color_connection) if c is not None]
-        try:
-            for connection, bag_time_ns, raw in self.reader.messages(connections=connections):
-                message, trailing_units = self._image(raw, connection.topic)
-                stamp = message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
-                time_s = stamp if stamp > 0 else 1e-9 * bag_time_ns
-                if connection is self.depth_connection:
-                    if not self.units_from_option and trailing_units:
-                        self.calibration = _with_scale(self.calibration, trailing_units)
-                        self.units_from_option = True
-                    yield "depth", Frame(time_s, lambda m=message: self._depth(m))
-                else:
-                    yield "color", Frame(time_s, lambda m=message: self._color(m))
-        except InputError:
-            raise
-        except Exception as exc:  # rosbags' ReaderError on a truncated chunk, decompression errors
-            raise InputError(f"{self.path}: damaged bag data ({exc.__class__.__name__}: {exc})") from None
+        for connection, bag_time_ns, raw in self.reader.messages(
+            connections=connections
+        ):  # (damaged chunks: see damaged_file_errors)
+            message, trailing_units = self._image(raw, connection.topic)
+            stamp = message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
+            time_s = stamp if stamp > 0 else 1e-9 * bag_time_ns
+            if connection is self.depth_connection:
+                if not self.units_from_option and trailing_units:
+                    self.calibration = _with_scale(self.calibration, trailing_units)
+                    self.units_from_option = True
+                yield "depth", Frame(time_s, lambda m=message: self._depth(m))
+            else:
+                yield "color", Frame(time_s, lambda m=message: self._color(m))
 
     def _image(self, raw: bytes, topic: str):
         from rosbags.serde import SerdeError

@@ -67,9 +67,7 @@ def write_bvh(
         for c in children[j]:
             emit(c, depth + 1)
         if not children[j]:
-            end = (
-                0.25 * offset if parents[j] >= 0 and np.linalg.norm(offset) > 0 else np.array([0.0, 0.0, 0.0])
-            )
+            end = 0.25 * offset if parents[j] >= 0 and np.linalg.norm(offset) > 0 else np.array([0.0, 0.0, 0.0])
             if not np.any(end):
                 end = np.array([0.0, 0.0, 0.01 * scale])
             lines.append(f"{ind}  End Site")

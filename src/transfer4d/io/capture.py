@@ -69,14 +69,10 @@ def read_depth_png(path: Path) -> np.ndarray:
             raise InputError(f"{path}: 32-bit depth values outside 0–65535; depth frames must be 16-bit")
         return raw.astype(np.uint16)
     if mode in ("L", "P", "1", "LA"):
-        raise InputError(
-            f"{path}: {mode} 8-bit image; depth frames must be 16-bit single-channel PNGs (millimetres)"
-        )
+        raise InputError(f"{path}: {mode} 8-bit image; depth frames must be 16-bit single-channel PNGs (millimetres)")
     if mode in ("RGB", "RGBA", "CMYK", "YCbCr"):
         raise InputError(f"{path}: {mode} colour image; depth frames must be 16-bit single-channel PNGs")
-    raise InputError(
-        f"{path}: unsupported image mode {mode}; depth frames must be 16-bit single-channel PNGs"
-    )
+    raise InputError(f"{path}: unsupported image mode {mode}; depth frames must be 16-bit single-channel PNGs")
 
 
 def read_mask_png(path: Path) -> np.ndarray:
@@ -102,9 +98,7 @@ def _read_folder_depth(depth_dir: Path, depth_scale: float) -> tuple[np.ndarray,
     return depth, frames
 
 
-def _read_masks(
-    mask_dir: Path, frames: list[Path], image_hw: tuple[int, int]
-) -> tuple[np.ndarray, np.ndarray]:
+def _read_masks(mask_dir: Path, frames: list[Path], image_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     mask_files = sorted_frames(mask_dir)
     by_number = {frame_number(p): p for p in mask_files if frame_number(p) is not None}
     by_stem = {p.stem: p for p in mask_files}
@@ -174,9 +168,7 @@ def _read_stack(path: Path, depth_scale: float) -> tuple[np.ndarray, np.ndarray 
                 keys = list(data.files)
                 key = "depth" if "depth" in keys else (keys[0] if len(keys) == 1 else None)
                 if key is None:
-                    raise InputError(
-                        f"{path}: .npz depth stack needs a 'depth' array (found {', '.join(keys)})"
-                    )
+                    raise InputError(f"{path}: .npz depth stack needs a 'depth' array (found {', '.join(keys)})")
                 array = data[key]
                 K = next((data[k] for k in ("K", "intrinsics") if k in keys), None)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
@@ -191,9 +183,7 @@ def _read_stack(path: Path, depth_scale: float) -> tuple[np.ndarray, np.ndarray 
     elif np.issubdtype(array.dtype, np.floating):
         depth = np.nan_to_num(array.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)  # floats are metres
     else:
-        raise InputError(
-            f"{path}: depth stack has dtype {array.dtype}; expected integers (sensor units) or metres"
-        )
+        raise InputError(f"{path}: depth stack has dtype {array.dtype}; expected integers (sensor units) or metres")
     if K is not None:
         K = np.asarray(K, dtype=np.float64)
         K = K[:3, :3] if K.shape == (4, 4) else K
@@ -253,8 +243,9 @@ def read_capture_info(folder: Path) -> dict:
         raise InputError(f"{path}: expected a JSON object (with depth_scale, fps)")
     for key in ("depth_scale", "fps"):
         value = info.get(key)
-        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)
-                                  or not np.isfinite(value) or value <= 0):
+        if value is not None and (
+            isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) or value <= 0
+        ):
             raise InputError(f"{path}: {key} must be a positive number, got {value!r}")
     return info
 
@@ -307,9 +298,7 @@ def read_capture(
     else:
         depth_dir = path / "depth"
         if not depth_dir.is_dir():
-            raise InputError(
-                f"{path}: no depth/ folder (a capture folder holds depth/*.png and an intrinsics file)"
-            )
+            raise InputError(f"{path}: no depth/ folder (a capture folder holds depth/*.png and an intrinsics file)")
         info = read_capture_info(path)
         depth_scale = depth_scale or info.get("depth_scale") or DEFAULT_DEPTH_SCALE
         fps = float(info.get("fps") or DEFAULT_FPS)
@@ -334,7 +323,13 @@ def read_capture(
         K = _valid_stack_intrinsics(K, path)
     log.info("read %d frames of %d×%d from %s", depth.shape[0], depth.shape[2], depth.shape[1], path)
     capture = Capture(
-        depth_m=depth, K=K, frame_names=names, masks=masks, mask_present=present, source=str(path), color=color,
+        depth_m=depth,
+        K=K,
+        frame_names=names,
+        masks=masks,
+        mask_present=present,
+        source=str(path),
+        color=color,
         fps=fps,
     )
     return with_background(capture, background, depth_scale)
@@ -359,9 +354,7 @@ def _valid_stack_intrinsics(K: np.ndarray, path: Path) -> np.ndarray:
     return K
 
 
-def write_capture_folder(
-    folder: str | Path, capture: Capture, *, depth_scale: float = DEFAULT_DEPTH_SCALE
-) -> Path:
+def write_capture_folder(folder: str | Path, capture: Capture, *, depth_scale: float = DEFAULT_DEPTH_SCALE) -> Path:
     """Write a capture in the folder format ``read_capture`` reads: ``depth/<name>.png`` (16-bit, units of
     ``depth_scale``), ``intrinsics.txt`` (3×3), and, if the capture has them, ``mask/<name>.png`` (0/255) and
     ``color/<name>.png`` (RGB registered to depth)."""

@@ -65,9 +65,7 @@ class _Blob:
             view.target = target
         self.gltf.bufferViews.append(view)
         count = array.shape[0]
-        acc = Accessor(
-            bufferView=len(self.gltf.bufferViews) - 1, componentType=component, count=count, type=kind
-        )
+        acc = Accessor(bufferView=len(self.gltf.bufferViews) - 1, componentType=component, count=count, type=kind)
         if minmax:
             flat = array.reshape(count, -1)
             acc.min = [float(x) for x in flat.min(0)]

@@ -162,9 +162,7 @@ def _skip(fh, nbytes: int, scratch: memoryview, path: Path, key: str) -> None:
         nbytes -= min(nbytes, len(scratch))
 
 
-def find_ground_truth(
-    capture_path: str | Path, *, pixel_frames: Sequence[int] | None = None
-) -> GroundTruth | None:
+def find_ground_truth(capture_path: str | Path, *, pixel_frames: Sequence[int] | None = None) -> GroundTruth | None:
     """The ``gt.npz`` beside a capture (inside a capture folder, or next to a depth stack), if any.
 
     pixel_frames : as in ``load_ground_truth`` (None: the per-pixel truth of every frame)
@@ -199,8 +197,6 @@ def ground_truth_summary(capture_path: str | Path) -> dict | None:
         return None
     with np.load(gt_path, allow_pickle=False) as data:
         summary = json.loads(str(data["metadata_json"])) if "metadata_json" in data.files else {}
-        summary["mesh_vertices"] = (
-            int(data["rest_vertices"].shape[0]) if "rest_vertices" in data.files else None
-        )
+        summary["mesh_vertices"] = int(data["rest_vertices"].shape[0]) if "rest_vertices" in data.files else None
         summary["joints"] = int(data["joint_names"].shape[0]) if "joint_names" in data.files else 0
     return summary

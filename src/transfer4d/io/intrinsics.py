@@ -103,9 +103,7 @@ def find_intrinsics(folder: str | Path) -> Path:
                 found.append(p)
     looked_for = ", ".join(INTRINSICS_PATTERNS)
     if not found:
-        raise InputError(
-            f"{folder}: no intrinsics file found (looked for {looked_for}); pass --intrinsics FILE"
-        )
+        raise InputError(f"{folder}: no intrinsics file found (looked for {looked_for}); pass --intrinsics FILE")
     if len(found) > 1:
         names = ", ".join(p.name for p in found)
         raise InputError(f"{folder}: ambiguous intrinsics ({names}); pass --intrinsics FILE to choose one")
@@ -120,6 +118,12 @@ def write_intrinsics_txt(path: str | Path, K: np.ndarray) -> None:
 def write_intrinsics_json(path: str | Path, K: np.ndarray, image_size: tuple[int, int]) -> None:
     """Write K and the image size (height, width) as JSON with fx, fy, cx, cy, width, height."""
     K = np.asarray(K, dtype=np.float64)
-    data = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": int(image_size[1]),
-            "height": int(image_size[0])}
+    data = {
+        "fx": K[0, 0],
+        "fy": K[1, 1],
+        "cx": K[0, 2],
+        "cy": K[1, 2],
+        "width": int(image_size[1]),
+        "height": int(image_size[0]),
+    }
     Path(path).write_text(json.dumps({k: float(v) if k[0] in "fc" else v for k, v in data.items()}, indent=2) + "\n")

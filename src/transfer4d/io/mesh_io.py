@@ -53,9 +53,7 @@ def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     if vertices.shape[0] == 0:
         raise InputError(f"{path}: the mesh has no vertices")
     if faces.ndim != 2 or faces.shape[0] == 0:
-        raise InputError(
-            f"{path}: the mesh has no triangles (a point cloud or only lines cannot be a target)"
-        )
+        raise InputError(f"{path}: the mesh has no triangles (a point cloud or only lines cannot be a target)")
     if faces.shape[1] != 3:
         raise InputError(f"{path}: faces with {faces.shape[1]} corners could not be triangulated")
     if not np.all(np.isfinite(vertices)):

@@ -73,6 +73,11 @@ def _missing_bytes(path: Path) -> int:
     return max(0, at + size - path.stat().st_size)
 
 
+def _fourcc(stream) -> str:
+    """The FOURCC of a video track's BITMAPINFOHEADER ('' when the header is unreadable)."""
+    return getattr(stream, "codec_tag", "") or ""
+
+
 def _track(container, name: str):
     for stream in container.streams.video:
         if (stream.metadata.get("title") or "").upper() == name:
@@ -95,11 +100,11 @@ class AzureKinectMkv(RecorderFile):
         if self.depth_stream is None:
             names = [s.metadata.get("title", "?") for s in self.container.streams.video]
             raise InputError(f"{path}: no DEPTH track (tracks: {', '.join(names) or 'none'}); not a k4arecorder file?")
-        self.depth_encoding = self.depth_stream.codec_tag
+        self.depth_encoding = _fourcc(self.depth_stream)
         if self.depth_encoding != "b16g":
             raise InputError(f"{path}: the DEPTH track is {self.depth_encoding!r}, expected 16-bit 'b16g'")
         self.color_stream = _track(self.container, "COLOR")
-        self.color_encoding = self.color_stream.codec_tag if self.color_stream is not None else ""
+        self.color_encoding = _fourcc(self.color_stream) if self.color_stream is not None else ""
         if self.color_stream is not None and self.color_encoding not in _COLOR_FORMATS:
             raise InputError(
                 f"{path}: COLOR track format {self.color_encoding!r} is not one of {', '.join(_COLOR_FORMATS)}"
@@ -115,7 +120,11 @@ class AzureKinectMkv(RecorderFile):
             )
 
     def _size(self, stream) -> tuple[int, int]:
-        return stream.codec_context.height, stream.codec_context.width
+        context = getattr(stream, "codec_context", None)
+        height, width = getattr(context, "height", 0), getattr(context, "width", 0)
+        if not (height > 0 and width > 0):
+            raise InputError(f"{self.path}: the {stream.metadata.get('title', '?')} track states no image size")
+        return height, width
 
     def _calibration(self) -> Calibration:
         found = [a for a in self.container.streams.attachments if a.metadata.get("filename") == "calibration.json"]
@@ -149,22 +158,15 @@ class AzureKinectMkv(RecorderFile):
     def frames(self) -> Iterator[tuple[str, Frame]]:
         streams = [s for s in (self.depth_stream, self.color_stream) if s is not None]
         depth_hw = self._size(self.depth_stream)
-        try:
-            for packet in self.container.demux(streams):
-                if packet.size == 0 or packet.pts is None:
-                    continue  # the demuxer's flush packet, or a capture without this image
-                time_s = float(packet.pts * packet.time_base)
-                payload = bytes(packet)
-                if packet.stream is self.depth_stream:
-                    yield "depth", Frame(time_s, lambda p=payload, t=time_s: self._depth(p, depth_hw, t))
-                else:
-                    yield "color", Frame(time_s, lambda p=payload, t=time_s: self._color(p, t))
-        except Exception as exc:  # FFmpeg's errors on a damaged file: InvalidDataError, EOFError, …
-            import av
-
-            if not isinstance(exc, av.error.FFmpegError | EOFError):
-                raise
-            raise InputError(f"{self.path}: damaged Matroska data ({exc.__class__.__name__}: {exc})") from None
+        for packet in self.container.demux(streams):  # (FFmpeg's errors on damaged data: see damaged_file_errors)
+            if packet.size == 0 or packet.pts is None:
+                continue  # the demuxer's flush packet, or a capture without this image
+            time_s = float(packet.pts * packet.time_base)
+            payload = bytes(packet)
+            if packet.stream is self.depth_stream:
+                yield "depth", Frame(time_s, lambda p=payload, t=time_s: self._depth(p, depth_hw, t))
+            else:
+                yield "color", Frame(time_s, lambda p=payload, t=time_s: self._color(p, t))
 
     def _depth(self, payload: bytes, hw: tuple[int, int], time_s: float) -> np.ndarray:
         if len(payload) != hw[0] * hw[1] * 2:

@@ -9,8 +9,11 @@ registered to depth, the per-stream report (rates, gaps), and the ``Capture`` th
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import logging
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,6 +30,8 @@ RECORDING_SUFFIXES = (".bag", ".mkv")
 GAP_FACTOR = 1.5
 #: A depth frame takes the nearest colour frame only within this time (s): two frames at 30 fps, one at 15 fps.
 MAX_COLOR_OFFSET_S = 0.07
+#: Threads decoding and registering frames.
+WORKERS = 2
 
 
 def is_recording(path: str | Path) -> bool:
@@ -249,14 +254,26 @@ class RecordingReader:
         return self.depth_scale_override or self.file.calibration.depth_scale
 
     def frames(self) -> Iterator[RecordedFrame]:
-        """The kept depth frames, each with its registered colour, in time order."""
+        """The kept depth frames, each with its registered colour, in time order. Frames are decoded and registered
+        on a few threads (OpenCV and numpy release the GIL), a bounded number ahead of the consumer."""
+        with damaged_file_errors(self.path), ThreadPoolExecutor(max_workers=WORKERS) as pool:
+            pending: collections.deque = collections.deque()
+            for pair in self._pairs():
+                pending.append(pool.submit(self._finish, *pair))
+                if len(pending) > 2 * WORKERS:
+                    yield self._kept(pending.popleft().result())
+            while pending:
+                yield self._kept(pending.popleft().result())
+
+    def _pairs(self) -> Iterator[tuple[int, Frame, Frame | None]]:
+        """(index, depth frame, nearest colour frame or None) of every kept frame, in order."""
         pairing = _NearestColor()
         index = -1
         for stream, frame in self.file.frames():
             self.stats[stream].times_s.append(frame.time_s)
             if stream == "color":
                 if self.color:
-                    yield from self._emit(pairing.color(frame))
+                    yield from pairing.color(frame)
                 continue
             if index < 0:  # frames without any depth reading before the first real one are the sensor starting
                 depth = frame.decode()
@@ -266,23 +283,26 @@ class RecordingReader:
                 frame = Frame(frame.time_s, lambda depth=depth: depth)
             index += 1
             if self.selection.wants(index):
-                ready = pairing.depth(index, frame) if self.color else [(index, frame, None)]
-                yield from self._emit(ready)
+                yield from pairing.depth(index, frame) if self.color else [(index, frame, None)]
         if self.color:
-            yield from self._emit(pairing.finish())
+            yield from pairing.finish()
         if index < 0:
             raise InputError(f"{self.path}: no depth frame with any reading in the recording")
 
-    def _emit(self, ready) -> Iterator[RecordedFrame]:
-        for index, depth_frame, color_frame in ready:
-            depth = self._depth(depth_frame)
-            color = offset = None
-            if color_frame is not None and abs(color_frame.time_s - depth_frame.time_s) <= MAX_COLOR_OFFSET_S:
-                color = self.registration(depth.astype(np.float32) * np.float32(self.depth_scale), color_frame.decode())
-                offset = abs(color_frame.time_s - depth_frame.time_s)
-                self.offsets.append(offset)
-            self.kept_times.append(depth_frame.time_s)
-            yield RecordedFrame(index, depth_frame.time_s, depth, color, offset)
+    def _finish(self, index: int, depth_frame: Frame, color_frame: Frame | None) -> RecordedFrame:
+        """Decode a kept frame and register its colour (on a worker thread)."""
+        depth = self._depth(depth_frame)
+        color = offset = None
+        if color_frame is not None and abs(color_frame.time_s - depth_frame.time_s) <= MAX_COLOR_OFFSET_S:
+            color = self.registration(depth.astype(np.float32) * np.float32(self.depth_scale), color_frame.decode())
+            offset = abs(color_frame.time_s - depth_frame.time_s)
+        return RecordedFrame(index, depth_frame.time_s, depth, color, offset)
+
+    def _kept(self, frame: RecordedFrame) -> RecordedFrame:
+        self.kept_times.append(frame.time_s)
+        if frame.color_offset_s is not None:
+            self.offsets.append(frame.color_offset_s)
+        return frame
 
     def _depth(self, frame: Frame) -> np.ndarray:
         depth = frame.decode()
@@ -315,16 +335,30 @@ class RecordingReader:
         return rate / self.selection.step if rate > 0 else 30.0
 
 
+@contextlib.contextmanager
+def damaged_file_errors(path: Path):
+    """A damaged file makes the parsing libraries (rosbags, FFmpeg) fail in many ways (decoding, index, struct and
+    attribute errors): each becomes one ``InputError`` naming the file. The readers raise ``InputError``s of their
+    own for what they check."""
+    try:
+        yield
+    except InputError:
+        raise
+    except Exception as exc:
+        raise InputError(f"{path}: damaged recording ({exc.__class__.__name__}: {exc})".replace("\n", " ")) from None
+
+
 def open_recorder_file(path: Path) -> RecorderFile:
     if not path.is_file():
         raise InputError(f"{path}: no such recording")
-    if path.suffix.lower() == ".bag":
-        from transfer4d.io.bag import RealSenseBag
+    with damaged_file_errors(path):
+        if path.suffix.lower() == ".bag":
+            from transfer4d.io.bag import RealSenseBag
 
-        return RealSenseBag(path)
-    from transfer4d.io.mkv import AzureKinectMkv
+            return RealSenseBag(path)
+        from transfer4d.io.mkv import AzureKinectMkv
 
-    return AzureKinectMkv(path)
+        return AzureKinectMkv(path)
 
 
 def frame_name(index: int) -> str:

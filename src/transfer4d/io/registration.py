@@ -62,10 +62,17 @@ class Lens:
 
 
 def _apply_formula(normalized: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
-    """OpenCV's distortion formula on normalised coordinates (N, 2) → (N, 2)."""
-    points = np.concatenate([normalized, np.ones((len(normalized), 1))], axis=1)
-    out, _ = cv2.projectPoints(points, np.zeros(3), np.zeros(3), np.eye(3), coeffs)
-    return out.reshape(-1, 2)
+    """OpenCV's distortion formula on normalised coordinates (N, 2) → (N, 2). Written out: ``cv2.projectPoints``
+    takes 0.22 s for the 368k pixels of an Azure Kinect depth frame, this 15 ms."""
+    k1, k2, p1, p2, k3, k4, k5, k6 = np.pad(coeffs, (0, 8 - coeffs.size))
+    x, y = normalized[:, 0], normalized[:, 1]
+    r2 = x * x + y * y
+    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+    xy2 = 2 * x * y
+    out = np.empty_like(normalized)
+    out[:, 0] = x * radial + p1 * xy2 + p2 * (r2 + 2 * x * x)
+    out[:, 1] = y * radial + p1 * (r2 + 2 * y * y) + p2 * xy2
+    return out
 
 
 def _invert_formula(normalized: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
@@ -125,24 +132,24 @@ class ColorRegistration:
         H, W = self.depth_lens.image_size
         if depth_m.shape != (H, W):
             raise InputError(f"depth frame is {depth_m.shape[1]}×{depth_m.shape[0]}, its lens is {W}×{H}")
-        coords = np.full((H, W, 2), -1.0, dtype=np.float32)
-        seen = np.zeros((H, W), dtype=bool)
-        rows, cols = np.nonzero(depth_m > 0)
-        if rows.size == 0:
-            return coords, seen
-        z = depth_m[rows, cols].astype(np.float64)
-        rays = self.rays[rows, cols]
-        points = np.concatenate([rays * z[:, None], z[:, None]], axis=1) @ self.rotation.T + self.translation
-        ahead = points[:, 2] > 1e-6
-        pixels = np.full((rows.size, 2), -1.0)
-        pixels[ahead] = project(points[ahead], self.color_lens)
-        Hc, Wc = self.color_lens.image_size
-        inside = ahead & (pixels[:, 0] > -0.5) & (pixels[:, 0] < Wc - 0.5)
-        inside &= (pixels[:, 1] > -0.5) & (pixels[:, 1] < Hc - 0.5)
-        visible = inside & self._unoccluded(pixels, points[:, 2], inside)
-        coords[rows, cols] = pixels.astype(np.float32)
-        seen[rows, cols] = visible
-        return coords, seen
+        coords = np.full((H * W, 2), -1.0, dtype=np.float32)
+        seen = np.zeros(H * W, dtype=bool)
+        valid = np.flatnonzero(depth_m.ravel() > 0)
+        if valid.size:
+            z = depth_m.ravel()[valid].astype(np.float64)
+            rays = self.rays.reshape(-1, 2)[valid]
+            R, t = self.rotation, self.translation
+            # X_color = R·(z·x, z·y, z) + t, one coordinate at a time (no (N, 3) temporaries)
+            points = np.stack([z * (R[i, 0] * rays[:, 0] + R[i, 1] * rays[:, 1] + R[i, 2]) + t[i] for i in range(3)], 1)
+            ahead = points[:, 2] > 1e-6
+            pixels = np.full((valid.size, 2), -1.0)
+            pixels[ahead] = project(points[ahead], self.color_lens)
+            Hc, Wc = self.color_lens.image_size
+            inside = ahead & (pixels[:, 0] > -0.5) & (pixels[:, 0] < Wc - 0.5)
+            inside &= (pixels[:, 1] > -0.5) & (pixels[:, 1] < Hc - 0.5)
+            coords[valid] = pixels
+            seen[valid] = inside & self._unoccluded(pixels, points[:, 2], inside)
+        return coords.reshape(H, W, 2), seen.reshape(H, W)
 
     def _unoccluded(self, pixels: np.ndarray, z: np.ndarray, inside: np.ndarray) -> np.ndarray:
         """Z-buffer over cells about one depth pixel wide in the colour image (a finer grid has holes between the
