@@ -71,6 +71,24 @@ def test_info_reports_the_recording(mkv, capsys):
     assert "MJPG 1280×720" in out and "skipped   1 leading frame(s)" in out and "registered to depth" in out
 
 
+def test_info_and_import_of_a_bag_with_a_gap(tmp_path, capsys):
+    from recorders import realsense_rig
+
+    rig = realsense_rig()
+    depth, color = scene_frames(rig, 4)
+    times = [10.0, 10.0 + 1 / 30, 10.0 + 2 / 30, 10.0 + 5 / 30]  # two frames dropped before the last
+    path = write_realsense_bag(tmp_path / "rec.bag", rig, depth, times, color, times, color_encoding="bgr8")
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "recording   RealSense bag (Intel RealSense D435)" in out and "mono16 424×240, 4 frames" in out
+    assert "1 gap(s), ~2 dropped frame(s)" in out and "bgr8 640×360" in out
+    assert main(["import", str(path), "-o", str(tmp_path / "cap")]) == 0
+    info = json.loads((tmp_path / "cap" / "capture.json").read_text())
+    assert info["format"] == "RealSense bag" and info["frames_with_color"] == 4 and info["depth_scale"] == 0.001
+    for i in range(4):
+        assert np.array_equal(np.asarray(Image.open(tmp_path / "cap" / "depth" / f"frame_{i:06d}.png")), depth[i])
+
+
 def _synthetic_rig(capture, color_hw=None) -> Rig:
     """The synthetic capture's camera as both depth and colour camera (no distortion, no baseline)."""
     hw = capture.image_size

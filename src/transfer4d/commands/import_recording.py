@@ -41,6 +41,7 @@ def import_recording(
     from transfer4d.io.intrinsics import write_intrinsics_json
 
     reader = RecordingReader(recording, selection, depth_scale=depth_scale, color=color)
+    expected = reader.expected_frames()
     with atomic_directory(out, overwrite=overwrite) as tmp, ThreadPoolExecutor(max_workers=4) as pool:
         (tmp / "depth").mkdir()
         if reader.color:
@@ -54,7 +55,7 @@ def import_recording(
                 with_color += 1
             written += 1
             if progress is not None:
-                progress(written, 0)
+                progress(written, max(expected, written) if expected else None)
             if len(pending) > 32:  # bounded memory: wait for the oldest writes
                 for done in pending[:16]:
                     done.result()

@@ -162,6 +162,12 @@ class RealSenseBag(RecorderFile):
             else:
                 yield "color", Frame(time_s, lambda m=message: self._color(m))
 
+    def close(self) -> None:
+        self.reader.close()
+
+    def depth_frames_hint(self) -> int | None:
+        return self.depth_connection.msgcount
+
     def _image(self, raw: bytes, topic: str):
         from rosbags.serde import SerdeError
 

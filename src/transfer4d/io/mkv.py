@@ -168,6 +168,15 @@ class AzureKinectMkv(RecorderFile):
             else:
                 yield "color", Frame(time_s, lambda p=payload, t=time_s: self._color(p, t))
 
+    def close(self) -> None:
+        self.container.close()
+
+    def depth_frames_hint(self) -> int | None:
+        rate = self.depth_stream.base_rate  # from the track's DefaultDuration
+        if not self.container.duration or not rate:
+            return None
+        return int(round(self.container.duration * 1e-6 * float(rate)))  # the Segment's Duration, µs
+
     def _depth(self, payload: bytes, hw: tuple[int, int], time_s: float) -> np.ndarray:
         if len(payload) != hw[0] * hw[1] * 2:
             raise InputError(

@@ -78,6 +78,13 @@ class RecorderFile:
     def frames(self) -> Iterator[tuple[str, Frame]]:  # pragma: no cover - interface
         raise NotImplementedError
 
+    def close(self) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def depth_frames_hint(self) -> int | None:
+        """How many depth frames the file says it holds (for progress bars), or None if it does not say."""
+        return None
+
 
 @dataclass(frozen=True)
 class Selection:
@@ -179,15 +186,19 @@ class RecordingReport:
 
 class _NearestColor:
     """Pairs each depth frame with the colour frame nearest in time, in one pass over interleaved streams: a
-    depth frame waits for the first colour frame after it, then takes the nearer of that and the one before."""
+    depth frame waits for the first colour frame after it, then takes the nearer of that and the one before. A frame
+    waits no longer than the file shows nothing nearer can come (so a colour stream that stops early holds no
+    frames back)."""
 
     def __init__(self):
         self.previous: Frame | None = None
         self.waiting: list[tuple[int, Frame]] = []
 
     def depth(self, index: int, frame: Frame) -> list[tuple[int, Frame, Frame | None]]:
-        self.waiting.append((index, frame))
-        return []
+        # the file is in time order: a colour frame still to come is later than this depth frame
+        stale = [(i, d, self.previous) for i, d in self.waiting if frame.time_s - d.time_s > MAX_COLOR_OFFSET_S]
+        self.waiting = self.waiting[len(stale) :] + [(index, frame)]
+        return stale
 
     def color(self, frame: Frame) -> list[tuple[int, Frame, Frame | None]]:
         ready = [(i, d, self._nearer(d, frame)) for i, d in self.waiting if d.time_s <= frame.time_s]
@@ -248,6 +259,14 @@ class RecordingReader:
         self.kept_times: list[float] = []
         self.offsets: list[float] = []
 
+    def expected_frames(self) -> int | None:
+        """About how many frames ``frames()`` will yield (progress bars), or None when the file does not say."""
+        hint = self.file.depth_frames_hint()
+        if not hint:
+            return None
+        stop = hint if self.selection.end is None else min(hint, self.selection.end)
+        return max(1, len(range(self.selection.start, stop, self.selection.step)))
+
     @property
     def depth_scale(self) -> float:
         """Metres per depth unit: the user's, else the file's (a bag may state it only with its first image)."""
@@ -256,14 +275,17 @@ class RecordingReader:
     def frames(self) -> Iterator[RecordedFrame]:
         """The kept depth frames, each with its registered colour, in time order. Frames are decoded and registered
         on a few threads (OpenCV and numpy release the GIL), a bounded number ahead of the consumer."""
-        with damaged_file_errors(self.path), ThreadPoolExecutor(max_workers=WORKERS) as pool:
-            pending: collections.deque = collections.deque()
-            for pair in self._pairs():
-                pending.append(pool.submit(self._finish, *pair))
-                if len(pending) > 2 * WORKERS:
+        try:
+            with damaged_file_errors(self.path), ThreadPoolExecutor(max_workers=WORKERS) as pool:
+                pending: collections.deque = collections.deque()
+                for pair in self._pairs():
+                    pending.append(pool.submit(self._finish, *pair))
+                    if len(pending) > 2 * WORKERS:
+                        yield self._kept(pending.popleft().result())
+                while pending:
                     yield self._kept(pending.popleft().result())
-            while pending:
-                yield self._kept(pending.popleft().result())
+        finally:
+            self.file.close()
 
     def _pairs(self) -> Iterator[tuple[int, Frame, Frame | None]]:
         """(index, depth frame, nearest colour frame or None) of every kept frame, in order."""
@@ -376,6 +398,7 @@ def read_recording(
     """The kept frames of a recording as a ``Capture`` (depth in metres, colour registered to depth unless
     ``color`` is False, fps from the depth stream) and the recording's report."""
     reader = RecordingReader(path, selection, depth_scale=depth_scale, color=color)
+    expected = reader.expected_frames()
     depth, color_frames, names = [], [], []
     for frame in reader.frames():
         depth.append(frame.depth)
@@ -383,7 +406,7 @@ def read_recording(
         if frame.color is not None:
             color_frames.append(frame.color)
         if progress is not None:
-            progress(len(depth), 0)
+            progress(len(depth), max(expected, len(depth)) if expected else None)
     if not depth:
         raise InputError(f"{path}: the frame range keeps no frame of the recording")
     calibration = reader.file.calibration
