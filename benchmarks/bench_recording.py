@@ -21,7 +21,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from recorders import Rig, k4a_rig, render_color, render_depth_mm, write_k4a_mkv, write_realsense_bag  # noqa: E402
-
 from transfer4d.commands.import_recording import import_recording  # noqa: E402
 from transfer4d.io.recording import Selection, read_recording  # noqa: E402
 

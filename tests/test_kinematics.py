@@ -79,3 +79,21 @@ def test_rebase_keeps_world_motion():
     # Each joint's rest→frame map is the old one composed after undoing frame 2: S'[t] = S[t] S[2]⁻¹.
     S, S2 = skinning_matrices(world, REST), skinning_matrices(world2, rest2)
     assert np.allclose(S2, S @ np.linalg.inv(S[2])[None])
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-2, 2), min_size=9, max_size=9))
+def test_nearest_rotation_is_a_rotation_and_fixes_rotations(values):
+    """Every rigid fit's Procrustes step: a proper rotation, the input itself when it is one, and no rotation is
+    nearer (checked against random rotations)."""
+    from transfer4d.kinematics import nearest_rotation
+
+    M = np.array(values).reshape(3, 3)
+    R = nearest_rotation(M)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+    assert abs(np.linalg.det(R) - 1.0) < 1e-9
+    others = Rotation.random(200, random_state=0).as_matrix()
+    assert np.linalg.norm(R - M) <= np.linalg.norm(others - M, axis=(1, 2)).min() + 1e-9
+    Q = Rotation.from_rotvec(np.array(values[:3])).as_matrix()
+    np.testing.assert_allclose(nearest_rotation(Q), Q, atol=1e-9)
+    np.testing.assert_allclose(nearest_rotation(np.stack([M, Q])), np.stack([R, Q]), atol=1e-9)  # batched

@@ -106,6 +106,28 @@ def axis_angle_to_matrix(axis_angle: np.ndarray) -> np.ndarray:
     return eye + s * Kx + (1 - c) * (Kx @ Kx)
 
 
+def nearest_rotation(M: np.ndarray) -> np.ndarray:
+    """The rotation nearest to each 3×3 matrix M (Frobenius norm; polar decomposition with det +1), batched.
+
+    The Kabsch / Procrustes step of every rigid fit: with H = Σ w a bᵀ, ``nearest_rotation(Hᵀ)`` is the R that best
+    maps the a onto the b (b ≈ R a).
+
+    M       : (..., 3, 3)
+    returns : (..., 3, 3) rotations
+    """
+    U, _, Vt = np.linalg.svd(np.asarray(M, dtype=np.float64))
+    d = np.sign(np.linalg.det(U @ Vt))
+    D = np.broadcast_to(np.eye(3), U.shape).copy()
+    D[..., 2, 2] = np.where(d == 0, 1.0, d)  # a reflection becomes the nearest proper rotation
+    return U @ D @ Vt
+
+
+def bbox_diagonal(points: np.ndarray) -> float:
+    """Bounding-box diagonal (metres) of points (..., 3): the scale every relative error is divided by."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    return float(np.linalg.norm(p.max(axis=0) - p.min(axis=0)))
+
+
 def kabsch(
     source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -122,14 +144,7 @@ def kabsch(
     p_bar = (w[..., None] * P).sum(axis=-2) / wsum
     q_bar = (w[..., None] * Q).sum(axis=-2) / wsum
     H = np.einsum("...n,...na,...nb->...ab", w, P - p_bar[..., None, :], Q - q_bar[..., None, :])
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.swapaxes(-1, -2) @ U.swapaxes(-1, -2)))
-    d = np.where(d == 0, 1.0, d)
-    D = np.zeros(H.shape)
-    D[..., 0, 0] = 1.0
-    D[..., 1, 1] = 1.0
-    D[..., 2, 2] = d
-    R = Vt.swapaxes(-1, -2) @ D @ U.swapaxes(-1, -2)
+    R = nearest_rotation(H.swapaxes(-1, -2))
     t = q_bar - np.einsum("...ab,...b->...a", R, p_bar)
     return R, t
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from transfer4d.errors import ShapeError
-from transfer4d.kinematics import kabsch
+from transfer4d.kinematics import bbox_diagonal, kabsch  # noqa: F401 (bbox_diagonal: the metrics' normaliser, re-exported)
 
 
 def joints_embedded_pct(embedded: np.ndarray) -> float:
@@ -29,10 +29,6 @@ def joints_embedded_pct(embedded: np.ndarray) -> float:
     return 100.0 * float(e.mean()) if e.size else 0.0
 
 
-def bbox_diagonal(vertices: np.ndarray) -> float:
-    """Bounding-box diagonal (metres) of (V, 3) vertices."""
-    V = np.asarray(vertices, dtype=np.float64)
-    return float(np.linalg.norm(V.max(0) - V.min(0)))
 
 
 def _check_pair(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from transfer4d.kinematics import forward_kinematics, local_from_world_rotations
+from transfer4d.kinematics import forward_kinematics, local_from_world_rotations, nearest_rotation
 from transfer4d.records import MotionSkeleton
 from transfer4d.skeleton.tree import JointTree
 
@@ -67,12 +67,7 @@ class SkeletalMotion:
 def _procrustes_about_pivot(X: np.ndarray, Y: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Rotations (T, 3, 3) with Y[t] ≈ R[t] X. X (n, 3) pivot-relative rest, Y (T, n, 3), w (n,)."""
     H = np.einsum("na,tnb->tab", X * w[:, None], Y)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
-    d = np.where(d == 0, 1.0, d)
-    D = np.broadcast_to(np.eye(3), H.shape).copy()
-    D[:, 2, 2] = d
-    return np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
+    return nearest_rotation(np.swapaxes(H, -1, -2))
 
 
 def _pivot(M: np.ndarray, pairs: list[tuple[int, int]], p0: np.ndarray, min_angle_rad: float) -> np.ndarray:

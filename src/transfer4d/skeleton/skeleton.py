@@ -27,6 +27,7 @@ import numpy as np
 
 from transfer4d.artefacts import load_npz, save_npz
 from transfer4d.errors import ArtefactError, InputError
+from transfer4d.kinematics import bbox_diagonal
 from transfer4d.records import MotionSkeleton, Track
 from transfer4d.skeleton.cleanup import clean_skeleton, prune_spurs
 from transfer4d.skeleton.curve_skeleton import CurveSkeleton, curve_skeleton
@@ -92,12 +93,6 @@ class SkeletonResult:
         return self.motion.skeleton
 
 
-def bounding_diagonal(points: np.ndarray) -> float:
-    """Bounding-box diagonal (metres) of points (..., 3)."""
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    return float(np.linalg.norm(p.max(axis=0) - p.min(axis=0)))
-
-
 def skeletonize(
     track: Track,
     *,
@@ -140,7 +135,7 @@ def skeletonize(
     sub = np.arange(len(X))
     if len(X) > s.split_sample_vertices:
         sub = np.sort(np.random.default_rng(s.seed).choice(len(X), s.split_sample_vertices, replace=False))
-    diag = bounding_diagonal(X)
+    diag = bbox_diagonal(X)
     rigid = (s.rigid_rms_rel * diag) ** 2
     moments = node_moments(X[sub], Y[:, sub], cleaned.vertex_node[sub], cleaned.num_nodes)
     spur_report: dict = {"spurs_removed": 0}
@@ -326,7 +321,7 @@ def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
 
     X = np.asarray(track.vertices, dtype=np.float64)
     Y = np.asarray(track.trajectory, dtype=np.float64)
-    diag = bounding_diagonal(gt.vertices) if gt is not None else bounding_diagonal(X)
+    diag = bbox_diagonal(gt.vertices) if gt is not None else bbox_diagonal(X)
     AM = reconstruct(X, result.ssdr.weights, result.ssdr.transforms)
     out: dict = {"diagonal_m": diag, "diagonal_from": "ground_truth" if gt is not None else "source_mesh"}
     out.update(rm.reconstruction_error(Y, AM, diagonal_m=diag))

@@ -30,6 +30,7 @@ import scipy.sparse as sp
 from numba import njit
 
 from transfer4d.errors import ShapeError
+from transfer4d.kinematics import bbox_diagonal, nearest_rotation
 
 log = logging.getLogger(__name__)
 
@@ -56,12 +57,7 @@ def _homogeneous(X: np.ndarray) -> np.ndarray:
 def _rigid_from_covariance(H: np.ndarray, xb: np.ndarray, yb: np.ndarray) -> np.ndarray:
     """Kabsch: 3×4 [R | t] per frame from the cross-covariance H (T, 3, 3) = Σ w (x − x̄) yᵀ and the weighted
     means x̄ (3,), ȳ (T, 3), with det R = +1 → (T, 3, 4)."""
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
-    d = np.where(d == 0, 1.0, d)
-    D = np.broadcast_to(np.eye(3), H.shape).copy()
-    D[:, 2, 2] = d
-    R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
+    R = nearest_rotation(np.swapaxes(H, -1, -2))
     t = yb - R @ xb
     return np.concatenate([R, t[:, :, None]], axis=2)
 
@@ -411,7 +407,7 @@ def ssdr(
     centre = X0.mean(axis=0)
     X = X0 - centre
     Y = Y0 - centre
-    diag = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0)))
+    diag = bbox_diagonal(X)
     lam = smoothness * T * diag**2
     cand_of_bone = bone_candidates(faces, labels, B, extra_adjacency=bone_adjacency, count=num_candidates)
     cand_of_bone[:, 0] = np.arange(B)

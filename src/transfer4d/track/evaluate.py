@@ -8,6 +8,7 @@ import logging
 import numpy as np
 
 from transfer4d.errors import InputError
+from transfer4d.kinematics import bbox_diagonal
 from transfer4d.records import Capture, GroundTruth, Track
 
 log = logging.getLogger(__name__)
@@ -70,7 +71,7 @@ def ground_truth_error(track: Track, gt: GroundTruth, *, truth: tuple[np.ndarray
         return {}
     traj, ok = source_truth(track, gt) if truth is None else truth
     Vs = gt.vertices[track.source_frame]
-    diag = float(np.linalg.norm(Vs.max(axis=0) - Vs.min(axis=0)))
+    diag = bbox_diagonal(Vs)
     # vertices without truth have NaN rows, which tracking_error skips: no (T, V, 3) subset copies
     err = tracking_error(track.trajectory, traj, bbox_diag_m=diag)
     # end-point error at the frame farthest from the source in tracking order (the last one, unless the source

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from transfer4d.kinematics import nearest_rotation
 from transfer4d.track.deformation_graph import DeformationGraph, build_deformation_graph, deform_points
 from transfer4d.track.depth_mesh import DepthMesh
 from transfer4d.track.settings import (
@@ -71,13 +72,7 @@ def predict_constant_velocity(R2: np.ndarray, T2: np.ndarray, R1: np.ndarray, T1
     R2, R1 : (N, 3, 3); T2, T1 : (N, 3); returns R (N, 3, 3), T (N, 3)
     """
     Q = R1 @ np.swapaxes(R2, -1, -2)
-    # re-orthonormalise (products of many rotations drift)
-    U, _, Vt = np.linalg.svd(Q @ R1)
-    R = U @ Vt
-    flip = np.linalg.det(R) < 0
-    if flip.any():
-        U[flip, :, 2] *= -1
-        R[flip] = U[flip] @ Vt[flip]
+    R = nearest_rotation(Q @ R1)  # re-orthonormalised: products of many rotations drift
     return R, T1 + np.einsum("nab,nb->na", Q, T1 - T2)
 
 

@@ -47,7 +47,7 @@ from scipy.sparse import bsr_matrix
 from scipy.spatial import cKDTree
 
 from transfer4d.errors import InputError
-from transfer4d.kinematics import axis_angle_to_matrix, kabsch
+from transfer4d.kinematics import axis_angle_to_matrix, kabsch, nearest_rotation
 from transfer4d.track.deformation_graph import DeformationGraph, deform_points, deform_points_and_normals
 from transfer4d.track.kernels import (
     accumulate_arap,
@@ -700,10 +700,4 @@ def transfer_node_transforms(
     w = source.vertex_weights[vid]
     Tt = deform_points(G, nodes, w, source.node_positions, rotations, translations) - G
     M = np.einsum("nk,nkab->nab", w, np.asarray(rotations)[np.where(nodes >= 0, nodes, 0)])
-    U, _, Vt = np.linalg.svd(M)
-    Rt = U @ Vt
-    flip = np.linalg.det(Rt) < 0
-    if flip.any():
-        U[flip, :, 2] *= -1
-        Rt[flip] = U[flip] @ Vt[flip]
-    return Rt, Tt
+    return nearest_rotation(M), Tt

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from transfer4d.kinematics import limb_chains
+from transfer4d.kinematics import limb_chains, nearest_rotation
 from transfer4d.transfer.medial import inside
 from transfer4d.transfer.prepare import AlignedTarget, _umeyama, bone_samples
 
@@ -70,10 +70,7 @@ def _descendants(parents: np.ndarray) -> list[np.ndarray]:
 def _rotation_scale_about(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
     """R, k minimising Σ w |k R a − b|² (a, b are vectors from the pivot)."""
     H = (w[:, None] * a).T @ b
-    U, _, Vt = np.linalg.svd(H)
-    D = np.eye(3)
-    D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ D @ U.T
+    R = nearest_rotation(H.T)
     k = float((w * np.einsum("ij,ij->i", a @ R.T, b)).sum() / max((w * (a * a).sum(1)).sum(), 1e-300))
     return R, k
 

@@ -25,6 +25,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from transfer4d.errors import InputError
+from transfer4d.kinematics import nearest_rotation
 from transfer4d.transfer.medial import MedialSamples, inside, medial_samples, ray_intersector
 
 log = logging.getLogger(__name__)
@@ -330,11 +331,9 @@ def _umeyama(
     A, B = src - mu_s, dst - mu_d
     var = float((w * (A * A).sum(1)).sum())
     if rotate:
-        U, S, Vt = np.linalg.svd((w[:, None] * B).T @ A)
-        D = np.eye(3)
-        D[2, 2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
-        R = U @ D @ Vt
-        s = float(np.trace(np.diag(S) @ D)) / max(var, 1e-300)
+        M = (w[:, None] * B).T @ A
+        R = nearest_rotation(M)
+        s = float(np.trace(R.T @ M)) / max(var, 1e-300)  # = Σ singular values, the last signed by det
     else:
         R = np.eye(3)
         s = float((w * (A * B).sum(1)).sum()) / max(var, 1e-300)

@@ -27,6 +27,7 @@ from transfer4d.errors import ShapeError
 from transfer4d.kinematics import (
     forward_kinematics,
     local_from_world_rotations,
+    nearest_rotation,
     skinning_matrices,
     world_rotations_from_local,
 )
@@ -99,13 +100,11 @@ def rest_alignment(
             A[j] = (R if _angle(R) <= limit else np.eye(3)) @ base
             continue
         H = dt.T @ ds
-        U, S, Vt = np.linalg.svd(H)
+        S = np.linalg.svd(H, compute_uv=False)
         if S[1] < 1e-6 * max(S[0], 1e-300):  # all child directions parallel: no twist information
             R = rotation_between(dt.mean(0), ds.mean(0))
         else:
-            D = np.eye(3)
-            D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-            R = Vt.T @ D @ U.T
+            R = nearest_rotation(H.T)
         A[j] = (R if _angle(R) <= limit else np.eye(3)) @ base
     return A
 
