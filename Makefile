@@ -15,7 +15,7 @@ VIEWER_BUNDLE := $(VIEWER_STATIC)/t4d-viewer.bundle.js
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade "pip==25.3"
-	$(BIN)/python -m pip install -q -c constraints.txt -e ".[test]"
+	$(BIN)/python -m pip install -q -c constraints.txt -e ".[test,cluster]"
 	touch $(STAMP)
 
 $(NODE_STAMP): package.json package-lock.json

@@ -3,7 +3,7 @@ targets) and the timing case (≈21k-vertex target, 120 frames).
 
     .venv/bin/python benchmarks/bench_transfer.py [--quick] [--json OUT.json] [--render PNG]
 
-Prints Markdown tables. Cases reuse the test builders (``transfer4d.transfer.fixtures``,
+Prints Markdown tables. Cases reuse the test builders (``tests/transfer_fixtures.py``,
 ``make_synthetic_capture``, ``target_ground_truth``). ``--render`` draws one frame of a bear→cow transfer (the
 cow re-posed and turned 90° in its file) next to the source and the cow's ground truth, as shaded depth.
 """
@@ -15,19 +15,21 @@ import json
 import logging
 import os
 import resource
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the tests' case builders
 from transfer4d.io.ground_truth import motion_skeleton_from_gt
 from transfer4d.kinematics import axis_angle_to_matrix
 from transfer4d.metrics.transfer import local_pose_error, peak_rss_mb, relative_vertex_error
 from transfer4d.synth.capture import make_synthetic_capture
 from transfer4d.synth.target import target_ground_truth
-from transfer4d.transfer.fixtures import pose_creature, spread_legs_head_down
 from transfer4d.transfer.transfer import transfer
+from transfer_fixtures import pose_creature, spread_legs_head_down  # noqa: E402
 
 FAMILIES = {"quadruped": ("bear", "cow"), "biped": ("human", "stocky"), "hexapod": ("ant", "beetle")}
 MOTIONS = ("walk", "nod", "jump", "turn")

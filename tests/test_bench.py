@@ -8,7 +8,7 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
-from transfer4d.bench import report
+from transfer4d.bench import published, report, svg
 from transfer4d.bench.suites import FAMILY_PRESETS, MOTIONS, SUITES, SequenceSpec, anime_sequences, suite
 from transfer4d.errors import InputError
 
@@ -45,7 +45,7 @@ def test_anime_sequences(tmp_path):
 
 def test_published_means_and_summary(tmp_path):
     (tmp_path / "NICP.csv").write_text("Sample,silh,depth,point_to_plane\na,0.8,0.004,\nb,1.0,0.006,\n")
-    pub = report.published_means(tmp_path)
+    pub = published.published_means(tmp_path)
     silh = next(p for p in pub if p["column"] == "silh")
     assert silh["n"] == 2 and silh["mean"] == pytest.approx(0.9)
     rows = [
@@ -65,13 +65,13 @@ def test_published_means_and_summary(tmp_path):
 
 def test_svg_plots_are_well_formed():
     svgs = [
-        report.svg_strip("m", [("a", 1.0), ("b", 3.0)], reference=2.0),
-        report.svg_strip("empty", []),
-        report.svg_stacked_bars("t", [("a", [1.0, 2.0]), ("b", [0.5, 0.0])], ["x", "y"]),
-        report.svg_lines("e", [("a", [1.0, 2.0, 3.0], False), ("a (sgd)", [2.0, 4.0], True)], ylabel="mm"),
+        svg.svg_strip("m", [("a", 1.0), ("b", 3.0)], reference=2.0),
+        svg.svg_strip("empty", []),
+        svg.svg_stacked_bars("t", [("a", [1.0, 2.0]), ("b", [0.5, 0.0])], ["x", "y"]),
+        svg.svg_lines("e", [("a", [1.0, 2.0, 3.0], False), ("a (sgd)", [2.0, 4.0], True)], ylabel="mm"),
     ]
-    for svg in svgs:
-        root = ET.fromstring(svg)
+    for text in svgs:
+        root = ET.fromstring(text)
         assert root.tag.endswith("svg")
     assert svgs[0].count("<circle") == 2
 

@@ -23,8 +23,12 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
         ("bench_scene.py", ["--families", "hexapod", "--frames", "3", "--width", "160", "--height", "144",
                             "--vertices", "5000"], "hexapod/walk"),
         ("bench_recording.py", ["--frames", "2"], "RealSense .bag"),
+        ("bench_skeleton.py", ["--families", "hexapod", "--motions", "walk", "--frames", "4", "--vertices", "4000",
+                               "--height", "144", "--width", "160"], "limbs with a bone"),
+        ("bench_transfer.py", ["--quick", "--only", "self"], "Self-transfer"),
     ],  # fmt: skip
-    ids=["bench_track-bear", "bench_render", "bench_creatures", "bench_scene", "bench_recording"],
+    ids=["bench_track-bear", "bench_render", "bench_creatures", "bench_scene", "bench_recording", "bench_skeleton",
+         "bench_transfer"],
 )
 def test_benchmark_script_runs(script, args, expect):
     proc = subprocess.run(

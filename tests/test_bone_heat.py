@@ -13,7 +13,7 @@ from transfer4d.transfer.bone_heat import (
     limit_influences,
     point_segment_distances,
 )
-from transfer4d.transfer.fixtures import chain_skeleton, tube_mesh
+from transfer_fixtures import chain_skeleton, tube_mesh
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ import pytest
 
 from transfer4d.kinematics import axis_angle_to_matrix
 from transfer4d.transfer.embed import embed_skeleton
-from transfer4d.transfer.fixtures import pose_creature, spread_legs_head_down
 from transfer4d.transfer.prepare import align_target_candidates, prepare_target
+from transfer_fixtures import pose_creature, spread_legs_head_down
 
 # source in a camera-like frame: creature +y up → camera −y, looking at its side from 2.5 m
 CAMERA_FROM_CREATURE = np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]]) @ axis_angle_to_matrix(
@@ -77,7 +77,7 @@ def test_a_limb_ending_far_from_every_tip_of_the_target_is_reported():
     """A capsule has two tips (its ends): the legs reaching them are hosted, a third limb ending in the middle
     of the body is a part the target does not have."""
     from transfer4d.transfer.embed import _limbs_without_a_tip, _target_tips
-    from transfer4d.transfer.fixtures import tube_mesh
+    from transfer_fixtures import tube_mesh
 
     V, F = tube_mesh(length=2.0, radius=0.2)
     P = np.array([

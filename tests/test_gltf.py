@@ -5,16 +5,18 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from transfer4d.errors import InputError, ShapeError
-from transfer4d.io.gltf import GLTF_FROM_CAMERA, build_gltf, read_glb_summary, write_glb
+from transfer4d.io.gltf import GLTF_FROM_CAMERA, Skin, build_gltf, read_glb_summary, write_glb
 from transfer4d.kinematics import axis_angle_to_matrix, forward_kinematics
+from transfer4d.records import MotionSkeleton
 from transfer4d.transfer.bone_heat import bone_heat_weights, limit_influences
-from transfer4d.transfer.fixtures import bend_motion, chain_skeleton, tube_mesh
+from transfer_fixtures import bend_motion, chain_skeleton, tube_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 VALIDATOR = ROOT / "node_modules" / "gltf-validator"
@@ -33,17 +35,9 @@ def rig():
     L = bend_motion(T, 3, joint=1, max_angle=1.2)
     L[:, 0] = axis_angle_to_matrix(np.linspace(0, 0.5, T)[:, None] * np.array([0.0, 1.0, 0.0]))
     root = P[0] + np.linspace(0, 1, T)[:, None] * np.array([0.3, 0.0, 0.1])
-    return dict(
-        rest_vertices=V,
-        faces=F,
-        joint_names=("hip", "knee", "foot"),
-        joint_parents=parents,
-        rest_joint_positions=P,
-        local_rotations=L,
-        root_translations=root,
-        skin_joints=joints,
-        skin_weights=weights,
-    )
+    skeleton = MotionSkeleton(("hip", "knee", "foot"), parents, P, L, root,
+                              forward_kinematics(parents, P, L, root)[..., :3, 3])  # fmt: skip
+    return dict(vertices=V, faces=F, skeleton=skeleton, skin=Skin(joints, weights))
 
 
 @pytest.fixture(scope="module")
@@ -70,12 +64,12 @@ def test_khronos_validator_reports_no_errors(glb):
 def test_reimport_joints_weights_frames(glb, rig):
     s = read_glb_summary(glb)
     assert s["joint_count"] == 3 and s["joint_names"] == ["hip", "knee", "foot"]
-    assert s["vertex_count"] == rig["rest_vertices"].shape[0]
+    assert s["vertex_count"] == rig["vertices"].shape[0]
     assert np.allclose(s["weights"].sum(1), 1.0, atol=1e-6)
-    assert np.array_equal(s["joints"], rig["skin_joints"])
+    assert np.array_equal(s["joints"], rig["skin"].joints)
     assert s["frame_count"] == T and np.allclose(s["keyframe_times"], np.arange(T) / 30.0)
     assert s["channel_count"] == 2 * 3
-    rest_g = rig["rest_joint_positions"] @ GLTF_FROM_CAMERA.T
+    rest_g = rig["skeleton"].rest_joint_positions @ GLTF_FROM_CAMERA.T
     assert np.allclose(s["inverse_bind_matrices"][:, :3, 3], -rest_g, atol=1e-6)
     assert np.allclose(s["inverse_bind_matrices"][:, :3, :3], np.eye(3))
 
@@ -97,9 +91,8 @@ def test_node_hierarchy_reproduces_forward_kinematics(glb, rig):
         out = _accessor_array(gltf, blob, anim.samplers[ch.sampler].output)
         (rot if ch.target.path == "rotation" else tra)[ch.target.node] = np.asarray(out, dtype=np.float64)
     parent_of = {c: n for n, node in enumerate(gltf.nodes) for c in (node.children or [])}
-    world_ref = forward_kinematics(
-        rig["joint_parents"], rig["rest_joint_positions"], rig["local_rotations"], rig["root_translations"]
-    )
+    sk = rig["skeleton"]
+    world_ref = forward_kinematics(sk.joint_parents, sk.rest_joint_positions, sk.local_rotations, sk.root_translations)
     C = GLTF_FROM_CAMERA
     for t in range(T):
         world = {}
@@ -135,11 +128,11 @@ def test_quaternions_continuous_and_unit(glb):
 def test_errors(rig, tmp_path):
     with pytest.raises(InputError, match=r"\.glb"):
         write_glb(tmp_path / "x.gltf", **rig)
-    bad = dict(rig, skin_weights=rig["skin_weights"][:, :3])
+    bad = dict(rig, skin=Skin(rig["skin"].joints, rig["skin"].weights[:, :3]))
     with pytest.raises(ShapeError):
         build_gltf(**bad)
-    with pytest.raises(ShapeError):
-        build_gltf(**dict(rig, joint_names=("a", "b")))
+    with pytest.raises(ShapeError):  # the record refuses a skeleton whose names do not fit
+        replace(rig["skeleton"], joint_names=("a", "b"))
 
 
 _BLENDER_CHECK = """
@@ -173,6 +166,6 @@ def test_blender_imports_armature_weights_and_action(glb, rig, tmp_path):
     line = [x for x in run.stdout.splitlines() if x.startswith("RESULT")]
     assert line, run.stdout + run.stderr
     bones, verts, wmin, wmax, seconds = line[0].split()[1:]
-    assert int(bones) == 3 and int(verts) == rig["rest_vertices"].shape[0]
+    assert int(bones) == 3 and int(verts) == rig["vertices"].shape[0]
     assert abs(float(wmin) - 1) < 1e-5 and abs(float(wmax) - 1) < 1e-5
     assert abs(float(seconds) - (T - 1) / 30.0) < 1e-3

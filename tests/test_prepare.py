@@ -8,7 +8,6 @@ import trimesh
 
 from transfer4d.errors import InputError
 from transfer4d.kinematics import axis_angle_to_matrix
-from transfer4d.transfer.fixtures import segments_mesh, tube_mesh
 from transfer4d.transfer.medial import inside
 from transfer4d.transfer.prepare import (
     SOURCE_UP,
@@ -18,6 +17,7 @@ from transfer4d.transfer.prepare import (
     parse_rotation,
     prepare_target,
 )
+from transfer_fixtures import segments_mesh, tube_mesh
 
 
 def _rot_angle_deg(R):

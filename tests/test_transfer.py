@@ -216,3 +216,13 @@ def test_a_quiet_limb_without_a_part_keeps_its_joints(capture, monkeypatch):
     result = transfer(src, gt.vertices[0], gt.faces)
     assert "tail1" in result.motion.joint_names and result.embedding.joints_embedded_pct == 100.0
     assert "limbs_without_a_part_folded" not in result.report()["embedding"]  # stretch low: not even tried
+
+
+def test_folding_never_leaves_a_skeleton_without_a_bone():
+    """Regression (full suite, hexapod ant turn, 0.3.0): the fold of a stretching chain took every hosted joint but
+    the root, and bone heat refused the one-joint skeleton (ShapeError). Such a fold is not tried."""
+    from transfer4d.transfer.transfer import _fold_if_better, _Skinned
+
+    skinned = _Skinned(*([None] * 7), hosted=np.array([True, True, False, False]))
+    before = object()
+    assert _fold_if_better(None, None, None, skinned, [1], None, {}, before) == (skinned, before)

@@ -15,12 +15,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from transfer4d.artefacts import record_capture_path, save_npz, write_json
 from transfer4d.camera import backproject_pixels
 from transfer4d.errors import InputError
 from transfer4d.io.capture import write_capture_folder
-from transfer4d.records import Capture
+from transfer4d.kinematics import forward_kinematics
+from transfer4d.records import Capture, MotionSkeleton, Track
+from transfer4d.skeleton.skeleton import motion_skeleton_arrays
+from transfer4d.track.track import save_track
 from transfer4d.viewer.export import (
     VIEW_FROM_CAMERA,
     data_script,
@@ -47,9 +51,7 @@ def _sphere_centre(t: int, frames: int) -> np.ndarray:
 def _depth_frames(frames: int, H: int, W: int, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A sphere moving sideways above a floor plane: depth (T, H, W) metres and sphere masks (T, H, W)."""
     rows, cols = np.mgrid[0:H, 0:W].astype(np.float64)
-    d = np.stack(
-        [(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1], np.ones_like(rows)], -1
-    )  # z = 1 rays
+    d = np.stack([(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1], np.ones_like(rows)], -1)  # z = 1 rays
     with np.errstate(divide="ignore"):
         floor = np.where(d[..., 1] > 1e-6, FLOOR_Y / d[..., 1], 0.0)
     floor[floor > 4.0] = 0.0
@@ -97,9 +99,7 @@ def write_fixture_run(
     K = np.array([[0.9 * W, 0.0, W / 2 - 0.5], [0.0, 0.9 * W, H / 2 - 0.5], [0.0, 0.0, 1.0]])
     depth, masks = _depth_frames(frames, H, W, K)
     if capture:
-        cap = Capture(
-            depth_m=depth.astype(np.float32), K=K, frame_names=tuple(f"frame_{t:03d}" for t in range(frames))
-        )
+        cap = Capture(depth_m=depth.astype(np.float32), K=K, frame_names=tuple(f"frame_{t:03d}" for t in range(frames)))
         folder = write_capture_folder(out.parent / f"{out.name}_capture", cap)
         record_capture_path(out, folder)
     rows, cols = np.nonzero(masks[0])
@@ -114,33 +114,23 @@ def write_fixture_run(
         rel = vertices - c0
         traj[t] = _sphere_centre(t, frames) + rel * np.array([1.0, squash, 1.0])
     if track:
-        save_npz(
-            out / "track.npz",
-            {
-                "vertices": vertices.astype(np.float32),
-                "faces": faces.astype(np.int32),
-                "normals": np.tile(np.array([0, 0, -1.0], np.float32), (len(vertices), 1)),
-                "source_frame": np.int64(0),
-                "vertex_pixel": np.stack([rows, cols], 1).astype(np.int32),
-                "trajectory": traj.astype(np.float32),
-            },
-        )
+        save_track(out / "track.npz", Track(
+            vertices=vertices, faces=faces, normals=np.tile([0.0, 0.0, -1.0], (len(vertices), 1)), source_frame=0,
+            vertex_pixel=np.stack([rows, cols], 1), trajectory=traj, node_positions=np.zeros((0, 3)),
+            node_edges=np.zeros((0, 2), np.int64), node_rotations=np.zeros((frames, 0, 3, 3)),
+            node_translations=np.zeros((frames, 0, 3)),
+        ))  # fmt: skip
     if skeleton:
+        # root, head above it, two arms; the root turns about the camera axis (everything swings with it)
         rest = np.array([[0, 0, 0], [0, -0.2, 0], [0.2, 0.0, 0], [-0.2, 0.0, 0]]) + c0
-        jp = np.empty((frames, 4, 3))
-        for t in range(frames):
-            a = 0.8 * math.sin(2 * math.pi * t / frames)
-            jp[t] = rest - c0 + _sphere_centre(t, frames)
-            jp[t, 2] = jp[t, 0] + 0.2 * np.array([math.cos(a), math.sin(a), 0.0])
-        save_npz(
-            out / "skeleton.npz",
-            {
-                "joint_names": np.array(["root", "head", "arm_r", "arm_l"]),
-                "joint_parents": np.array([-1, 0, 0, 0], np.int32),
-                "joint_positions": jp.astype(np.float32),
-                "rest_joint_positions": rest.astype(np.float32),
-            },
-        )
+        parents = np.array([-1, 0, 0, 0])
+        local = np.tile(np.eye(3), (frames, 4, 1, 1))
+        swing = 0.8 * np.sin(2 * np.pi * np.arange(frames) / frames)
+        local[:, 0] = Rotation.from_rotvec(swing[:, None] * [0.0, 0.0, 1.0]).as_matrix()
+        root = np.stack([rest[0] - c0 + _sphere_centre(t, frames) for t in range(frames)])
+        joints = forward_kinematics(parents, rest, local, root)[..., :3, 3]
+        motion = MotionSkeleton(("root", "head", "arm_r", "arm_l"), parents, rest, local, root, joints)
+        save_npz(out / "skeleton.npz", motion_skeleton_arrays(motion))
     if glb:
         write_fixture_glb(out / "result.glb", frames=frames)
     if metrics:
@@ -163,15 +153,13 @@ def write_fixture_glb(path: Path, *, frames: int) -> Path:
     """A skinned, animated two-bone bar (a box 0.1 × 0.6 × 0.1 m, camera frame) bending over ``frames``."""
     import trimesh
 
-    from transfer4d.io.gltf import write_glb
+    from transfer4d.io.gltf import Skin, write_glb
 
     bar = trimesh.creation.box(extents=(0.1, 0.6, 0.1))
     bar = bar.subdivide().subdivide().subdivide()
     centre = np.array([0.0, 0.0, SPHERE_Z])
     v = np.asarray(bar.vertices) + centre
-    rest = (
-        np.array([[0.0, 0.3, 0.0], [0.0, 0.0, 0.0]]) + centre
-    )  # root at the bottom (y down), joint at the middle
+    rest = np.array([[0.0, 0.3, 0.0], [0.0, 0.0, 0.0]]) + centre  # root at the bottom (y down), joint at the middle
     upper = np.clip((centre[1] - v[:, 1]) / 0.1 + 0.5, 0.0, 1.0)  # 1 above the middle (smaller y)
     sj = np.tile(np.array([0, 1, 0, 0]), (len(v), 1))
     sw = np.stack([1 - upper, upper, np.zeros(len(v)), np.zeros(len(v))], 1)
@@ -180,19 +168,11 @@ def write_fixture_glb(path: Path, *, frames: int) -> Path:
         a = math.radians(80) * t / max(frames - 1, 1)
         L[t, 1] = [[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]]
     root = np.tile(rest[0], (frames, 1))
-    return write_glb(
-        path,
-        rest_vertices=v,
-        faces=np.asarray(bar.faces),
-        joint_names=("root", "mid"),
-        joint_parents=np.array([-1, 0]),
-        rest_joint_positions=rest,
-        local_rotations=L,
-        root_translations=root,
-        skin_joints=sj,
-        skin_weights=sw,
-        fps=30.0,
+    parents = np.array([-1, 0])
+    skeleton = MotionSkeleton(
+        ("root", "mid"), parents, rest, L, root, forward_kinematics(parents, rest, L, root)[..., :3, 3]
     )
+    return write_glb(path, v, np.asarray(bar.faces), skeleton, Skin(sj, sw), fps=30.0)
 
 
 @pytest.fixture(scope="module")
@@ -226,15 +206,11 @@ def test_point_clouds_capped_stable_and_on_the_depth():
     cols = points[:, 0] / points[:, 2] * K[0, 0] + K[0, 2]
     rows = points[:, 1] / points[:, 2] * K[1, 1] + K[1, 2]
     np.testing.assert_allclose(cols, np.rint(cols), atol=1e-4)  # back-projected pixel centres
-    np.testing.assert_allclose(
-        points, backproject_pixels(np.rint(rows), np.rint(cols), points[:, 2], K), atol=1e-6
-    )
+    np.testing.assert_allclose(points, backproject_pixels(np.rint(rows), np.rint(cols), points[:, 2], K), atol=1e-6)
     assert np.all(cols[200:] >= 14.5)  # no point from the empty half
     crop = (np.array([-1.0, -1.0, 0.5]), np.array([0.0, 1.0, 1.5]))  # left half of the image only
     points, counts, _ = sample_point_clouds(depth, K, max_points=10_000, crop=crop)
-    assert (
-        np.all(points[:, 0] <= 0.0) and counts[0] == 20 * 16 and counts[2] == 20
-    )  # the column at x = 0 stays
+    assert np.all(points[:, 0] <= 0.0) and counts[0] == 20 * 16 and counts[2] == 20  # the column at x = 0 stays
 
 
 def _plane_grid(H: int, W: int, *, gap_col: int | None = None):

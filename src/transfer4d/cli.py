@@ -15,7 +15,7 @@ import click
 from transfer4d import __version__
 from transfer4d.errors import InputError
 
-COMMANDS = ("info", "import", "synth", "track", "skeleton", "transfer", "run", "view", "demo", "bench")
+COMMANDS = ("info", "import", "synth", "track", "skeleton", "transfer", "run", "batch", "view", "demo", "bench")
 #: Commands whose module name differs from the command's (``import`` is a Python keyword).
 MODULES = {"import": "import_recording"}
 
@@ -50,7 +50,9 @@ def _one_line(message: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Entry point: user mistakes (``InputError``) print one line and exit 2, never a traceback."""
     try:
-        cli.main(args=argv, prog_name="t4d", standalone_mode=False)
+        status = cli.main(args=argv, prog_name="t4d", standalone_mode=False)
+        if isinstance(status, int) and status:  # a command's own exit status (click returns it here)
+            return status
     except InputError as exc:
         click.echo(f"t4d: error: {exc}", err=True)
         return 2

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import multiprocessing
 import resource
 import shutil
 import subprocess
@@ -34,7 +33,6 @@ import sys
 import time
 import traceback
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -346,51 +344,33 @@ def _failed_row(spec: SequenceSpec, error: str) -> dict:
     return {**_spec_fields(spec), "status": "failed", "error": error, "per_frame": {}}
 
 
+def _run_sequence_task(task: tuple[SequenceSpec, Path]) -> dict:
+    return run_sequence(*task)
+
+
 def run_suite(
     specs: list[SequenceSpec],
     bench_dir: Path,
     *,
     jobs: int = 1,
+    executor=None,
     on_done: Callable[[dict], None] | None = None,
 ) -> list[dict]:
-    """Run every sequence, each in a fresh worker process, ``jobs`` at a time; rows in ``specs`` order.
+    """Run every sequence on ``executor`` (``batch.executor``; default: a local pool of ``jobs`` processes, a
+    fresh one per sequence); rows in ``specs`` order. A sequence whose worker dies (killed, out of memory) gets a
+    ``failed`` row; the others go on."""
+    from transfer4d.batch.executor import PoolExecutor
 
-    A worker that dies (killed, out of memory) gives that sequence a ``failed`` row; the others go on.
-    """
     bench_dir = Path(bench_dir)
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise ValueError("benchmark sequence names must be unique")
+    executor = executor or PoolExecutor(workers=jobs)
     rows: dict[str, dict] = {}
-    pending = list(specs)
-    while pending:
-        ctx = multiprocessing.get_context("spawn")
-        broken = False
-        with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=ctx, max_tasks_per_child=1) as pool:
-            futures = {pool.submit(run_sequence, spec, bench_dir): spec for spec in pending}
-            for future in as_completed(futures):
-                spec = futures[future]
-                try:
-                    row = future.result()
-                except Exception as exc:  # noqa: BLE001 — BrokenProcessPool and the like
-                    if type(exc).__name__ == "BrokenProcessPool":
-                        broken = True
-                        continue
-                    row = _failed_row(spec, f"worker: {type(exc).__name__}: {exc}")
-                rows[spec.name] = row
-                if on_done is not None:
-                    on_done(row)
-        pending = [s for s in pending if s.name not in rows]
-        if broken and pending:
-            # The pool broke: run the rest one per pool so that only the sequence that kills its worker fails.
-            for spec in pending:
-                with ProcessPoolExecutor(max_workers=1, mp_context=ctx, max_tasks_per_child=1) as pool:
-                    try:
-                        row = pool.submit(run_sequence, spec, bench_dir).result()
-                    except Exception as exc:  # noqa: BLE001
-                        row = _failed_row(spec, f"worker process died: {type(exc).__name__}: {exc}")
-                rows[spec.name] = row
-                if on_done is not None:
-                    on_done(row)
-            pending = []
+    for (spec, _), row in executor.map_unordered(_run_sequence_task, [(spec, bench_dir) for spec in specs]):
+        if isinstance(row, BaseException):
+            row = _failed_row(spec, f"worker: {type(row).__name__}: {row}")
+        rows[spec.name] = row
+        if on_done is not None:
+            on_done(row)
     return [rows[s.name] for s in specs]

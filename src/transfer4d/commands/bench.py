@@ -1,7 +1,8 @@
-"""``t4d bench [--suite quick|full|tiny|real|real-color|real-tiny] [--anime-dir DIR] [--jobs N] -o BENCH``:
-the evaluation protocol.
+"""``t4d bench [--suite quick|full|tiny|real|real-color|real-tiny] [--anime-dir DIR] [--jobs N] [--engine dask]
+[--scheduler ADDRESS] -o BENCH``: the evaluation protocol.
 
-Runs every sequence of the suite (each in its own process, ``--jobs`` at a time) into ``BENCH/seq/<name>/`` and
+Runs every sequence of the suite (each in its own process, ``--jobs`` at a time, or on Dask: ``batch.executor``)
+into ``BENCH/seq/<name>/`` and
 writes ``BENCH/results.csv``, ``BENCH/summary.md``, ``BENCH/report.html`` and ``BENCH/bench.json``.
 """
 
@@ -69,6 +70,15 @@ def machine_description() -> str:
     help="Sequences run in parallel, each in its own process. Default: number of CPU cores.",
 )
 @click.option(
+    "--engine",
+    type=click.Choice(["pool", "dask"]),
+    default="pool",
+    show_default=True,
+    help="Where sequences run: local processes, or Dask distributed (a local cluster of --jobs workers, or "
+    "--scheduler).",
+)
+@click.option("--scheduler", default=None, metavar="ADDRESS", help="A running Dask scheduler (tcp://HOST:8786).")
+@click.option(
     "--only",
     default=None,
     help="Run only sequences whose name contains one of these (comma-separated) texts.",
@@ -79,7 +89,7 @@ def machine_description() -> str:
     help="Do not run anything: rebuild the report from BENCH/seq/*/bench_row.json.",
 )
 @out_option("Benchmark folder (results.csv, summary.md, report.html, seq/<name>/).")
-def command(suite_name, anime_dir, anime_frames, jobs, only, report_only, out) -> None:
+def command(suite_name, anime_dir, anime_frames, jobs, engine, scheduler, only, report_only, out) -> None:
     """Run the benchmark suite and write BENCH/results.csv, BENCH/summary.md and BENCH/report.html."""
     from transfer4d.bench.report import write_report
     from transfer4d.bench.runner import ROW_FILE, run_suite
@@ -127,13 +137,20 @@ def command(suite_name, anime_dir, anime_frames, jobs, only, report_only, out) -
         except ArtefactError:
             pass
     else:
-        click.echo(f"bench: {len(specs)} sequence(s), --jobs {jobs} → {out}")
+        from transfer4d.batch.executor import make_executor
+
+        executor = make_executor("dask" if scheduler else engine, scheduler=scheduler, workers=jobs)
+        meta["engine"] = executor.describe()
+        click.echo(f"bench: {len(specs)} sequence(s) on {executor.describe()} → {out}")
 
         def done(row: dict) -> None:
             extra = f" — {row.get('error')}" if row.get("error") else ""
             click.echo(f"  {row['name']}: {row['status']} ({row.get('total_s') or 0:.0f} s){extra}")
 
-        rows = run_suite(specs, out, jobs=jobs, on_done=done)
+        try:
+            rows = run_suite(specs, out, executor=executor, on_done=done)
+        finally:
+            executor.close()
         meta["wall_s"] = time.perf_counter() - start
     meta.setdefault("wall_s", 0.0)
     write_json(out / "bench.json", {"meta": meta, "rows": rows})

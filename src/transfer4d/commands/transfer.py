@@ -17,7 +17,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from transfer4d.artefacts import load_npz, record_capture_path, recorded_capture_path, write_json
+from transfer4d.artefacts import record_capture_path, recorded_capture_path, write_json
 from transfer4d.commands._common import POSITIVE, prepare_out
 from transfer4d.errors import ArtefactError, InputError
 
@@ -60,11 +60,11 @@ def _source_skeleton(out: Path, from_gt: Path | None, source_frame: int | None):
 
     skeleton = load_motion_skeleton(path)
     frame, fps = source_frame, 30.0
-    track = out / "track.npz"
-    if track.is_file():
-        stored = load_npz(track)
-        frame = int(stored.get("source_frame", 0)) if frame is None else frame
-        fps = float(stored.get("fps", 30.0))
+    if (out / "track.npz").is_file():
+        from transfer4d.track.track import read_track_timing
+
+        stored_frame, fps = read_track_timing(out / "track.npz")
+        frame = stored_frame if frame is None else frame
     frame = 0 if frame is None else frame
     try:
         capture = recorded_capture_path(out)

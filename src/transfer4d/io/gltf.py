@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import logging
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from transfer4d.artefacts import atomic_path
 from transfer4d.errors import InputError, ShapeError
+from transfer4d.records import MotionSkeleton
 
 log = logging.getLogger(__name__)
 
@@ -74,30 +76,33 @@ class _Blob:
         return len(self.gltf.accessors) - 1
 
 
+@dataclass(frozen=True)
+class Skin:
+    """Four joint influences per vertex, as glTF stores a skin.
+
+    joints  : (V, 4) int — joint indices (unused slots 0)
+    weights : (V, 4) float — rows sum to 1
+    """
+
+    joints: np.ndarray
+    weights: np.ndarray
+
+
 def build_gltf(
-    *,
-    rest_vertices: np.ndarray,
+    vertices: np.ndarray,
     faces: np.ndarray,
-    joint_names: tuple[str, ...],
-    joint_parents: np.ndarray,
-    rest_joint_positions: np.ndarray,
-    local_rotations: np.ndarray,
-    root_translations: np.ndarray,
-    skin_joints: np.ndarray,
-    skin_weights: np.ndarray,
+    skeleton: MotionSkeleton,
+    skin: Skin,
+    *,
     fps: float = 30.0,
     name: str = "transfer4d",
 ):
     """Build a ``pygltflib.GLTF2`` (binary blob attached) with mesh, skin and one animation.
 
-    rest_vertices        : (V, 3) metres, camera frame, rest pose
-    faces                : (F, 3) int
-    joint_parents        : (J,) root first
-    rest_joint_positions : (J, 3) metres, camera frame
-    local_rotations      : (T, J, 3, 3)
-    root_translations    : (T, 3) metres, camera frame
-    skin_joints          : (V, 4) int — joint indices (unused slots 0)
-    skin_weights         : (V, 4) float — rows sum to 1
+    vertices : (V, 3) metres, camera frame, rest pose
+    faces    : (F, 3) int
+    skeleton : the joints and their motion (camera frame), root first
+    skin     : the four influences of each vertex
     """
     from pygltflib import (
         GLTF2,
@@ -115,21 +120,17 @@ def build_gltf(
         Skin,
     )
 
-    Vr = np.asarray(rest_vertices, dtype=np.float64)
+    Vr = np.asarray(vertices, dtype=np.float64)
     Fc = np.asarray(faces, dtype=np.int64)
-    parents = np.asarray(joint_parents, dtype=np.int64)
-    rest = np.asarray(rest_joint_positions, dtype=np.float64)
-    L = np.asarray(local_rotations, dtype=np.float64)
-    root_t = np.asarray(root_translations, dtype=np.float64)
-    sj = np.asarray(skin_joints)
-    sw = np.asarray(skin_weights, dtype=np.float64)
+    parents = np.asarray(skeleton.joint_parents, dtype=np.int64)
+    rest = np.asarray(skeleton.rest_joint_positions, dtype=np.float64)
+    L = np.asarray(skeleton.local_rotations, dtype=np.float64)
+    root_t = np.asarray(skeleton.root_translations, dtype=np.float64)
+    joint_names = skeleton.joint_names
+    sj = np.asarray(skin.joints)
+    sw = np.asarray(skin.weights, dtype=np.float64)
     T, J = L.shape[:2]
     nV = Vr.shape[0]
-    if rest.shape != (J, 3) or parents.shape != (J,) or root_t.shape != (T, 3) or len(joint_names) != J:
-        raise ShapeError(
-            f"skeleton arrays disagree: rest {rest.shape}, parents {parents.shape}, "
-            f"rotations {L.shape}, root {root_t.shape}, names {len(joint_names)}"
-        )
     if sj.shape != (nV, 4) or sw.shape != (nV, 4):
         raise ShapeError(f"skin_joints and skin_weights must be (V={nV}, 4), got {sj.shape}, {sw.shape}")
     if J > 65535:
@@ -231,12 +232,14 @@ def build_gltf(
     return gltf
 
 
-def write_glb(path: str | os.PathLike, **kwargs) -> Path:
+def write_glb(
+    path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray, skeleton: MotionSkeleton, skin: Skin, **kwargs
+) -> Path:
     """Write a skinned, animated ``.glb`` (arguments as ``build_gltf``), atomically."""
     path = Path(path)
     if path.suffix.lower() != ".glb":
         raise InputError(f"{path}: the result must be a .glb file")
-    gltf = build_gltf(**kwargs)
+    gltf = build_gltf(vertices, faces, skeleton, skin, **kwargs)
     with atomic_path(path) as tmp:
         gltf.save_binary(str(tmp))
     log.info("wrote %s", path)

@@ -249,14 +249,8 @@ def save_skeleton(
     """
     import json
 
-    ms = result.skeleton
     arrays = {
-        "joint_names": np.asarray(ms.joint_names, dtype=np.str_),
-        "joint_parents": np.asarray(ms.joint_parents, dtype=np.int64),
-        "rest_joint_positions": ms.rest_joint_positions,
-        "local_rotations": ms.local_rotations,
-        "root_translations": ms.root_translations,
-        "joint_positions": ms.joint_positions,
+        **motion_skeleton_arrays(result.skeleton),
         "joint_is_helper": result.motion.is_helper,
         "joint_skin_weights": result.motion.joint_skin_weights,
         "bone_vertex_labels": result.tree.vertex_bone,
@@ -273,6 +267,18 @@ def save_skeleton(
         "settings_json": np.asarray(json.dumps(asdict(settings) if settings else {})),
     }
     return save_npz(path, arrays)
+
+
+def motion_skeleton_arrays(ms: MotionSkeleton) -> dict[str, np.ndarray]:
+    """The ``SKELETON_KEYS`` arrays of a ``MotionSkeleton`` (what ``load_motion_skeleton`` reads back)."""
+    return {
+        "joint_names": np.asarray(ms.joint_names, dtype=np.str_),
+        "joint_parents": np.asarray(ms.joint_parents, dtype=np.int64),
+        "rest_joint_positions": ms.rest_joint_positions,
+        "local_rotations": ms.local_rotations,
+        "root_translations": ms.root_translations,
+        "joint_positions": ms.joint_positions,
+    }
 
 
 def motion_skeleton_from_arrays(arrays: dict, *, source: str = "skeleton.npz") -> MotionSkeleton:

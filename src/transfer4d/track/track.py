@@ -313,8 +313,9 @@ def save_track(path, tr: Track, *, graph: DeformationGraph | None = None):
     return save_npz(path, track_arrays(tr, graph))
 
 
-def load_track(path) -> Track:
-    """Read ``track.npz`` into a ``records.Track`` (float64 / int64 in memory).
+def load_track(path, *, trajectory_dtype=np.float64) -> Track:
+    """Read ``track.npz`` into a ``records.Track`` (float64 / int64 in memory; ``trajectory_dtype=np.float32``
+    keeps the bulk trajectory as stored, for readers that only show it).
 
     ``ArtefactError`` names the file on a missing key or inconsistent shapes.
     """
@@ -329,7 +330,7 @@ def load_track(path) -> Track:
             normals=np.asarray(a["normals"], dtype=np.float64),
             source_frame=int(a["source_frame"]),
             vertex_pixel=np.asarray(a["vertex_pixel"], dtype=np.int64),
-            trajectory=np.asarray(a["trajectory"], dtype=np.float64),
+            trajectory=np.asarray(a["trajectory"], dtype=trajectory_dtype),
             node_positions=np.asarray(a["node_positions"], dtype=np.float64),
             node_edges=np.asarray(a["node_edges"], dtype=np.int64),
             node_rotations=np.asarray(a["node_rotations"], dtype=np.float64),
@@ -340,6 +341,19 @@ def load_track(path) -> Track:
         raise ArtefactError(f"{path}: inconsistent track arrays ({exc})") from None
     _check_track_values(track, path)
     return track
+
+
+def read_track_timing(path) -> tuple[int, float]:
+    """(source frame, frames per second) of ``track.npz``, without reading its bulk arrays."""
+    from transfer4d.artefacts import load_npz
+    from transfer4d.errors import ArtefactError
+
+    bulk = tuple(k for k in TRACK_KEYS if k not in ("source_frame", "fps")) + ("vertex_nodes", "vertex_weights")
+    a = load_npz(path, required=("source_frame",), skip=bulk)
+    fps = float(a["fps"]) if "fps" in a else 30.0  # written since 0.3.0
+    if not (np.isfinite(fps) and fps > 0) or int(a["source_frame"]) < 0:
+        raise ArtefactError(f"{path}: fps {fps} or source_frame {int(a['source_frame'])} is not valid")
+    return int(a["source_frame"]), fps
 
 
 def _check_track_values(tr: Track, path) -> None:

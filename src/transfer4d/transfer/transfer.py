@@ -85,6 +85,7 @@ class TransferResult:
     kept_joints  : (J_kept,) int64 — source joint index of each of ``motion``'s joints
     vertices     : (T, V, 3) float64 — retargeted mesh per frame (prepared vertex order)
     seconds      : wall time per step
+    stretch      : ``EdgeStretch`` of ``vertices`` against the rest mesh, when the fold step measured it (else None)
     """
 
     prepared: PreparedTarget
@@ -97,6 +98,7 @@ class TransferResult:
     kept_joints: np.ndarray
     vertices: np.ndarray
     seconds: dict = field(default_factory=dict)
+    stretch: object = None
 
     @property
     def faces(self) -> np.ndarray:
@@ -113,27 +115,18 @@ class TransferResult:
 
     def write_glb(self, path, *, fps: float = 30.0):
         """Export the skinned, animated target as ``path`` (.glb, atomic); returns the path."""
-        from transfer4d.io.gltf import write_glb
+        from transfer4d.io.gltf import Skin, write_glb
 
-        return write_glb(
-            path,
-            rest_vertices=self.rest_vertices,
-            faces=self.faces,
-            joint_names=self.motion.joint_names,
-            joint_parents=self.motion.joint_parents,
-            rest_joint_positions=self.motion.rest_joint_positions,
-            local_rotations=self.motion.local_rotations,
-            root_translations=self.motion.root_translations,
-            skin_joints=self.skin_joints,
-            skin_weights=self.skin_weights,
-            fps=fps,
-        )
+        skin = Skin(self.skin_joints, self.skin_weights)
+        return write_glb(path, self.rest_vertices, self.faces, self.motion, skin, fps=fps)
 
     def plausibility(self) -> dict:
         """Edge stretch of the animated target against its bind pose (``metrics.transfer.stretch_metrics``)."""
         from transfer4d.metrics.transfer import edge_stretch, stretch_metrics
 
-        stretch = edge_stretch(self.rest_vertices, self.faces, self.vertices)
+        stretch = self.stretch
+        if stretch is None:
+            stretch = edge_stretch(self.rest_vertices, self.faces, self.vertices)
         return stretch_metrics(stretch, dominant_joints(self.skin_joints, self.skin_weights), self.motion.joint_names)
 
     def report(self) -> dict:
@@ -231,7 +224,7 @@ def transfer(
 
     skinned = _skin_and_retarget(source, aligned, embedding, embedding.embedded, settings, seconds)
     advance()
-    skinned = _fold_limbs_without_a_part(source, aligned, embedding, skinned, settings, seconds)
+    skinned, stretch = _fold_limbs_without_a_part(source, aligned, embedding, skinned, settings, seconds)
     advance()
     unhosted = np.flatnonzero(~skinned.hosted)
     embedding.report["not_embedded"] = [int(j) for j in unhosted]
@@ -251,6 +244,7 @@ def transfer(
         kept_joints=skinned.kept,
         vertices=skinned.vertices,
         seconds=seconds,
+        stretch=stretch,
     )
 
 
@@ -311,6 +305,8 @@ def _fold_if_better(source, aligned, embedding, skinned, chain, settings, second
     cuts the worst-frame stretch p99 by ``FOLD_GAIN``, else (``skinned``, ``before``: its ``EdgeStretch``)."""
     hosted = skinned.hosted.copy()
     hosted[chain] = False
+    if hosted.sum() < 2:  # a skeleton needs a bone: never fold every limb into the root
+        return skinned, before
     folded = _skin_and_retarget(source, aligned, embedding, hosted, settings, seconds)
     after = _stretch(aligned, folded)
     names = [source.joint_names[j] for j in chain]
@@ -339,22 +335,24 @@ def _worst_leaf_chain(source, skinned: _Skinned, stretch) -> list[int]:
     return chain
 
 
-def _fold_limbs_without_a_part(source, aligned, embedding, skinned: _Skinned, settings, seconds) -> _Skinned:
-    """``skinned``, or the same with limbs folded into their ancestors where that is clearly more plausible
+def _fold_limbs_without_a_part(source, aligned, embedding, skinned: _Skinned, settings, seconds):
+    """(``skinned``, or the same with limbs folded into their ancestors where that is clearly more plausible
     (worst-frame stretch p99 lower by ``FOLD_GAIN``), tried only when the stretch is above ``STRETCH_WARN``:
 
     1. the limbs that end far from every target tip (a trunk laid through a wolf's chest tears the target when it
        moves; one that sits quietly inside costs nothing and keeps its joints);
     2. then the end of the chain that dominates the spiked vertices, when it is an unbranched leaf chain (a trunk
-       that did reach the wolf's snout, and crumples its head when it swings).
+       that did reach the wolf's snout, and crumples its head when it swings);
+
+    and the ``EdgeStretch`` of the one returned, None when folding is off (the metrics compute it then).
     """
     from transfer4d.metrics.transfer import STRETCH_WARN
 
     if not settings.merge_unembedded:
-        return skinned
+        return skinned, None
     before = _stretch(aligned, skinned)  # carried along: each result's stretch is computed once
     if before.p99_worst <= STRETCH_WARN:
-        return skinned
+        return skinned, before
     limbs = embedding.report.get("limbs_without_a_tip", [])
     if limbs:
         chain = sorted({j for limb in limbs for j in limb})
@@ -367,7 +365,7 @@ def _fold_limbs_without_a_part(source, aligned, embedding, skinned: _Skinned, se
         skinned, before = _fold_if_better(source, aligned, embedding, skinned, chain, settings, seconds, before)
         if skinned is not kept:
             embedding.report["stretching_chain_folded"] = [source.joint_names[j] for j in chain]
-    return skinned
+    return skinned, before
 
 
 FOLD_GAIN = 1.15  # folding limbs costs joints: it must cut the worst-frame stretch p99 by this factor

@@ -31,11 +31,12 @@ from pathlib import Path
 import numpy as np
 
 from transfer4d.errors import InputError, ShapeError
+from transfer4d.io.gltf import GLTF_FROM_CAMERA
 
 log = logging.getLogger(__name__)
 
-#: camera frame → glTF / three.js frame (rotation by 180° about x), as in ``transfer4d.io.gltf``.
-VIEW_FROM_CAMERA = np.diag([1.0, -1.0, -1.0])
+#: camera frame → glTF / three.js frame (rotation by 180° about x): the one of ``transfer4d.io.gltf``.
+VIEW_FROM_CAMERA = GLTF_FROM_CAMERA
 _FLIP = np.diag(VIEW_FROM_CAMERA)
 DEFAULT_MAX_POINTS = 30_000
 DEFAULT_MAX_MESH_VERTICES = 30_000
@@ -275,160 +276,161 @@ def export_viewer_data(
     max_mesh_vertices : tracked-mesh cap (decimated on its pixel grid above it)
     returns           : ``ViewerData``; ``meta["missing"]`` lists human-readable notes on what is absent
     """
-    from transfer4d.artefacts import load_npz, read_json, recorded_capture_path
-    from transfer4d.io.capture import read_capture
-
     out = Path(out_dir)
     if not out.is_dir():
         raise InputError(f"{out}: no such output folder")
     data = ViewerData()
     meta = data.meta
-    meta.update(
-        version=DATA_FORMAT_VERSION, title=out.resolve().name, fps=DEFAULT_FPS, missing=[], frames=0, has={}
-    )
+    meta.update(version=DATA_FORMAT_VERSION, title=out.resolve().name, fps=DEFAULT_FPS, missing=[], frames=0)
     missing: list[str] = meta["missing"]
-    frame_counts: list[int] = []
-
-    # ---- tracked mesh (camera frame in the file)
-    track = None
-    try:
-        track = load_npz(out / "track.npz", required=("vertices", "faces", "trajectory"))
-    except InputError as exc:
-        missing.append(f"track.npz: {_why(exc)} — run `t4d track` (tracked source mesh)")
-    if track is not None and "fps" in track:  # the recording's rate (track.npz since 0.3.0)
-        meta["fps"] = float(np.asarray(track["fps"]).reshape(-1)[0])
-    # ---- skeleton
-    skel = None
-    try:
-        skel = load_npz(out / "skeleton.npz", required=("joint_names", "joint_parents", "joint_positions"))
-    except InputError as exc:
-        missing.append(f"skeleton.npz: {_why(exc)} — run `t4d skeleton` (motion skeleton)")
-    # ---- capture
-    capture = None
-    try:
-        capture_path = recorded_capture_path(out)
-        info = read_json(out / "capture.json")
-        kwargs = {k: info[k] for k in ("intrinsics", "depth_scale") if info.get(k) is not None}
-        capture = read_capture(capture_path, **kwargs)
-        meta["capture"] = str(capture_path)
-    except (InputError, KeyError, TypeError) as exc:
-        if not (out / "capture.json").is_file():
-            missing.append("capture.json: not found (input depth frames; every stage writes it)")
-        else:
-            missing.append(f"capture: {exc} (input depth frames)")
-
-    traj = None
+    track, skeleton, capture = _read_track(out, missing), _read_skeleton(out, missing), _read_capture(out, missing)
     if track is not None:
-        traj = np.asarray(track["trajectory"])  # (T, V, 3), float32 on disk: kept as is (it can be large)
-        if traj.ndim != 3 or traj.shape[2] != 3 or traj.shape[1] != len(track["vertices"]):
-            missing.append(f"track.npz: trajectory has shape {traj.shape}, expected (T, V, 3)")
-            track = traj = None
-    keep = faces = None
-    if traj is not None:  # decimate first: the box, the crop and the data then only touch what is shown
-        keep, faces = decimate_grid_mesh(
-            track["vertices"], track["faces"], track.get("vertex_pixel"), max_vertices=max_mesh_vertices
-        )
-        source_vertices = traj.shape[1]
-        traj = traj[:, keep]
-    joints = None
-    if skel is not None:
-        joints = np.asarray(skel["joint_positions"], dtype=np.float64)
-        parents = np.asarray(skel["joint_parents"], dtype=np.int64).reshape(-1)
-        if joints.ndim != 3 or joints.shape[1:] != (len(parents), 3):
-            missing.append(
-                f"skeleton.npz: joint_positions has shape {joints.shape}, expected (T, J={len(parents)}, 3)"
-            )
-            skel = joints = None
+        meta["fps"] = track.fps
+    mesh = _decimated_mesh(track, max_mesh_vertices) if track is not None else None
+    joints = skeleton.joint_positions if skeleton is not None else None
+    traj = mesh[0] if mesh is not None else None
 
-    # ---- the scene box (camera frame) and the crop for the point clouds
-    crop = None
-    object_box = None  # camera frame, unpadded
+    # the scene box (camera frame), and the crop of the point clouds around the tracked object
+    crop = object_box = None
     if traj is not None or joints is not None:
         object_box = lo_c, hi_c = scene_box([a for a in (traj, joints) if a is not None], pad=0.0)
         margin = max(0.25 * float(np.linalg.norm(hi_c - lo_c)), 0.1)
         crop = (lo_c - margin, hi_c + margin)
-
-    points = counts = None
-    if capture is not None:
-        points, counts, candidates = sample_point_clouds(
-            capture.depth_m, capture.K, max_points=max_points, crop=crop
-        )
-        frame_counts.append(capture.num_frames)
-        if points.shape[0] == 0:
-            missing.append("capture: no depth reading near the tracked object in any frame")
-        H, W = capture.image_size
-        meta["capture_info"] = {
-            "frames": capture.num_frames,
-            "width": W,
-            "height": H,
-            "fx": float(capture.K[0, 0]),
-            "max_points": max_points,
-        }
-
+    clouds = sample_point_clouds(capture.depth_m, capture.K, max_points=max_points, crop=crop) if capture else None
+    points = clouds[0] if clouds is not None else None
     boxes = [scene_box([a], pad=0.0) for a in (traj, joints, points) if a is not None and a.size]
     lo, hi = scene_box([_view_corners(*b) for b in boxes])
     meta["box"] = {"lo": lo.tolist(), "hi": hi.tolist()}
     # the grid goes under the object's lowest point over the sequence (its feet; view y = −camera y)
     meta["floor_y"] = float(-object_box[1][1]) if object_box is not None else float(lo[1])
 
-    if points is not None and points.shape[0]:
-        data.blobs["points"] = quantize(to_view(points), lo, hi).tobytes()
-        offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        data.blobs["point_offsets"] = offsets.astype(np.uint32).tobytes()
-        data.blobs["point_counts"] = counts.astype(np.uint32).tobytes()
-        z = points[:, 2]
-        z_lo, z_hi = np.percentile(z, [1, 99]) if len(z) else (0.0, 1.0)
-        stride = math.sqrt(max(1.0, candidates.sum() / max(1, counts.sum())))  # pixels between kept points
-        meta["points"] = {
-            "frames": len(counts),
-            "total": int(counts.sum()),
-            "max_per_frame": int(counts.max()),
-            "mean_per_frame": float(np.mean(counts)),
-            "depth_range_m": [float(z_lo), float(max(z_hi, z_lo + 1e-3))],
-            # a bit less than the spacing of the kept points, so the tracked mesh shows between them
-            "point_size_m": float(np.median(z) / capture.K[0, 0] * stride * 0.8),
-        }
-
-    if traj is not None:
-        data.blobs["mesh_positions"] = quantize(to_view(traj), lo, hi).tobytes()
-        data.blobs["mesh_faces"] = faces.astype(np.uint32).tobytes()
+    frame_counts = []
+    if clouds is not None:
+        frame_counts.append(capture.num_frames)
+        _pack_points(data, capture, clouds, lo, hi, max_points)
+    if mesh is not None:
         frame_counts.append(traj.shape[0])
-        meta["mesh"] = {
-            "frames": traj.shape[0],
-            "vertices": len(keep),
-            "faces": len(faces),
-            "source_vertices": int(source_vertices),
-            "source_faces": len(track["faces"]),
-            "source_frame": int(track["source_frame"]) if "source_frame" in track else 0,
-        }
-
-    if joints is not None:
-        data.blobs["joint_positions"] = to_view(joints).astype(np.float32).tobytes()
-        data.blobs["joint_parents"] = parents.astype(np.int32).tobytes()
+        _pack_mesh(data, track, mesh, lo, hi)
+    if skeleton is not None:
         frame_counts.append(joints.shape[0])
-        meta["skeleton"] = {
-            "frames": joints.shape[0],
-            "joints": len(parents),
-            "names": [str(n) for n in np.asarray(skel["joint_names"]).reshape(-1)],
-        }
-        if "fps" in skel:
-            meta["fps"] = float(np.asarray(skel["fps"]).reshape(-1)[0])
+        data.blobs["joint_positions"] = to_view(joints).astype(np.float32).tobytes()
+        data.blobs["joint_parents"] = skeleton.joint_parents.astype(np.int32).tobytes()
+        meta["skeleton"] = {"frames": joints.shape[0], "joints": len(skeleton.joint_parents),
+                            "names": list(skeleton.joint_names)}  # fmt: skip
+    _pack_glb(data, out / "result.glb")
+    meta["frames"] = max(frame_counts) if frame_counts else 0
+    meta["series"], meta["scalars"] = _metrics(out, meta["frames"], missing)
+    meta["has"] = {
+        "points": "points" in data.blobs,
+        "mesh": "mesh_positions" in data.blobs,
+        "skeleton": "joint_positions" in data.blobs,
+        "glb": "glb" in data.blobs,
+    }
+    return data
 
-    # ---- the result (glTF, already +Y up)
-    glb = out / "result.glb"
-    if glb.is_file():
-        raw = glb.read_bytes()
-        if raw[:4] == b"glTF":
-            data.blobs["glb"] = raw
-            meta["glb"] = {"file": glb.name, "bytes": len(raw)}
-        else:
-            missing.append("result.glb: not a binary glTF file")
-    else:
-        missing.append("result.glb: not found — run `t4d transfer` (animated target mesh)")
 
-    # ---- metrics
-    frames = max(frame_counts) if frame_counts else 0
-    meta["frames"] = frames
+def _read_track(out: Path, missing: list[str]):
+    """The tracked source mesh (``records.Track``, trajectory kept float32 as stored: it can be large), or None."""
+    from transfer4d.track.track import load_track
+
+    try:
+        return load_track(out / "track.npz", trajectory_dtype=np.float32)
+    except InputError as exc:
+        missing.append(f"track.npz: {_why(exc)} — run `t4d track` (tracked source mesh)")
+        return None
+
+
+def _read_skeleton(out: Path, missing: list[str]):
+    """The motion skeleton (``records.MotionSkeleton``), or None."""
+    from transfer4d.skeleton.skeleton import load_motion_skeleton
+
+    try:
+        return load_motion_skeleton(out / "skeleton.npz")
+    except InputError as exc:
+        missing.append(f"skeleton.npz: {_why(exc)} — run `t4d skeleton` (motion skeleton)")
+        return None
+
+
+def _read_capture(out: Path, missing: list[str]):
+    """The input depth frames, as the stages read them (``OUT/capture.json`` says from where), or None."""
+    from transfer4d.artefacts import read_json, recorded_capture_path
+    from transfer4d.io.capture import read_capture
+
+    if not (out / "capture.json").is_file():
+        missing.append("capture.json: not found (input depth frames; every stage writes it)")
+        return None
+    try:
+        info = read_json(out / "capture.json")
+        kwargs = {k: info[k] for k in ("intrinsics", "depth_scale") if info.get(k) is not None}
+        return read_capture(recorded_capture_path(out), **kwargs)
+    except (InputError, KeyError, TypeError) as exc:
+        missing.append(f"capture: {exc} (input depth frames)")
+        return None
+
+
+def _decimated_mesh(track, max_vertices: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(trajectory (T, V', 3) of the kept vertices, faces (F', 3) over them, kept vertex ids (V',)): decimated on
+    the pixel grid first, so the box, the crop and the data only touch what is shown."""
+    keep, faces = decimate_grid_mesh(track.vertices, track.faces, track.vertex_pixel, max_vertices=max_vertices)
+    return track.trajectory[:, keep], faces, keep
+
+
+def _pack_points(data: ViewerData, capture, clouds, lo, hi, max_points: int) -> None:
+    points, counts, candidates = clouds
+    H, W = capture.image_size
+    data.meta["capture_info"] = {"frames": capture.num_frames, "width": W, "height": H,
+                                 "fx": float(capture.K[0, 0]), "max_points": max_points}  # fmt: skip
+    if points.shape[0] == 0:
+        data.meta["missing"].append("capture: no depth reading near the tracked object in any frame")
+        return
+    data.blobs["points"] = quantize(to_view(points), lo, hi).tobytes()
+    data.blobs["point_offsets"] = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.uint32).tobytes()
+    data.blobs["point_counts"] = counts.astype(np.uint32).tobytes()
+    z = points[:, 2]
+    z_lo, z_hi = np.percentile(z, [1, 99])
+    stride = math.sqrt(max(1.0, candidates.sum() / max(1, counts.sum())))  # pixels between kept points
+    data.meta["points"] = {
+        "frames": len(counts),
+        "total": int(counts.sum()),
+        "max_per_frame": int(counts.max()),
+        "mean_per_frame": float(np.mean(counts)),
+        "depth_range_m": [float(z_lo), float(max(z_hi, z_lo + 1e-3))],
+        # a bit less than the spacing of the kept points, so the tracked mesh shows between them
+        "point_size_m": float(np.median(z) / capture.K[0, 0] * stride * 0.8),
+    }
+
+
+def _pack_mesh(data: ViewerData, track, mesh, lo, hi) -> None:
+    traj, faces, keep = mesh
+    data.blobs["mesh_positions"] = quantize(to_view(traj), lo, hi).tobytes()
+    data.blobs["mesh_faces"] = faces.astype(np.uint32).tobytes()
+    data.meta["mesh"] = {
+        "frames": traj.shape[0],
+        "vertices": len(keep),
+        "faces": len(faces),
+        "source_vertices": int(track.vertices.shape[0]),
+        "source_faces": len(track.faces),
+        "source_frame": int(track.source_frame),
+    }
+
+
+def _pack_glb(data: ViewerData, glb: Path) -> None:
+    """The result (glTF, already +Y up), as it is."""
+    if not glb.is_file():
+        data.meta["missing"].append("result.glb: not found — run `t4d transfer` (animated target mesh)")
+        return
+    raw = glb.read_bytes()
+    if raw[:4] != b"glTF":
+        data.meta["missing"].append("result.glb: not a binary glTF file")
+        return
+    data.blobs["glb"] = raw
+    data.meta["glb"] = {"file": glb.name, "bytes": len(raw)}
+
+
+def _metrics(out: Path, frames: int, missing: list[str]) -> tuple[dict, dict]:
+    """(per-frame series by "stage: key", scalar metrics by stage) of the stages' metrics files."""
+    from transfer4d.artefacts import read_json
+
     series, scalars = {}, {}
     for name in METRIC_FILES:
         path = out / name
@@ -447,15 +449,7 @@ def export_viewer_data(
         scalars[stage] = scalar_metrics(metrics)
     if not (out / "track_metrics.json").is_file():
         missing.append("track_metrics.json: not found (per-frame metric plots)")
-    meta["series"] = series
-    meta["scalars"] = scalars
-    meta["has"] = {
-        "points": "points" in data.blobs,
-        "mesh": "mesh_positions" in data.blobs,
-        "skeleton": "joint_positions" in data.blobs,
-        "glb": "glb" in data.blobs,
-    }
-    return data
+    return series, scalars
 
 
 def _why(exc: Exception) -> str:
@@ -480,6 +474,4 @@ def parse_data_script(text: str) -> ViewerData:
     if not text.startswith(head):
         raise ValueError("not a T4D data script")
     payload = json.loads(text[len(head) :].rstrip().rstrip(";"))
-    return ViewerData(
-        meta=payload["meta"], blobs={k: base64.b64decode(v) for k, v in payload["blobs"].items()}
-    )
+    return ViewerData(meta=payload["meta"], blobs={k: base64.b64decode(v) for k, v in payload["blobs"].items()})

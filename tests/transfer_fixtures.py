@@ -1,5 +1,5 @@
-"""Small synthetic cases for the transfer tests and benchmarks (tubes with joint chains, re-posed
-creatures)."""
+"""Small synthetic cases for the transfer tests and benchmarks/bench_transfer.py (tubes with joint chains, re-posed
+creatures). Test code: not part of the package."""
 
 from __future__ import annotations
 
