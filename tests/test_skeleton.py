@@ -59,6 +59,18 @@ def test_stage_finds_the_elbow_and_reconstructs(tube_result):
     assert calls and calls[-1][0] == calls[-1][1]
 
 
+def test_whole_tree_pose_fit_in_the_stage_keeps_the_rest_pose_and_reconstructs(tube_result):
+    track, plain, _calls = tube_result
+    res = skeletonize(track, settings=SkeletonSettings(ssdr_iterations=5, pose_fit_rounds=2))
+    ms = res.skeleton
+    assert np.allclose(ms.local_rotations[track.source_frame], np.eye(3))
+    assert np.abs(np.linalg.det(ms.local_rotations) - 1.0).max() < 1e-9
+    assert np.allclose(res.motion.joint_skin_weights.sum(axis=1), 1.0)
+    fitted, before = skeleton_metrics(track, res), skeleton_metrics(track, plain)
+    assert fitted["re_rel_skeletal"] <= before["re_rel_skeletal"] * 1.01
+    assert len(ms.joint_names) == len(plain.skeleton.joint_names)
+
+
 def test_half_tube_scan_gets_a_skeleton_near_the_axis():
     track = _track(half=True)
     res = skeletonize(track, settings=SkeletonSettings(ssdr_iterations=3, baseline=False))

@@ -15,7 +15,7 @@ from pathlib import Path
 import click
 
 from transfer4d.artefacts import record_capture_path, recorded_capture_path, write_json
-from transfer4d.commands._common import POSITIVE, POSITIVE_INT, prepare_out
+from transfer4d.commands._common import NON_NEGATIVE_INT, POSITIVE, POSITIVE_INT, prepare_out
 from transfer4d.errors import ArtefactError, InputError
 from transfer4d.progress import progress_bar
 
@@ -72,6 +72,15 @@ def _gt_for(out: Path, source_frame: int):
 )
 @click.option("--iterations", type=POSITIVE_INT, default=10, show_default=True, help="SSDR iterations.")
 @click.option(
+    "--pose-fit-rounds",
+    type=NON_NEGATIVE_INT,
+    default=0,
+    show_default=True,
+    help="Rounds of the whole-tree pose fit and skin-weight refit after the top-down fit (0: off). "
+    "Halves the skeletal reconstruction error on a real gallop, but stretches transferred targets more on "
+    "the quick suite: off by default until that is solved.",
+)
+@click.option(
     "--simplify/--no-simplify",
     default=False,
     show_default=True,
@@ -87,6 +96,7 @@ def command(
     baseline: bool,
     eps_split: float,
     iterations: int,
+    pose_fit_rounds: int,
     simplify: bool,
 ) -> None:
     """Motion skeleton, skinning and skeletal motion from OUT/track.npz."""
@@ -131,6 +141,7 @@ def command(
         baseline=baseline,
         eps_split=eps_split,
         ssdr_iterations=iterations,
+        pose_fit_rounds=pose_fit_rounds,
         simplify=simplify,
     )
     with progress_bar("skeleton") as bar:

@@ -8,7 +8,8 @@
 4.–5. initial bones between functional nodes, motion-based splitting (``split``),
 6. root and oriented tree, vertex → bone labels (``tree``),
 7. SSDR seeded by the bone labels (``ssdr``),
-8. skeletal motion and local rotations relative to the source-frame rest pose (``motion``),
+8. skeletal motion and local rotations relative to the source-frame rest pose (``motion``), then that pose
+   refitted over the whole tree, alternating with the skin weights (``pose_fit``),
 and, as the published baseline, plain SSDR with the same number of bones seeded without the skeleton.
 
 Artefact helpers (used by ``t4d skeleton``): ``save_skeleton`` / ``load_motion_skeleton`` for
@@ -33,6 +34,7 @@ from transfer4d.skeleton.cleanup import clean_skeleton, prune_spurs
 from transfer4d.skeleton.curve_skeleton import CurveSkeleton, curve_skeleton
 from transfer4d.skeleton.joints import place_joints
 from transfer4d.skeleton.motion import SkeletalMotion, skeletal_motion
+from transfer4d.skeleton.pose_fit import refine_motion
 from transfer4d.skeleton.split import functional_curves, node_moments, regroup_moments, split_curve
 from transfer4d.skeleton.ssdr import SSDRResult, motion_cluster_labels, ssdr
 from transfer4d.skeleton.tree import JointTree, build_joint_tree
@@ -66,6 +68,7 @@ class SkeletonSettings:
     max_influences: int = 4
     ssdr_smoothness: float = 1e-4
     ssdr_sample_vertices: int = 5000  # bone transforms are fitted on a stratified sample of this many
+    pose_fit_rounds: int = 0  # whole-tree pose fit + weight refit rounds after the top-down fit (0: off; see README)
     baseline: bool = True  # also run plain SSDR (no skeleton) with the same number of bones
     simplify: bool = False  # fold joints the motion does not need into their parents (``simplify.py``)
     simplify_relative_budget: float = 0.1  # skeletal RMS may grow by this fraction…
@@ -183,6 +186,10 @@ def skeletonize(
     seconds["ssdr"] = time.perf_counter() - t
     t = time.perf_counter()
     motion = skeletal_motion(tree, fit.weights, fit.transforms, X, Y, source_frame=src)
+    if s.pose_fit_rounds > 0:
+        motion = refine_motion(
+            motion, tree, fit.transforms, X, Y, track.faces, source_frame=src, rounds=s.pose_fit_rounds, seed=s.seed
+        )
     seconds["motion"] = time.perf_counter() - t
     simplify_report: dict = {}
     if s.simplify:
