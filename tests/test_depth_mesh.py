@@ -44,6 +44,17 @@ def test_long_edges_cut_and_small_pieces_dropped():
     assert mesh2.vertex_pixel[:, 1].max() == 7
 
 
+def test_pieces_below_a_share_of_the_mesh_are_dropped():
+    """A piece the deformation graph cannot tie to the body (no mesh edge reaches it) is dropped when it holds
+    less than ``min_component_fraction`` of the vertices, whatever its absolute size."""
+    d = np.zeros((12, 16))
+    d[1:11, 1:8] = 1.0  # 70 vertices
+    d[8:11, 12:15] = 1.0  # a 9-vertex piece: 11% of the 79
+    kept = build_depth_mesh(d, d > 0, K, min_component_vertices=1, min_component_fraction=0.1)
+    dropped = build_depth_mesh(d, d > 0, K, min_component_vertices=1, min_component_fraction=0.12)
+    assert kept.vertices.shape[0] == 79 and dropped.vertices.shape[0] == 70
+
+
 def test_isolated_pixels_and_mask():
     d = np.ones((6, 6))
     mask = np.zeros((6, 6), bool)

@@ -32,6 +32,8 @@ log = logging.getLogger(__name__)
 EXPERT_OPTIONS = (
     ("--min-component-vertices", "min_component_vertices", POSITIVE_INT, 50,
      "Smaller connected pieces of the source mesh are dropped."),
+    ("--min-component-fraction", "min_component_fraction", FRACTION, 0.01,
+     "So are pieces with less than this share of its vertices (the graph cannot hold them to the body)."),
     ("--range-margin", "range_margin_m", POSITIVE, 0.15,
      "Frames without a mask: depth margin (m) around the tracked object."),
     ("--region-margin", "region_margin_px", NON_NEGATIVE_INT, 12,

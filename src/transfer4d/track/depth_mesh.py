@@ -69,6 +69,7 @@ def build_depth_mesh(
     *,
     max_edge_m: float = 0.05,
     min_component_vertices: int = 50,
+    min_component_fraction: float = 0.0,
 ) -> DepthMesh:
     """Triangulate the masked pixels of a depth image.
 
@@ -79,6 +80,10 @@ def build_depth_mesh(
     K       : (3, 3) intrinsics
     max_edge_m : longest allowed triangle edge in metres (cuts depth discontinuities)
     min_component_vertices : connected pieces with fewer vertices are dropped
+    min_component_fraction : and so are pieces with less than this share of all the pieces' vertices: a small
+                             piece gets a graph component of its own with a few nodes and no ARAP edge to the
+                             body, and with little data it drifts (a real elephant's trunk tip, 158 vertices,
+                             went 1.5 m astray and was 39% of the skeleton's error)
 
     Returns
     -------
@@ -114,10 +119,11 @@ def build_depth_mesh(
     used = np.zeros(n_px, dtype=bool)
     used[faces_px.ravel()] = True
     sizes = np.bincount(labels[used], minlength=labels.max() + 1)
-    keep_px = used & (sizes[labels] >= min_component_vertices)
+    smallest = max(min_component_vertices, min_component_fraction * int(used.sum()))
+    keep_px = used & (sizes[labels] >= smallest)
     if not keep_px.any():
         raise InputError(
-            f"depth mesh is empty: every connected piece has fewer than {min_component_vertices} vertices"
+            f"depth mesh is empty: every connected piece has fewer than {smallest:.0f} vertices"
         )
     faces_px = faces_px[keep_px[faces_px[:, 0]]]
     pixel_ids = np.flatnonzero(keep_px)

@@ -59,6 +59,7 @@ def ground_truth_track(
         capture.K,
         max_edge_m=settings.max_edge_m,
         min_component_vertices=settings.min_component_vertices,
+        min_component_fraction=settings.min_component_fraction,
     )
     traj, ok = true_trajectory(
         mesh.vertex_pixel, gt.pixel_face[source_frame], gt.pixel_bary[source_frame], gt.faces, gt.vertices

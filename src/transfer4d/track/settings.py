@@ -37,6 +37,7 @@ class TrackSettings:
     erode_px          : mask border erosion (removes flying pixels)
     max_edge_m        : longest triangle edge of the depth mesh
     min_component_vertices : smaller connected pieces of the depth mesh are dropped
+    min_component_fraction : and so are pieces with less than this share of the mesh's vertices
     sigma_m           : deformation graph node spacing and skinning width
     solver            : "gn" (Gauss–Newton/LM) or "sgd" (published reference optimiser)
     gn, sgd           : settings of either solver
@@ -81,6 +82,7 @@ class TrackSettings:
     erode_px: int = 1
     max_edge_m: float = 0.05
     min_component_vertices: int = 50
+    min_component_fraction: float = 0.01
     sigma_m: float = 0.05
     solver: str = "gn"
     gn: GNSettings = field(default_factory=GNSettings)

@@ -107,6 +107,7 @@ def run_track(
         capture.K,
         max_edge_m=settings.max_edge_m,
         min_component_vertices=settings.min_component_vertices,
+        min_component_fraction=settings.min_component_fraction,
     )
     graph = build_deformation_graph(mesh.vertices, mesh.faces, sigma_m=settings.sigma_m)
     N = graph.num_nodes
