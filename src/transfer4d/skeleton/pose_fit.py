@@ -19,10 +19,14 @@ where its parent carries it (``motion._swing_only``), i.e. no twist of its own. 
 bone's sample vertices × its length²), so the data decide wherever they see a rotation; a twist they cannot see
 stays at zero (a thin, half-seen trunk spun a target's chest otherwise).
 
-The skin weights are then refitted to the skeleton's own transforms (``ssdr.solve_weights``, the same constrained
-per-vertex solve as SSDR, candidates from the mesh and the tree), and the pose fitted again: skinning
-decomposition with the skeleton as a hard constraint, as in Le & Deng 2014 ("Robust and accurate skeletal rigging
-from mesh sequences"), without their joint-position update (``motion.refine_joint_positions`` placed them).
+Then the joint rest positions are moved to where the bones turn (``fit_joint_positions``: with the rotations
+fixed, forward kinematics is linear in them), the skin weights are refitted to the skeleton's own transforms
+(``ssdr.solve_weights``, the same constrained per-vertex solve as SSDR, candidates from the mesh and the tree), and
+the pose is fitted again: skinning decomposition with the skeleton as a hard constraint, as in Le & Deng 2014
+("Robust and accurate skeletal rigging from mesh sequences").
+
+Measured (README): it halves the skeletal reconstruction error of a real gallop but stretches transferred targets
+more on the quick suite, so the stage runs it only when asked (``SkeletonSettings.pose_fit_rounds``).
 """
 
 from __future__ import annotations
@@ -365,29 +369,15 @@ def swing_prior(motion, tree, bone_transforms: np.ndarray) -> tuple[np.ndarray, 
 
 
 def refine_motion(motion, tree, bone_transforms, rest_vertices, trajectory, faces, *, source_frame: int,
-                  rounds: int = 2, iterations: int = 8, prior: float = 0.02, seed: int = 0, start: str = "greedy",
+                  rounds: int = 2, iterations: int = 8, prior: float = 0.02, seed: int = 0,
                   move_joints: bool = True):
-    """``SkeletalMotion`` with its pose fitted over the whole tree and its skin weights refitted, ``rounds`` times
-    (module docstring). ``start``: "swing" starts from the prior rotations, "greedy" from ``motion``'s own."""
-    from transfer4d.kinematics import local_from_world_rotations
+    """``SkeletalMotion`` with its pose fitted over the whole tree, its joints moved where the bones turn
+    (``move_joints``) and its skin weights refitted, ``rounds`` times (module docstring), starting from the top-down
+    fit ``motion``; the prior rotations come from the SSDR ``bone_transforms`` (``swing_prior``)."""
     from transfer4d.skeleton.motion import SkeletalMotion
 
     ms = motion.skeleton
     carriers, G0 = swing_prior(motion, tree, bone_transforms)
-    if start == "swing":
-        parents = np.asarray(ms.joint_parents)
-        T, J = ms.local_rotations.shape[:2]
-        G = np.broadcast_to(np.eye(3), (T, J, 3, 3)).copy()
-        slot = -np.ones(J, dtype=np.int64)
-        slot[carriers] = np.arange(len(carriers))
-        for j in range(J):
-            G[:, j] = G0[:, slot[j]] if slot[j] >= 0 else (G[:, parents[j]] if parents[j] >= 0 else G[:, j])
-        local = local_from_world_rotations(parents, G)
-        local[source_frame] = np.eye(3)
-        ms = MotionSkeleton(
-            joint_names=ms.joint_names, joint_parents=ms.joint_parents, rest_joint_positions=ms.rest_joint_positions,
-            local_rotations=local, root_translations=ms.root_translations, joint_positions=ms.joint_positions,
-        )  # fmt: skip
     weights = motion.joint_skin_weights
     max_move = 0.5 * _shortest_incident_bone(ms)
     placed = np.asarray(ms.rest_joint_positions)

@@ -8,8 +8,8 @@
 4.–5. initial bones between functional nodes, motion-based splitting (``split``),
 6. root and oriented tree, vertex → bone labels (``tree``),
 7. SSDR seeded by the bone labels (``ssdr``),
-8. skeletal motion and local rotations relative to the source-frame rest pose (``motion``), then that pose
-   refitted over the whole tree, alternating with the skin weights (``pose_fit``),
+8. skeletal motion and local rotations relative to the source-frame rest pose (``motion``), and, if
+   ``pose_fit_rounds`` > 0, that pose refitted over the whole tree, alternating with the skin weights (``pose_fit``),
 and, as the published baseline, plain SSDR with the same number of bones seeded without the skeleton.
 
 Artefact helpers (used by ``t4d skeleton``): ``save_skeleton`` / ``load_motion_skeleton`` for
