@@ -97,3 +97,14 @@ def test_nearest_rotation_is_a_rotation_and_fixes_rotations(values):
     Q = Rotation.from_rotvec(np.array(values[:3])).as_matrix()
     np.testing.assert_allclose(nearest_rotation(Q), Q, atol=1e-9)
     np.testing.assert_allclose(nearest_rotation(np.stack([M, Q])), np.stack([R, Q]), atol=1e-9)  # batched
+
+
+def test_skew_is_the_cross_product_and_descendants_follow_the_tree():
+    from transfer4d.kinematics import descendant_matrix, skew
+
+    rng = np.random.default_rng(3)
+    v, a = rng.normal(size=(6, 3)), rng.normal(size=(6, 3))
+    assert np.allclose(np.einsum("nab,nb->na", skew(v), a), np.cross(v, a))
+    D = descendant_matrix(np.array([-1, 0, 1, 0, 3]))
+    assert D[0].all() and D[1].tolist() == [False, True, True, False, False]
+    assert D[3].tolist() == [False, False, False, True, True] and D[4].sum() == 1

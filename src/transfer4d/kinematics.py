@@ -91,15 +91,31 @@ def linear_blend_skinning(
     return out
 
 
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices [v]× (with [v]× a = v × a) for v (..., 3) → (..., 3, 3)."""
+    v = np.asarray(v, dtype=np.float64)
+    zero = np.zeros(v.shape[:-1])
+    return np.stack(
+        [zero, -v[..., 2], v[..., 1], v[..., 2], zero, -v[..., 0], -v[..., 1], v[..., 0], zero], axis=-1
+    ).reshape(*v.shape[:-1], 3, 3)
+
+
+def descendant_matrix(joint_parents: np.ndarray) -> np.ndarray:
+    """(J, J) bool: row k marks joint k and every joint below it (parents before children)."""
+    parents = np.asarray(joint_parents, dtype=np.int64)
+    member = np.eye(parents.shape[0], dtype=bool)
+    for j in range(parents.shape[0] - 1, 0, -1):
+        if parents[j] >= 0:
+            member[parents[j]] |= member[j]
+    return member
+
+
 def axis_angle_to_matrix(axis_angle: np.ndarray) -> np.ndarray:
     """Rodrigues. axis_angle (..., 3) radians → (..., 3, 3)."""
     aa = np.asarray(axis_angle, dtype=np.float64)
     theta = np.linalg.norm(aa, axis=-1, keepdims=True)
     safe = np.where(theta > 1e-12, theta, 1.0)
-    k = aa / safe
-    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
-    zero = np.zeros_like(kx)
-    Kx = np.stack([zero, -kz, ky, kz, zero, -kx, -ky, kx, zero], axis=-1).reshape(*aa.shape[:-1], 3, 3)
+    Kx = skew(aa / safe)
     s = np.sin(theta)[..., None]
     c = np.cos(theta)[..., None]
     eye = np.broadcast_to(np.eye(3), Kx.shape)

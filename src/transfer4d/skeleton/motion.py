@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from transfer4d.kinematics import forward_kinematics, local_from_world_rotations, nearest_rotation
+from transfer4d.kinematics import forward_kinematics, local_from_world_rotations, nearest_rotation, skew
 from transfer4d.records import MotionSkeleton
 from transfer4d.skeleton.tree import JointTree
 
@@ -99,11 +99,8 @@ def _swing_only(parent_world: np.ndarray, rest_offset: np.ndarray, observed: np.
     observed (T, 3))."""
     a = parent_world @ (rest_offset / max(float(np.linalg.norm(rest_offset)), 1e-12))
     b = observed / np.maximum(np.linalg.norm(observed, axis=1, keepdims=True), 1e-12)
-    v = np.cross(a, b)
     c = np.einsum("ti,ti->t", a, b)
-    K = np.zeros((len(c), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    K = K - np.swapaxes(K, -1, -2)
+    K = skew(np.cross(a, b))
     factor = np.where(1.0 + c > 1e-6, 1.0 / np.maximum(1.0 + c, 1e-6), 0.0)  # a 180° turn: no swing prior
     R = np.eye(3) + np.where((1.0 + c > 1e-6)[:, None, None], K, 0.0) + (K @ K) * factor[:, None, None]
     return R @ parent_world

@@ -39,24 +39,16 @@ from scipy.spatial.transform import Rotation
 from transfer4d.kinematics import (
     axis_angle_to_matrix,
     bbox_diagonal,
+    descendant_matrix,
     forward_kinematics,
     nearest_rotation,
+    skew,
     skinning_matrices,
 )
 from transfer4d.records import MotionSkeleton
 from transfer4d.skeleton.ssdr import bone_candidates, dense_weights, solve_weights
 
 log = logging.getLogger(__name__)
-
-
-def _descendants(parents: np.ndarray) -> np.ndarray:
-    """(J, J) bool: D[k, j] is True when j is k or below k (parents before children)."""
-    J = len(parents)
-    D = np.eye(J, dtype=bool)
-    for j in range(J - 1, 0, -1):
-        if parents[j] >= 0:
-            D[parents[j]] |= D[j]
-    return D
 
 
 def _sample(dominant: np.ndarray, size: int, seed: int) -> np.ndarray:
@@ -84,14 +76,6 @@ def _skew_cross_hessian(q: np.ndarray) -> np.ndarray:
     return H.reshape(T, 3 * K, 3 * K)
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """[v]× for v (..., 3) → (..., 3, 3)."""
-    z = np.zeros(v.shape[:-1])
-    return np.stack(
-        [z, -v[..., 2], v[..., 1], v[..., 2], z, -v[..., 0], -v[..., 1], v[..., 0], z], axis=-1
-    ).reshape(*v.shape[:-1], 3, 3)
-
-
 class _PoseProblem:
     """The per-frame least squares of the module docstring on a fixed sample and fixed weights."""
 
@@ -100,7 +84,7 @@ class _PoseProblem:
         self.rest = np.asarray(skeleton.rest_joint_positions, dtype=np.float64)
         self.params = params  # (K,) joints whose rotation is free
         self.idx, self.w, self.x, self.y = idx, w, x, y  # (n, I), (n, I), (n, 3), (T, n, 3)
-        D = _descendants(self.parents)
+        D = descendant_matrix(self.parents)
         self.coef = w[:, :, None] * D[params][:, idx].transpose(1, 2, 0)  # (n, I, K)
         self.coef_t = np.ascontiguousarray(np.swapaxes(self.coef, 1, 2))  # (n, K, I) for batched products
         self.ancestor = D[params][:, params].T.astype(np.float64)  # (K, K): [j, k] = k at or above j
@@ -139,7 +123,7 @@ class _PoseProblem:
         q = summed - self.coef.sum(axis=1)[None, :, :, None] * p_k[:, None]
         H = np.zeros((T, 3 * K + 3, 3 * K + 3))
         H[:, : 3 * K, : 3 * K] = _skew_cross_hessian(q)
-        cross = _skew(q.sum(axis=1))  # Σ_v [q_vk]× (T, K, 3, 3): rotation k × root shift
+        cross = skew(q.sum(axis=1))  # Σ_v [q_vk]× (T, K, 3, 3): rotation k × root shift
         H[:, : 3 * K, 3 * K :] = cross.reshape(T, 3 * K, 3)
         H[:, 3 * K :, : 3 * K] = np.swapaxes(cross.reshape(T, 3 * K, 3), 1, 2)
         H[:, 3 * K :, 3 * K :] = n * np.eye(3)

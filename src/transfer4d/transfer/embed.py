@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from transfer4d.kinematics import limb_chains, nearest_rotation
+from transfer4d.kinematics import descendant_matrix, limb_chains, nearest_rotation
 from transfer4d.transfer.medial import inside
 from transfer4d.transfer.prepare import AlignedTarget, _umeyama, bone_samples
 
@@ -60,11 +60,7 @@ class Embedding:
 
 def _descendants(parents: np.ndarray) -> list[np.ndarray]:
     """For each joint, itself and all joints below it (parents precede children)."""
-    J = parents.shape[0]
-    member = np.eye(J, dtype=bool)
-    for j in range(J - 1, 0, -1):
-        member[parents[j]] |= member[j]
-    return [np.nonzero(member[j])[0] for j in range(J)]
+    return [np.nonzero(row)[0] for row in descendant_matrix(parents)]
 
 
 def _rotation_scale_about(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
