@@ -4,9 +4,16 @@
 - ``retry``: a frame whose quick silhouette check drops suddenly after the local fit is registered again with a
   large-motion stage first (``settings.large_motion_settings``); the better of the two is kept;
 - ``distant-global`` / ``distant-local``: a frame whose silhouette barely overlaps its starting pose (frames far
-  apart) is fitted at once by both of these (``distant_frame_settings`` on a coarser graph, and
-  ``local_distant_settings``); the better is kept.
-"Better" is the quick silhouette check (``quick_iou``): projected vertices against the frame's mask.
+  apart) is fitted by both of these (``distant_frame_settings`` on a coarser graph, and
+  ``local_distant_settings``) besides the local fit.
+"Better" is the quick silhouette check (``quick_iou``): projected vertices against the frame's mask. A retry must
+be strictly better than the local fit. A distant frame's fits are ranked by how far they may jump from the start
+(local, distant-local, distant-global), and a farther one is kept only if its quick IoU is higher by
+``distant_margin`` plus ``distant_strain_weight`` × its added ``strain`` (edge-length distortion against the
+source mesh): a silhouette that overlaps the start little can also be new surface the incomplete source mesh
+does not have (a real chicken lowering its head towards the camera). There the far jumps stretch the mesh over
+it, buying ~0.03–0.1 of quick IoU with twice the strain (it lost the whole track), while a true jump gains 0.25 or
+more at a modest strain.
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from transfer4d.kinematics import nearest_rotation
+from transfer4d.metrics.transfer import mesh_edges
 from transfer4d.track.deformation_graph import DeformationGraph, build_deformation_graph, deform_points
 from transfer4d.track.depth_mesh import DepthMesh
 from transfer4d.track.settings import (
@@ -86,6 +94,7 @@ class FrameFit:
     info         : RegistrationInfo of the solver run
     quick_iou    : the quick silhouette check of ``moved`` against the frame's mask
     strategy     : "local", "retry", "distant-global" or "distant-local"
+    strain       : 90th percentile of |log(edge length ÷ its source-mesh length)| of ``moved`` (0 = rigid)
     """
 
     rotations: np.ndarray
@@ -94,6 +103,7 @@ class FrameFit:
     info: RegistrationInfo
     quick_iou: float
     strategy: str
+    strain: float
 
 
 class FrameFitter:
@@ -108,6 +118,18 @@ class FrameFitter:
         else:
             self.main = SGDRegistration(mesh.vertices, mesh.normals, graph, s.sgd, seed=s.seed)
         self._coarse_graph: DeformationGraph | None = None  # built on the first distant frame
+        self._edges = mesh_edges(mesh.faces)
+        self._rest_lengths = self._edge_lengths(mesh.vertices)
+
+    def _edge_lengths(self, vertices: np.ndarray) -> np.ndarray:
+        e = self._edges
+        return np.maximum(np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1), 1e-12)
+
+    def strain(self, moved: np.ndarray) -> float:
+        """90th percentile of |log(edge length ÷ source-mesh length)| over the mesh's edges (0 for no edges)."""
+        if self._edges.shape[0] == 0:
+            return 0.0
+        return float(np.percentile(np.abs(np.log(self._edge_lengths(moved) / self._rest_lengths)), 90))
 
     def deform(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
         g = self.graph
@@ -116,7 +138,7 @@ class FrameFitter:
     def _run(self, reg, target: TargetFrame, mask: np.ndarray, R0, T0, strategy: str) -> FrameFit:
         R, T, info = reg.register(target, R0, T0)
         moved = self.deform(R, T)
-        return FrameFit(R, T, moved, info, quick_iou(moved, mask, self.K), strategy)
+        return FrameFit(R, T, moved, info, quick_iou(moved, mask, self.K), strategy, self.strain(moved))
 
     def _registration(self, gn, t: int, coarse_graph=None) -> GraphRegistration:
         m = self.mesh
@@ -138,25 +160,18 @@ class FrameFitter:
         return self._run(self.main, target, mask, R0, T0, "local")
 
     def distant(self, t: int, target: TargetFrame, mask: np.ndarray, R0, T0) -> list[FrameFit]:
-        """The global fit (on the coarse graph) and, with ``distant_local``, the local one."""
+        """With ``distant_local`` the stiff local fit, and the global fit (on the coarse graph): nearest jump first."""
         s = self.settings
         if self._coarse_graph is None and s.coarse_sigma_factor > 1:
             m = self.mesh
             self._coarse_graph = build_deformation_graph(m.vertices, m.faces, sigma_m=s.coarse_sigma_factor * s.sigma_m)
-        fits = [
-            self._run(
-                self._registration(distant_frame_settings(s.gn), t, self._coarse_graph),
-                target,
-                mask,
-                R0,
-                T0,
-                "distant-global",
-            )
-        ]
+        fits = []
         if s.distant_local:
             fits.append(
                 self._run(self._registration(local_distant_settings(s.gn), t), target, mask, R0, T0, "distant-local")
             )
+        global_gn = self._registration(distant_frame_settings(s.gn), t, self._coarse_graph)
+        fits.append(self._run(global_gn, target, mask, R0, T0, "distant-global"))
         return fits
 
     def retry(self, t: int, target: TargetFrame, mask: np.ndarray, R0, T0) -> FrameFit:
@@ -181,19 +196,25 @@ class FrameFitter:
         start          : (V, 3) the vertices deformed by (R0, T0), if the caller has them already
         """
         distant, q0 = self.is_distant(mask, R0, T0, start)
+        tried = [self.local(target, mask, R0, T0)]
         if distant:
             log.info("frame %d: silhouette overlap at start %.3f: registered as a distant frame", t, q0)
-            tried = self.distant(t, target, mask, R0, T0)
+            tried += self.distant(t, target, mask, R0, T0)
             log.info(
-                "frame %d: distant-frame fits (global, local) quick IoU %s", t, [round(f.quick_iou, 3) for f in tried]
+                "frame %d: fits (quick IoU, strain) %s",
+                t,
+                ", ".join(f"{f.strategy} {f.quick_iou:.3f} {f.strain:.3f}" for f in tried),
             )
-        else:
-            tried = [self.local(target, mask, R0, T0)]
-            if self.wants_retry(tried[0], previous_quick):
-                tried.append(self.retry(t, target, mask, R0, T0))
-                log.info("frame %d: quick IoU %.3f, large-motion retry %.3f", t, tried[0].quick_iou, tried[1].quick_iou)
+        elif self.wants_retry(tried[0], previous_quick):
+            tried.append(self.retry(t, target, mask, R0, T0))
+            log.info("frame %d: quick IoU %.3f, large-motion retry %.3f", t, tried[0].quick_iou, tried[1].quick_iou)
         best = tried[0]
-        for f in tried[1:]:  # a later fit wins ties for distant frames, must be strictly better for a retry
-            if f.quick_iou > best.quick_iou or (f.quick_iou == best.quick_iou and f.strategy == "distant-local"):
+        for f in tried[1:]:  # nearest jump first: a farther one must be better by the margin
+            if f.quick_iou > best.quick_iou + (self._distant_margin(best, f) if distant else 0.0):
                 best = f
         return best, tried
+
+    def _distant_margin(self, near: FrameFit, far: FrameFit) -> float:
+        """How much more quick IoU the farther-jumping fit ``far`` must reach to be kept over ``near``."""
+        s = self.settings
+        return s.distant_margin + s.distant_strain_weight * max(0.0, far.strain - near.strain)

@@ -57,15 +57,19 @@ class TrackSettings:
     large_motion      : (gn) register every frame with the large-motion settings (for frames far apart)
     distant_iou       : (gn) a frame whose silhouette overlaps its initial pose's (quick check) less than
                         this is registered with ``distant_frame_settings`` (and ``local_distant_settings``, see
-                        ``distant_local``) at once (frames far apart; no flag needed); 0 = off
+                        ``distant_local``) as well as the local fit (frames far apart; no flag needed); 0 = off
+    distant_margin    : (gn) a distant frame keeps a fit that may jump farther (local < distant-local <
+                        distant-global) only if its quick silhouette check is higher by this much plus
+    distant_strain_weight : this times its added edge strain (``FrameFit.strain``; see ``frame_fit``: low
+                        overlap can be new surface, not motion, and a fit that stretches the mesh over it is
+                        a lost track)
     coarse_sigma_factor : (gn) distant frames run their large-motion stage on a coarser deformation graph
                         (node spacing ``coarse_sigma_factor`` × ``sigma_m``, built on the first such frame) whose
                         fit initialises the fine graph; ≤ 1 = on the fine graph itself
-    distant_local     : (gn) register a distant frame a second time with ``local_distant_settings`` (a stiff
-                        chamfer stage from the initial pose, no rigid jump) and keep whichever fit has the better
-                        quick silhouette check: the global fit can reach a far pose, but where the start was
-                        closer than the silhouettes suggest (thin legs off their predicted place, surface not in
-                        the source mesh) its rigid chamfer jump can land worse than a local fit
+    distant_local     : (gn) also register a distant frame with ``local_distant_settings`` (a stiff chamfer
+                        stage from the initial pose, no rigid jump): the global fit can reach a far pose, but
+                        where the start was closer than the silhouettes suggest (thin legs off their predicted
+                        place, surface not in the source mesh) its rigid chamfer jump can land worse
     flow              : (gn) add image-flow matches from the previous frame to each frame's registration (see
                         ``track.flow``; their weight is ``gn.match_weight``), on the capture's colour where it
                         has ``color/``, else on a shading of the depth
@@ -97,6 +101,8 @@ class TrackSettings:
     large_motion: bool = False
     coarse_iterations: int = 40
     distant_iou: float = 0.5
+    distant_margin: float = 0.1
+    distant_strain_weight: float = 0.2
     coarse_sigma_factor: float = 2.0
     distant_local: bool = True
     flow: bool = True
