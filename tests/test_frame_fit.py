@@ -75,10 +75,21 @@ def test_new_surface_is_not_filled_by_stretching_the_mesh(plane_fitter, monkeypa
 
 def test_a_farther_fit_must_beat_the_margin_and_a_near_fit_that_is_no_better_stays(plane_fitter, monkeypatch):
     fits = [
-        _fit(plane_fitter, "local", 0.50, 0.05),
-        _fit(plane_fitter, "distant-local", 0.59, 0.05),  # +0.09 < margin 0.1
-        _fit(plane_fitter, "distant-global", 0.62, 0.05),  # +0.12 over local: kept
+        _fit(plane_fitter, "local", 0.45, 0.05),
+        _fit(plane_fitter, "distant-local", 0.54, 0.05),  # +0.09 < margin 0.1
+        _fit(plane_fitter, "distant-global", 0.57, 0.05),  # +0.12 over local: kept
     ]
     assert _choose(plane_fitter, monkeypatch, fits) == "distant-global"
-    fits[2] = _fit(plane_fitter, "distant-global", 0.58, 0.05)
+    fits[2] = _fit(plane_fitter, "distant-global", 0.53, 0.05)
     assert _choose(plane_fitter, monkeypatch, fits) == "local"
+
+
+def test_the_distant_fits_run_only_when_the_local_fit_leaves_the_overlap_low(plane_fitter, monkeypatch):
+    far = [_fit(plane_fitter, "distant-local", 0.9, 0.0), _fit(plane_fitter, "distant-global", 0.95, 0.0)]
+    recovered = _fit(plane_fitter, "local", 0.6, 0.0)  # ≥ distant_iou 0.5: the start's low overlap was mended
+    monkeypatch.setattr(plane_fitter, "is_distant", lambda *a, **k: (True, 0.3))
+    monkeypatch.setattr(plane_fitter, "local", lambda *a, **k: recovered)
+    monkeypatch.setattr(plane_fitter, "distant", lambda *a, **k: far)
+    monkeypatch.setattr(plane_fitter, "wants_retry", lambda *a, **k: False)
+    best, tried = plane_fitter.fit(1, None, None, None, None, 1.0)
+    assert best is recovered and tried == [recovered]

@@ -4,8 +4,8 @@
 - ``retry``: a frame whose quick silhouette check drops suddenly after the local fit is registered again with a
   large-motion stage first (``settings.large_motion_settings``); the better of the two is kept;
 - ``distant-global`` / ``distant-local``: a frame whose silhouette barely overlaps its starting pose (frames far
-  apart) is fitted by both of these (``distant_frame_settings`` on a coarser graph, and
-  ``local_distant_settings``) besides the local fit.
+  apart), and still does after the local fit, is fitted by both of these too (``distant_frame_settings`` on a
+  coarser graph, and ``local_distant_settings``).
 "Better" is the quick silhouette check (``quick_iou``): projected vertices against the frame's mask. A retry must
 be strictly better than the local fit. A distant frame's fits are ranked by how far they may jump from the start
 (local, distant-local, distant-global), and a farther one is kept only if its quick IoU is higher by
@@ -197,6 +197,8 @@ class FrameFitter:
         """
         distant, q0 = self.is_distant(mask, R0, T0, start)
         tried = [self.local(target, mask, R0, T0)]
+        # the local fit often recovers a low start overlap by itself (then the distant fits are not needed)
+        distant = distant and tried[0].quick_iou < self.settings.distant_iou
         if distant:
             log.info("frame %d: silhouette overlap at start %.3f: registered as a distant frame", t, q0)
             tried += self.distant(t, target, mask, R0, T0)

@@ -56,8 +56,9 @@ class TrackSettings:
                         lag of ICP-type trackers along weakly observed directions (sliding along a body)
     large_motion      : (gn) register every frame with the large-motion settings (for frames far apart)
     distant_iou       : (gn) a frame whose silhouette overlaps its initial pose's (quick check) less than
-                        this is registered with ``distant_frame_settings`` (and ``local_distant_settings``, see
-                        ``distant_local``) as well as the local fit (frames far apart; no flag needed); 0 = off
+                        this, and still does after the local fit, is registered with ``distant_frame_settings``
+                        (and ``local_distant_settings``, see ``distant_local``) too (frames far apart; no flag
+                        needed); 0 = off
     distant_margin    : (gn) a distant frame keeps a fit that may jump farther (local < distant-local <
                         distant-global) only if its quick silhouette check is higher by this much plus
     distant_strain_weight : this times its added edge strain (``FrameFit.strain``; see ``frame_fit``: low
