@@ -178,3 +178,18 @@ def test_run_keep_planes_and_pick_reach_the_track_stage(tiny_capture, tmp_path):
     assert "remove_planes = false" in config and f"pick = [{pick.replace(',', ', ')}]" in config
     seg = json.loads((out / "track_metrics.json").read_text())["segmentation"]
     assert seg["rule"] == "pick" and seg["planes"] == []
+
+
+def test_run_shortcut_flags_override_the_config_only_when_given():
+    from transfer4d.commands.run import SHORTCUTS, with_shortcuts
+    from transfer4d.pipeline import STAGES, stage_options
+
+    config = {"track": {"remove_planes": False, "sigma": 0.07}, "skeleton": {}, "transfer": {"keep_largest": True}}
+    unset = dict.fromkeys(SHORTCUTS)
+    assert with_shortcuts(config, unset) == config
+    flipped = with_shortcuts(config, {**unset, "remove_planes": True, "keep_largest": False})
+    assert flipped["track"] == {"remove_planes": True, "sigma": 0.07} and flipped["transfer"] == {"keep_largest": False}
+    assert config["track"]["remove_planes"] is False  # the input is not changed
+    # every shortcut is a setting of its stage, under the same name
+    for key, stage in SHORTCUTS.items():
+        assert key in stage_options(STAGES[stage]), (key, stage)

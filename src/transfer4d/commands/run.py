@@ -17,7 +17,7 @@ SHORTCUTS = {
     "source_frame": "track",
     "near": "track",
     "far": "track",
-    "keep_planes": "track",
+    "remove_planes": "track",
     "background": "track",
     "pick": "track",
     "sigma": "track",
@@ -42,6 +42,16 @@ def print_summary(outcomes, out: Path) -> None:
     Console(stderr=False).print(table)
 
 
+def with_shortcuts(stages: dict[str, dict], shortcuts: dict) -> dict[str, dict]:
+    """The stage settings with the run's shortcut flags over them; a flag not given (None) leaves the config
+    file's value, or the default. Every shortcut is named after its stage's setting."""
+    merged = {name: dict(settings) for name, settings in stages.items()}
+    for key, value in shortcuts.items():
+        if value is not None:
+            merged[SHORTCUTS[key]][key] = value
+    return merged
+
+
 def execute_run(
     capture: Path | None,
     target: str | None,
@@ -60,13 +70,7 @@ def execute_run(
         raise InputError("no CAPTURE given (argument or `capture = ...` in --config)")
     if target is None:
         raise InputError("no target mesh given (--target MESH, 'gt', or `target = ...` in --config)")
-    stages = {name: dict(data.get(name, {})) for name in STAGE_ORDER}
-    for key, value in shortcuts.items():
-        if key == "keep_planes":  # the run's --keep-planes is the track stage's remove_planes = false
-            if value:
-                stages["track"]["remove_planes"] = False
-        elif value is not None and value is not False:
-            stages[SHORTCUTS[key]][key] = value
+    stages = with_shortcuts({name: data.get(name, {}) for name in STAGE_ORDER}, shortcuts)
     config = RunConfig(capture=Path(capture), target=str(target), out=out, stages=stages)
     prepare_out(out)
     outcomes = run_pipeline(config, from_stage=from_stage)
@@ -107,7 +111,12 @@ def execute_run(
 )
 @click.option("--near", type=POSITIVE, default=None, help="Near depth limit (m) for segmentation.")
 @click.option("--far", type=POSITIVE, default=None, help="Far depth limit (m) for segmentation.")
-@click.option("--keep-planes", is_flag=True, help="Do not remove the floor and walls found in the scene.")
+@click.option(
+    "--remove-planes/--keep-planes",
+    "remove_planes",
+    default=None,
+    help="Remove (default) or keep the floor and walls found in the scene.",
+)
 @click.option(
     "--background",
     type=click.Path(path_type=Path),
@@ -128,7 +137,12 @@ def execute_run(
 @click.option("--fps", type=POSITIVE, default=None, help="Frames per second (default: the recording's, else 30).")
 @click.option("--rotate", default=None, help="Target rotation into the source frame, e.g. 'x-90'.")
 @click.option("--up", default=None, help="The target file's up axis (default +y), or 'any'.")
-@click.option("--keep-largest", is_flag=True, help="Keep only the target's largest connected piece.")
+@click.option(
+    "--keep-largest/--keep-all",
+    "keep_largest",
+    default=None,
+    help="Keep only the target's largest connected piece, or all of them (default).",
+)
 @click.option("--no-viewer", is_flag=True, help="Do not write OUT/index.html.")
 def command(capture, target, out, config_file, from_stage, no_viewer, **shortcuts) -> None:
     """Run segmentation → track → skeleton → transfer on CAPTURE and write OUT/result.glb + OUT/index.html.
