@@ -80,8 +80,17 @@ def _run_twice(executor, captures, out):
     """The batch, then a rerun after the broken capture was repaired: finished rows skip, the broken one runs."""
     root, manifest = captures
     rows = read_manifest(manifest)
-    first = run_batch(rows, out, executor, viewer=False)
+    events: list[tuple] = []
+    first = run_batch(
+        rows, out, executor, viewer=False, on_stage=lambda *e: events.append(e), on_done=lambda r: events.append(r)
+    )
     assert _statuses(first) == {"walk0": "done", "walk1": "done", "bad": "error"}
+    # stage-level progress: each row's stage changes come before the row's result, the last one is where it ended
+    for name, last in (("walk0", ("transfer", "ran")), ("walk1", ("transfer", "ran")), ("bad", ("track", "running"))):
+        done_at = next(i for i, e in enumerate(events) if isinstance(e, dict) and e["name"] == name)
+        stages = [e[1:] for e in events[:done_at] if isinstance(e, tuple) and e[0] == name]
+        assert stages and stages[-1] == last, (name, stages)
+        assert not any(isinstance(e, tuple) and e[0] == name for e in events[done_at:])
     bad = next(r for r in first if r["name"] == "bad")
     assert "0.png: unreadable image" in bad["error"] and "\n" not in bad["error"]
     with open(out / "batch.csv", newline="") as fh:
@@ -90,8 +99,10 @@ def _run_twice(executor, captures, out):
     assert float(table["walk1"]["peak_mb"]) > 50 and float(table["walk1"]["seconds"]) > 0
     assert tomllib.loads((out / "walk1" / "config.toml").read_text())["track"]["sigma"] == 0.06
     repaired = [r if r.name != "bad" else type(r)("bad", str(root / "walk0"), "gt", r.stages) for r in rows]
-    second = run_batch(repaired, out, executor, viewer=False)
+    events.clear()
+    second = run_batch(repaired, out, executor, viewer=False, on_stage=lambda *e: events.append(e))
     assert _statuses(second) == {"walk0": "skipped", "walk1": "skipped", "bad": "done"}
+    assert ("walk0", "transfer", "skipped") in events and ("bad", "transfer", "ran") in events
 
 
 def test_batch_on_the_process_pool(captures, tmp_path):
@@ -114,6 +125,7 @@ def test_cli_batch_exit_status_only_and_errors(captures, tmp_path, capsys):
     assert main(["batch", str(manifest), "-o", str(out), "--engine", "pool", "--only", "bad", "--no-viewer"]) == 1
     printed = capsys.readouterr().out
     assert "bad: error" in printed and "0 done, 0 skipped (unchanged), 1 error(s)" in printed
+    assert "bad: track…" in printed  # the stage it was in
     assert main(["batch", str(manifest), "-o", str(out), "--only", "nope"]) == 2
     assert main(["batch", str(manifest), "-o", str(out), "--engine", "pool", "--scheduler", "tcp://h:1"]) == 2
     assert main(["batch", str(manifest), "-o", str(out), "--memory-limit", "lots"]) == 2

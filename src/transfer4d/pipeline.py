@@ -270,9 +270,17 @@ class StageOutcome:
 
 
 def run_pipeline(
-    config: RunConfig, *, from_stage: str | None = None, echo: Callable[[str], None] = click.echo
+    config: RunConfig,
+    *,
+    from_stage: str | None = None,
+    echo: Callable[[str], None] = click.echo,
+    on_stage: Callable[[str, str], None] | None = None,
 ) -> list[StageOutcome]:
-    """Run (or skip) every stage; returns what happened per stage. Writes config.toml and run.json."""
+    """Run (or skip) every stage; returns what happened per stage. Writes config.toml and run.json.
+
+    on_stage : called with (stage, "running" | "ran" | "skipped") as each stage starts and ends
+    """
+    note = on_stage or (lambda stage, state: None)
     if from_stage is not None and from_stage not in STAGE_ORDER:
         raise InputError(f"--from must be one of {', '.join(STAGE_ORDER)}, got {from_stage!r}")
     if not config.capture.exists():
@@ -301,6 +309,7 @@ def run_pipeline(
             metrics = read_json(out / f"{name}_metrics.json")
             outcomes.append(StageOutcome(name, "skipped", 0.0, metrics))
             echo(f"{name}: unchanged, skipped (settings hash {digest})")
+            note(name, "skipped")
             upstream = digest
             continue
         forced = min(forced, index)  # everything after a rerun stage reruns too
@@ -310,6 +319,7 @@ def run_pipeline(
             (out / f"{later}_metrics.json").unlink(missing_ok=True)
         args = _plumbing_args(name, config) + settings_to_args(spec, resolved[name])
         log.info("t4d %s %s", name, " ".join(args))
+        note(name, "running")
         t0 = time.perf_counter()
         spec.command.main(args=args, prog_name=f"t4d {name}", standalone_mode=False)
         seconds = time.perf_counter() - t0
@@ -318,6 +328,7 @@ def run_pipeline(
         metrics["settings_hash"] = digest
         write_json(metrics_path, metrics)
         outcomes.append(StageOutcome(name, "ran", seconds, metrics))
+        note(name, "ran")
         upstream = digest
     _write_run_json(out, config, resolved, outcomes, time.perf_counter() - started)
     return outcomes

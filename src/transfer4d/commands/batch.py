@@ -75,7 +75,11 @@ def command(manifest, out, config_file, engine, scheduler, workers, memory_limit
                 detail = result["error"] if result["status"] == "error" else f"{float(result['seconds']):.1f} s"
                 click.echo(f"  {result['name']}: {result['status']} ({detail})")
 
-            results = run_batch(rows, out, executor, viewer=not no_viewer, on_done=done)
+            def stage(name: str, stage: str, state: str) -> None:
+                if state == "running":
+                    click.echo(f"  {name}: {stage}…")
+
+            results = run_batch(rows, out, executor, viewer=not no_viewer, on_done=done, on_stage=stage)
     finally:
         executor.close()
     counts = {status: sum(r["status"] == status for r in results) for status in ("done", "skipped", "error")}
