@@ -75,11 +75,11 @@ def test_a_bend_stays_near_one_and_a_dragged_bone_is_large():
     # the spiked vertices are the blend region's, dominated by the joints around it
     dominant = np.argmax(W, axis=1)
     m = stretch_metrics(d, dominant, ("root", "mid", "tip"))
-    assert m["stretch_p99_worst"] == pytest.approx(d.p99_worst) and m["stretch_worst_frame"] == 1
-    assert set(m["stretch_worst_joints"]) <= {"root", "mid"} and m["stretch_worst_joints"]
+    assert m.stretch_p99_worst == pytest.approx(d.p99_worst) and m.stretch_worst_frame == 1
+    assert set(m.stretch_worst_joints) <= {"root", "mid"} and m.stretch_worst_joints
     spiked = d.vertex_stretch > 2.0
     assert spiked.any() and np.all((V[spiked, 0] > 0.45) & (V[spiked, 0] < 0.55))  # at the cut
-    assert m["stretched_vertices_pct"] == pytest.approx(100.0 * spiked.mean())
+    assert m.stretched_vertices_pct == pytest.approx(100.0 * spiked.mean())
 
 
 def test_shrinking_counts_like_stretching():
@@ -92,3 +92,35 @@ def test_shape_mismatch_is_an_error():
     V, F, _ = _bar()
     with pytest.raises(ShapeError):
         edge_stretch(V, F, V[None, :-1])
+
+
+def test_transfer_metrics_record_round_trips_and_names_the_file_when_malformed(tmp_path):
+    from transfer4d.artefacts import write_json
+    from transfer4d.errors import ArtefactError
+    from transfer4d.metrics.transfer import GroundTruthComparison, TransferMetrics, load_transfer_metrics
+
+    V, F, W = _bar()
+    d = edge_stretch(V, F, V[None].repeat(2, axis=0))
+    gt = V[None].repeat(2, axis=0)
+    record = TransferMetrics(
+        joints_embedded_pct=75.0, seconds={"embed": 1.5, "weights": 0.5},
+        plausibility=stretch_metrics(d, np.argmax(W, axis=1), ("root", "mid", "tip")),
+        ground_truth=GroundTruthComparison.of(gt + 0.01, gt, None), peak_rss_mb=200.0, target="bar",
+        result="out/result.glb", fps=30.0, source_frame=0, joints=3, frames=2, retarget="delta", report={"a": 1},
+    )  # fmt: skip
+    data = record.to_json()
+    # the file's flat layout: stretch and ground-truth keys at the top, as the bench, batch and viewer read them
+    assert data["stretch_p99_worst"] == 1.0 and data["re_rel"] > 0 and data["protocol"] is None
+    path = write_json(tmp_path / "transfer_metrics.json", {**data, "settings_hash": "abc"})
+    back = load_transfer_metrics(path)
+    assert back == record and back.total_seconds == 2.0
+    without_truth = TransferMetrics(**{**record.__dict__, "ground_truth": None})
+    assert "re_rel" not in without_truth.to_json()
+    assert TransferMetrics.from_json(without_truth.to_json()).ground_truth is None
+    for broken, message in (({**data, "fps": "fast"}, "'fps' is 'fast', not float"),
+                            ({k: v for k, v in data.items() if k != "joints"}, "no 'joints'"),
+                            ([1, 2], "not a JSON object")):  # fmt: skip
+        write_json(path, broken)
+        with pytest.raises(ArtefactError, match=message) as err:
+            load_transfer_metrics(path)
+        assert str(path) in str(err.value)

@@ -13,7 +13,7 @@ from transfer4d.metrics.transfer import (
     local_pose_error,
     peak_rss_mb,
     relative_vertex_error,
-    transfer_metrics,
+    GroundTruthComparison,
 )
 from transfer4d.transfer.transfer import STEPS, TransferSettings, transfer
 
@@ -29,11 +29,10 @@ def capture():
     return gt, motion_skeleton_from_gt(gt, rest_frame=0)
 
 
-def _metrics(result, gt_vertices):
+def _metrics(result, gt_vertices) -> dict:
     pred, kept = result.vertices_in_file_order()
-    return transfer_metrics(
-        embedded=result.embedding.embedded, seconds=result.seconds, pred=pred, gt=gt_vertices[:, kept]
-    )
+    comparison = GroundTruthComparison.of(pred, gt_vertices[:, kept], "self")
+    return {"joints_embedded_pct": joints_embedded_pct(result.embedding.embedded), **comparison.__dict__}
 
 
 def test_self_transfer_reproduces_the_ground_truth(capture):
@@ -119,10 +118,9 @@ def test_metrics_hand_computed():
     assert np.allclose(local_pose_error(moved, gt), 0.0, atol=1e-12)  # rigid motion: no local pose error
     assert np.all(relative_vertex_error(moved, gt) > 0.1)
     assert joints_embedded_pct(np.array([True, True, False, True])) == 75.0
-    m = transfer_metrics(embedded=np.ones(4, bool), seconds={"embed": 1.0}, pred=shifted, gt=gt)
-    assert np.isclose(m["re_rel"], 0.5 / diag) and m["lpe_rel"] < 1e-12 and m["frames"] == 3
+    m = GroundTruthComparison.of(shifted, gt, "cross")
+    assert np.isclose(m.re_rel, 0.5 / diag) and m.lpe_rel < 1e-12 and m.frames_compared == 3
     assert peak_rss_mb() > 10.0
-    assert "re_rel" not in transfer_metrics(embedded=np.ones(2, bool), seconds={})
     with pytest.raises(ShapeError):
         relative_vertex_error(gt[:, :10], gt)
 
@@ -190,7 +188,7 @@ def test_a_limb_without_a_part_that_tears_the_target_is_folded(capture, monkeypa
     report = result.report()["embedding"]
     assert report["limbs_without_a_part_folded"] is True
     assert "tail1" in report["not_embedded_names"] and "tail1" not in result.motion.joint_names
-    assert result.plausibility()["stretch_p99_worst"] < torn.plausibility()["stretch_p99_worst"] / 1.15
+    assert result.plausibility().stretch_p99_worst < torn.plausibility().stretch_p99_worst / 1.15
     assert np.allclose(result.vertices[0], result.rest_vertices)  # the rest frame is still the bind pose
 
 
@@ -204,7 +202,7 @@ def test_the_end_of_a_chain_that_crumples_the_target_is_folded_even_where_it_has
     folded = result.report()["embedding"].get("stretching_chain_folded", [])
     assert folded and set(folded) <= {src.joint_names[j] for j in range(len(src.joint_names))} - {"root"}
     assert any(name.startswith("tail") for name in folded)
-    assert result.plausibility()["stretch_p99_worst"] < torn.plausibility()["stretch_p99_worst"] / 1.15
+    assert result.plausibility().stretch_p99_worst < torn.plausibility().stretch_p99_worst / 1.15
     calm = transfer(src, gt.vertices[0], gt.faces)  # the same skeleton moving as it should: nothing folded
     assert "stretching_chain_folded" not in calm.report()["embedding"]
 

@@ -39,6 +39,7 @@ import numpy as np
 
 from transfer4d.artefacts import read_json, write_json
 from transfer4d.bench.suites import SequenceSpec
+from transfer4d.metrics.transfer import load_transfer_metrics
 
 log = logging.getLogger(__name__)
 
@@ -98,15 +99,16 @@ def _ratio(a, b) -> float | None:
     return float(a) / float(b) if a is not None and b not in (None, 0) else None
 
 
-def _transfer_fields(prefix: str, m: dict | None) -> dict:
-    seconds = (m or {}).get("seconds") or {}
+def _transfer_fields(prefix: str, m) -> dict:
+    """Bench columns of a ``metrics.transfer.TransferMetrics``."""
+    gt = m.ground_truth
     return {
-        f"{prefix}_pje": _f(m, "joints_embedded_pct"),
-        f"{prefix}_re_rel": _f(m, "re_rel"),
-        f"{prefix}_lpe_rel": _f(m, "lpe_rel"),
-        f"{prefix}_stretch_p99": _f(m, "stretch_p99_worst"),
-        f"{prefix}_stretch_max": _f(m, "stretch_max"),
-        f"{prefix}_s": float(sum(seconds.values())) if isinstance(seconds, dict) and seconds else None,
+        f"{prefix}_pje": m.joints_embedded_pct,
+        f"{prefix}_re_rel": None if gt is None else gt.re_rel,
+        f"{prefix}_lpe_rel": None if gt is None else gt.lpe_rel,
+        f"{prefix}_stretch_p99": m.plausibility.stretch_p99_worst,
+        f"{prefix}_stretch_max": m.plausibility.stretch_max,
+        f"{prefix}_s": m.total_seconds if m.seconds else None,
     }
 
 
@@ -198,7 +200,7 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
     row["pipeline_s"] = time.perf_counter() - t1
     track = read_json(run_out / "track_metrics.json")
     skel = read_json(run_out / "skeleton_metrics.json") if spec.skeleton_stage else None
-    cross = read_json(run_out / "transfer_cross_metrics.json") if target is not None else None
+    cross = load_transfer_metrics(run_out / "transfer_cross_metrics.json") if target is not None else None
     row.update(
         vertices=_f(track, "vertices"),
         nodes=_f(track, "nodes"),
@@ -230,13 +232,13 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
     per_frame["track_err_m"] = list(track.get("track_err_per_frame_m") or [])
     if cross is not None:
         row.update(_transfer_fields("cross", cross))
-        steps = cross.get("seconds") or {}
+        steps = cross.seconds
         row["embed_s"] = steps.get("embed")
         row["weights_s"] = steps.get("weights")
         row["retarget_s"] = (
             None if not steps else float(steps.get("retarget", 0.0) + steps.get("export", 0.0))
         )
-        row["transfer_peak_mb"] = _f(cross, "peak_rss_mb")
+        row["transfer_peak_mb"] = cross.peak_rss_mb
         # --- self-transfer (target = the capture's own GT mesh) ---------------------------------------------
         try:
             _stage(
@@ -244,7 +246,7 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
                 [str(run_out), "--target", "gt", "--output", str(run_out / "self.glb"), "--no-bvh"],
             )
             shutil.copyfile(run_out / "transfer_metrics.json", run_out / "transfer_self_metrics.json")
-            row.update(_transfer_fields("self", read_json(run_out / "transfer_self_metrics.json")))
+            row.update(_transfer_fields("self", load_transfer_metrics(run_out / "transfer_self_metrics.json")))
         except Exception as exc:  # noqa: BLE001 — recorded, the sequence goes on
             errors.append(f"self-transfer: {type(exc).__name__}: {exc}")
         finally:
@@ -258,7 +260,7 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
                 [str(gtskel), "--from-gt", str(capture), "--target", str(target / "mesh.obj"),
                  "--output", str(gtskel / "cross.glb"), "--no-bvh"],
             )  # fmt: skip
-            row.update(_transfer_fields("gtskel_cross", read_json(gtskel / "transfer_metrics.json")))
+            row.update(_transfer_fields("gtskel_cross", load_transfer_metrics(gtskel / "transfer_metrics.json")))
         except Exception as exc:  # noqa: BLE001
             errors.append(f"gt-skeleton transfer: {type(exc).__name__}: {exc}")
         row["pje_vs_gtskel"] = _ratio(row.get("cross_pje"), row.get("gtskel_cross_pje"))

@@ -209,7 +209,13 @@ def command(
     """Embed the captured skeleton into a target mesh, skin it, retarget the motion, export glTF + BVH."""
     from transfer4d.io.bvh import write_bvh
     from transfer4d.io.mesh_io import write_mesh_sequence
-    from transfer4d.metrics.transfer import STRETCH_WARN, transfer_metrics
+    from transfer4d.metrics.transfer import (
+        STRETCH_WARN,
+        GroundTruthComparison,
+        TransferMetrics,
+        joints_embedded_pct,
+        peak_rss_mb,
+    )
     from transfer4d.progress import progress_bar
     from transfer4d.transfer.prepare import parse_rotation
     from transfer4d.transfer.transfer import TransferSettings, transfer
@@ -248,7 +254,7 @@ def command(
         written.append(mesh_sequence)
     seconds = {**result.seconds, "export": time.perf_counter() - t0}
 
-    pred = gt = None
+    comparison = None
     if gt_vertices is not None:
         pred, kept = result.vertices_in_file_order()
         T = min(pred.shape[0], gt_vertices.shape[0])
@@ -259,48 +265,43 @@ def command(
                 gt_vertices.shape[0],
                 T,
             )
-        pred, gt = pred[:T], np.asarray(gt_vertices)[:T, kept]
+        comparison = GroundTruthComparison.of(pred[:T], np.asarray(gt_vertices)[:T, kept], protocol)
     plausibility = result.plausibility()
-    metrics = transfer_metrics(
-        embedded=result.embedding.embedded,
+    metrics = TransferMetrics(
+        joints_embedded_pct=joints_embedded_pct(result.embedding.embedded),
         seconds=seconds,
-        pred=pred,
-        gt=gt,
-        protocol=protocol,
         plausibility=plausibility,
+        ground_truth=comparison,
+        peak_rss_mb=peak_rss_mb(),
+        target=name,
+        result=str(output),
+        fps=float(fps),
+        source_frame=int(frame),
+        joints=len(skeleton.joint_names),
+        frames=int(result.vertices.shape[0]),
+        retarget=retarget,
+        report=result.report(),
     )
-    metrics.update(
-        {
-            "target": name,
-            "result": str(output),
-            "fps": fps,
-            "source_frame": frame,
-            "joints": len(skeleton.joint_names),
-            "frames": int(result.vertices.shape[0]),
-            "retarget": retarget,
-            "report": result.report(),
-        }
-    )
-    write_json(out / "transfer_metrics.json", metrics)
-    line = f"transfer: {metrics['joints_embedded_pct']:.1f}% joints embedded"
-    if "lpe_rel" in metrics:
-        line += f", re_rel {metrics['re_rel']:.4f}, lpe_rel {metrics['lpe_rel']:.4f} ({protocol})"
-    missing = result.report()["embedding"]["not_embedded_names"]
+    write_json(out / "transfer_metrics.json", metrics.to_json())
+    line = f"transfer: {metrics.joints_embedded_pct:.1f}% joints embedded"
+    if comparison is not None:
+        line += f", re_rel {comparison.re_rel:.4f}, lpe_rel {comparison.lpe_rel:.4f} ({protocol})"
+    missing = metrics.report["embedding"]["not_embedded_names"]
     if missing:
         line += f"; not embedded: {', '.join(missing)}"
     fallback = result.heat.fallback_vertices
     if fallback:
         line += f"; {fallback} vertices used the nearest-bone fallback"
-    line += f"; stretch p99 {plausibility['stretch_p99_worst']:.2f}× (worst frame)"
-    if plausibility["stretch_p99_worst"] > STRETCH_WARN:
-        joints = ", ".join(f"{n} ({c} vertices)" for n, c in plausibility["stretch_worst_joints"].items())
+    line += f"; stretch p99 {plausibility.stretch_p99_worst:.2f}× (worst frame)"
+    if plausibility.stretch_p99_worst > STRETCH_WARN:
+        joints = ", ".join(f"{n} ({c} vertices)" for n, c in plausibility.stretch_worst_joints.items())
         log.warning(
             "%s: the animated target is stretched %.2f× (p99 of edge length, frame %d; max %.1f×); "
             "most spiked vertices follow %s",
             name,
-            plausibility["stretch_p99_worst"],
-            plausibility["stretch_worst_frame"],
-            plausibility["stretch_max"],
+            plausibility.stretch_p99_worst,
+            plausibility.stretch_worst_frame,
+            plausibility.stretch_max,
             joints or "no single joint",
         )
     total = sum(seconds.values())

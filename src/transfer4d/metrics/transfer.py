@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from transfer4d.errors import ShapeError
+from transfer4d.errors import ArtefactError, ShapeError
 from transfer4d.kinematics import bbox_diagonal, kabsch  # noqa: F401 (bbox_diagonal: the metrics' normaliser, re-exported)
 
 
@@ -135,26 +135,51 @@ STRETCH_WARN = 1.5  # worst-frame p99 above this: the result is likely visibly m
 SPIKE_FACTOR = 2.0  # an edge at twice (or half) its rest length marks its vertices as spiked
 
 
-def stretch_metrics(stretch: EdgeStretch, dominant_joint: np.ndarray, joint_names) -> dict:
-    """The plausibility part of ``transfer_metrics.json``.
+@dataclass(frozen=True)
+class Plausibility:
+    """The plausibility part of ``transfer_metrics.json`` (no ground truth needed): the animated target's edge
+    stretch against its bind pose (``EdgeStretch``), summarised.
+
+    stretch_p99_worst      : p99 stretch factor of the worst frame (≥ 1)
+    stretch_max            : the largest stretch factor of any edge in any frame
+    stretch_worst_frame    : that worst frame
+    stretch_p99_median     : median over frames of the p99
+    stretch_p99_per_frame  : (T,) list
+    stretched_vertices_pct : share of vertices with an edge stretched more than ``SPIKE_FACTOR`` in the worst frame
+    stretch_worst_joints   : the joints that dominate most of those spiked vertices, with their counts — where to
+                             look when the result is mangled
+    """
+
+    stretch_p99_worst: float
+    stretch_max: float
+    stretch_worst_frame: int
+    stretch_p99_median: float
+    stretch_p99_per_frame: tuple[float, ...]
+    stretched_vertices_pct: float
+    stretch_worst_joints: dict[str, int]
+
+    def to_json(self) -> dict:
+        return {**self.__dict__, "stretch_p99_per_frame": list(self.stretch_p99_per_frame)}
+
+
+def stretch_metrics(stretch: EdgeStretch, dominant_joint: np.ndarray, joint_names) -> Plausibility:
+    """``Plausibility`` of an ``EdgeStretch``.
 
     dominant_joint : (V,) int — the joint with each vertex's largest skin weight
     joint_names    : names by joint index
-    ``stretch_worst_joints``: the joints that dominate most spiked vertices (stretch > ``SPIKE_FACTOR``) of
-    the worst frame, with their counts — where to look when the result is mangled.
     """
     spiked = stretch.vertex_stretch > SPIKE_FACTOR
     counts = np.bincount(np.asarray(dominant_joint)[spiked], minlength=len(joint_names))
     order = np.argsort(-counts, kind="stable")
-    return {
-        "stretch_p99_worst": stretch.p99_worst,
-        "stretch_max": stretch.max,
-        "stretch_worst_frame": stretch.worst_frame,
-        "stretch_p99_median": float(np.median(stretch.p99_per_frame)),
-        "stretch_p99_per_frame": [float(x) for x in stretch.p99_per_frame],
-        "stretched_vertices_pct": 100.0 * float(spiked.mean()) if spiked.size else 0.0,
-        "stretch_worst_joints": {str(joint_names[j]): int(counts[j]) for j in order[:5] if counts[j] > 0},
-    }
+    return Plausibility(
+        stretch_p99_worst=stretch.p99_worst,
+        stretch_max=stretch.max,
+        stretch_worst_frame=int(stretch.worst_frame),
+        stretch_p99_median=float(np.median(stretch.p99_per_frame)),
+        stretch_p99_per_frame=tuple(float(x) for x in stretch.p99_per_frame),
+        stretched_vertices_pct=100.0 * float(spiked.mean()) if spiked.size else 0.0,
+        stretch_worst_joints={str(joint_names[j]): int(counts[j]) for j in order[:5] if counts[j] > 0},
+    )
 
 
 def summarise(per_frame: np.ndarray) -> dict:
@@ -169,38 +194,141 @@ def peak_rss_mb() -> float:
     return float(rss) / (1024.0 * 1024.0 if sys.platform == "darwin" else 1024.0)
 
 
-def transfer_metrics(
-    *,
-    embedded: np.ndarray,
-    seconds: dict,
-    pred: np.ndarray | None = None,
-    gt: np.ndarray | None = None,
-    protocol: str | None = None,
-    plausibility: dict | None = None,
-) -> dict:
-    """The ``transfer_metrics.json`` content.
+@dataclass(frozen=True)
+class GroundTruthComparison:
+    """The retargeted motion against the target's ground-truth motion (synthetic captures, self-transfer).
 
-    embedded : (J,) bool
-    seconds  : step → wall seconds
-    pred, gt : (T, V, 3) retargeted and ground-truth target vertices (same order), or None (no ground truth)
-    protocol : "self" | "cross" | None, recorded as given
-    plausibility : ``stretch_metrics`` of the animated target, or None
+    protocol        : "self" | "cross" | None, as given
+    re_rel, lpe_rel : mean over frames of ``relative_vertex_error`` / ``local_pose_error``
+    re_rel_frames, lpe_rel_frames : their mean / median / max over frames
+    gt_diagonal_m   : the normaliser (ground truth's bounding-box diagonal at its first frame)
+    frames_compared : frames compared (the shorter of the two)
     """
-    out: dict = {"joints_embedded_pct": joints_embedded_pct(embedded), "seconds": dict(seconds)}
-    out.update(plausibility or {})
-    if pred is not None and gt is not None:
+
+    protocol: str | None
+    re_rel: float
+    lpe_rel: float
+    re_rel_frames: dict[str, float]
+    lpe_rel_frames: dict[str, float]
+    gt_diagonal_m: float
+    frames_compared: int
+
+    @classmethod
+    def of(cls, pred: np.ndarray, gt: np.ndarray, protocol: str | None) -> GroundTruthComparison:
+        """pred, gt : (T, V, 3) retargeted and ground-truth target vertices (same order), metres"""
         re = relative_vertex_error(pred, gt)
         lpe = local_pose_error(pred, gt)
-        out.update(
-            {
-                "protocol": protocol,
-                "re_rel": float(re.mean()),
-                "lpe_rel": float(lpe.mean()),
-                "re_rel_frames": summarise(re),
-                "lpe_rel_frames": summarise(lpe),
-                "gt_diagonal_m": bbox_diagonal(np.asarray(gt)[0]),
-                "frames": int(re.shape[0]),
-            }
+        return cls(
+            protocol=protocol,
+            re_rel=float(re.mean()),
+            lpe_rel=float(lpe.mean()),
+            re_rel_frames=summarise(re),
+            lpe_rel_frames=summarise(lpe),
+            gt_diagonal_m=bbox_diagonal(np.asarray(gt)[0]),
+            frames_compared=int(re.shape[0]),
         )
-    out["peak_rss_mb"] = peak_rss_mb()
-    return out
+
+
+@dataclass(frozen=True)
+class TransferMetrics:
+    """What the transfer stage writes to ``transfer_metrics.json``, typed (``to_json`` gives the file's flat
+    layout, ``load_transfer_metrics`` reads it back).
+
+    joints_embedded_pct : PJE, percent
+    seconds      : step → wall seconds (prepare, align, embed, weights, retarget, export)
+    plausibility : ``Plausibility`` of the animated target
+    ground_truth : ``GroundTruthComparison``, or None without ground truth
+    peak_rss_mb  : the process's peak memory
+    target, result : the target's name and the written file
+    fps, source_frame, joints, frames, retarget : the animation written (frames per second, the source's rest
+                   frame, the motion skeleton's joints, frames, the retargeting mode)
+    report       : the steps' own reports (target preparation, alignment, embedding, weights)
+    """
+
+    joints_embedded_pct: float
+    seconds: dict[str, float]
+    plausibility: Plausibility
+    ground_truth: GroundTruthComparison | None
+    peak_rss_mb: float
+    target: str
+    result: str
+    fps: float
+    source_frame: int
+    joints: int
+    frames: int
+    retarget: str
+    report: dict
+
+    @property
+    def total_seconds(self) -> float:
+        return float(sum(self.seconds.values()))
+
+    def to_json(self) -> dict:
+        out = {k: v for k, v in self.__dict__.items() if k not in ("plausibility", "ground_truth")}
+        out.update(self.plausibility.to_json())
+        if self.ground_truth is not None:
+            out.update(self.ground_truth.__dict__)
+        return out
+
+    @classmethod
+    def from_json(cls, data: dict, source: str = "transfer_metrics.json") -> TransferMetrics:
+        """The record of a ``to_json`` dict (extra keys, e.g. the pipeline's ``settings_hash``, are ignored);
+        a missing or mistyped key is an ``ArtefactError`` naming ``source``."""
+        if not isinstance(data, dict):
+            raise ArtefactError(f"{source}: not a JSON object")
+
+        def pick(kinds: dict) -> dict:
+            values = {}
+            for name, kind in kinds.items():
+                if name not in data:
+                    raise ArtefactError(f"{source}: no {name!r} (not written by this version's t4d transfer?)")
+                if not _is_json_kind(data[name], kind):
+                    raise ArtefactError(f"{source}: {name!r} is {data[name]!r}, not {_kind_name(kind)}")
+                values[name] = data[name]
+            return values
+
+        plaus = pick(_PLAUSIBILITY_KINDS)
+        plaus["stretch_p99_per_frame"] = tuple(plaus["stretch_p99_per_frame"])
+        ground_truth = None
+        if "re_rel" in data:
+            ground_truth = GroundTruthComparison(**pick(_GT_KINDS))
+        return cls(
+            plausibility=Plausibility(**plaus), ground_truth=ground_truth, **pick(_TOP_KINDS)
+        )
+
+
+# JSON kinds of the record's fields, for ``from_json``'s checks (float accepts int)
+_PLAUSIBILITY_KINDS = {
+    "stretch_p99_worst": float, "stretch_max": float, "stretch_worst_frame": int, "stretch_p99_median": float,
+    "stretch_p99_per_frame": list, "stretched_vertices_pct": float, "stretch_worst_joints": dict,
+}  # fmt: skip
+_GT_KINDS = {
+    "protocol": (str, type(None)), "re_rel": float, "lpe_rel": float, "re_rel_frames": dict, "lpe_rel_frames": dict,
+    "gt_diagonal_m": float, "frames_compared": int,
+}  # fmt: skip
+_TOP_KINDS = {
+    "joints_embedded_pct": float, "seconds": dict, "peak_rss_mb": float, "target": str, "result": str,
+    "fps": float, "source_frame": int, "joints": int, "frames": int, "retarget": str, "report": dict,
+}  # fmt: skip
+
+
+def _kind_name(kind) -> str:
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    return " or ".join("null" if k is type(None) else k.__name__ for k in kinds)
+
+
+def _is_json_kind(value, kind) -> bool:
+    if isinstance(kind, tuple):
+        return any(_is_json_kind(value, k) for k in kind)
+    if kind is float:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if kind is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, kind)
+
+
+def load_transfer_metrics(path) -> TransferMetrics:
+    """Read ``transfer_metrics.json`` (an ``ArtefactError`` naming the file when it is missing or malformed)."""
+    from transfer4d.artefacts import read_json
+
+    return TransferMetrics.from_json(read_json(path), str(path))

@@ -120,7 +120,7 @@ class TransferResult:
         skin = Skin(self.skin_joints, self.skin_weights)
         return write_glb(path, self.rest_vertices, self.faces, self.motion, skin, fps=fps)
 
-    def plausibility(self) -> dict:
+    def plausibility(self):
         """Edge stretch of the animated target against its bind pose (``metrics.transfer.stretch_metrics``)."""
         from transfer4d.metrics.transfer import edge_stretch, stretch_metrics
 
