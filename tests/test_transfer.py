@@ -8,12 +8,12 @@ import pytest
 from transfer4d.errors import InputError, ShapeError
 from transfer4d.kinematics import axis_angle_to_matrix
 from transfer4d.metrics.transfer import (
+    GroundTruthComparison,
     bbox_diagonal,
     joints_embedded_pct,
     local_pose_error,
     peak_rss_mb,
     relative_vertex_error,
-    GroundTruthComparison,
 )
 from transfer4d.transfer.transfer import STEPS, TransferSettings, transfer
 
