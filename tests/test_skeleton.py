@@ -69,6 +69,16 @@ def test_whole_tree_pose_fit_in_the_stage_keeps_the_rest_pose_and_reconstructs(t
     fitted, before = skeleton_metrics(track, res), skeleton_metrics(track, plain)
     assert fitted["re_rel_skeletal"] <= before["re_rel_skeletal"] * 1.01
     assert len(ms.joint_names) == len(plain.skeleton.joint_names)
+    # pose_fit_max_move bounds how far a joint may leave the place the skeleton gave it (× its shortest bone)
+    from transfer4d.skeleton.pose_fit import _shortest_incident_bone
+
+    placed = plain.skeleton.rest_joint_positions
+    for factor in (0.5, 0.05):
+        held = skeletonize(
+            track, settings=SkeletonSettings(ssdr_iterations=5, pose_fit_rounds=2, pose_fit_max_move=factor)
+        )
+        moved = np.linalg.norm(held.skeleton.rest_joint_positions - placed, axis=1)
+        assert np.all(moved <= factor * _shortest_incident_bone(plain.skeleton) + 1e-9), (factor, moved)
 
 
 def test_half_tube_scan_gets_a_skeleton_near_the_axis():

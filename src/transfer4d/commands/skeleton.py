@@ -81,6 +81,14 @@ def _gt_for(out: Path, source_frame: int):
     "the quick suite: off by default until that is solved.",
 )
 @click.option(
+    "--pose-fit-max-move",
+    type=POSITIVE,
+    default=0.5,
+    show_default=True,
+    help="In the pose fit, a joint moves at most this × its shortest bone from where the skeleton placed it "
+    "(a leg's pivot hidden in the body can lie further off).",
+)
+@click.option(
     "--simplify/--no-simplify",
     default=False,
     show_default=True,
@@ -97,6 +105,7 @@ def command(
     eps_split: float,
     iterations: int,
     pose_fit_rounds: int,
+    pose_fit_max_move: float,
     simplify: bool,
 ) -> None:
     """Motion skeleton, skinning and skeletal motion from OUT/track.npz."""
@@ -142,6 +151,7 @@ def command(
         eps_split=eps_split,
         ssdr_iterations=iterations,
         pose_fit_rounds=pose_fit_rounds,
+        pose_fit_max_move=pose_fit_max_move,
         simplify=simplify,
     )
     with progress_bar("skeleton") as bar:

@@ -354,16 +354,17 @@ def swing_prior(motion, tree, bone_transforms: np.ndarray) -> tuple[np.ndarray, 
 
 def refine_motion(motion, tree, bone_transforms, rest_vertices, trajectory, faces, *, source_frame: int,
                   rounds: int = 2, iterations: int = 8, prior: float = 0.02, seed: int = 0,
-                  move_joints: bool = True):
+                  move_joints: bool = True, max_move_factor: float = 0.5):
     """``SkeletalMotion`` with its pose fitted over the whole tree, its joints moved where the bones turn
     (``move_joints``) and its skin weights refitted, ``rounds`` times (module docstring), starting from the top-down
-    fit ``motion``; the prior rotations come from the SSDR ``bone_transforms`` (``swing_prior``)."""
+    fit ``motion``; the prior rotations come from the SSDR ``bone_transforms`` (``swing_prior``). A joint moves at
+    most ``max_move_factor`` × its shortest incident bone from where the skeleton placed it."""
     from transfer4d.skeleton.motion import SkeletalMotion
 
     ms = motion.skeleton
     carriers, G0 = swing_prior(motion, tree, bone_transforms)
     weights = motion.joint_skin_weights
-    max_move = 0.5 * _shortest_incident_bone(ms)
+    max_move = max_move_factor * _shortest_incident_bone(ms)
     placed = np.asarray(ms.rest_joint_positions)
     for round_index in range(rounds):  # continuation first; later rounds start from a close pose
         ms = fit_pose(ms, weights, carriers, G0, rest_vertices, trajectory, fixed_frame=source_frame,

@@ -69,6 +69,7 @@ class SkeletonSettings:
     ssdr_smoothness: float = 1e-4
     ssdr_sample_vertices: int = 5000  # bone transforms are fitted on a stratified sample of this many
     pose_fit_rounds: int = 0  # whole-tree pose fit + weight refit rounds after the top-down fit (0: off; see README)
+    pose_fit_max_move: float = 0.5  # …in which a joint moves at most this × its shortest bone from where it was placed
     baseline: bool = True  # also run plain SSDR (no skeleton) with the same number of bones
     simplify: bool = False  # fold joints the motion does not need into their parents (``simplify.py``)
     simplify_relative_budget: float = 0.1  # skeletal RMS may grow by this fraction…
@@ -188,8 +189,9 @@ def skeletonize(
     motion = skeletal_motion(tree, fit.weights, fit.transforms, X, Y, source_frame=src)
     if s.pose_fit_rounds > 0:
         motion = refine_motion(
-            motion, tree, fit.transforms, X, Y, track.faces, source_frame=src, rounds=s.pose_fit_rounds, seed=s.seed
-        )
+            motion, tree, fit.transforms, X, Y, track.faces, source_frame=src,
+            rounds=s.pose_fit_rounds, seed=s.seed, max_move_factor=s.pose_fit_max_move,
+        )  # fmt: skip
     seconds["motion"] = time.perf_counter() - t
     simplify_report: dict = {}
     if s.simplify:
