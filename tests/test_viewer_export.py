@@ -21,12 +21,12 @@ from transfer4d.artefacts import record_capture_path, save_npz, write_json
 from transfer4d.camera import backproject_pixels
 from transfer4d.errors import InputError
 from transfer4d.io.capture import write_capture_folder
+from transfer4d.io.gltf import GLTF_FROM_CAMERA
 from transfer4d.kinematics import forward_kinematics
 from transfer4d.records import Capture, MotionSkeleton, Track
 from transfer4d.skeleton.skeleton import motion_skeleton_arrays
 from transfer4d.track.track import save_track
 from transfer4d.viewer.export import (
-    VIEW_FROM_CAMERA,
     data_script,
     decimate_grid_mesh,
     dequantize,
@@ -272,7 +272,7 @@ def test_export_full_run(full_run):
     V = m["mesh"]["vertices"]
     assert V == len(track["vertices"])  # small enough: not decimated
     mesh = np.frombuffer(data.blobs["mesh_positions"], np.int16).reshape(8, V, 3)
-    expected = track["trajectory"].astype(np.float64) @ VIEW_FROM_CAMERA.T  # y up, z towards the viewer
+    expected = track["trajectory"].astype(np.float64) @ GLTF_FROM_CAMERA.T  # y up, z towards the viewer
     step = (hi - lo).max() / 32767
     assert np.abs(dequantize(mesh, lo, hi) - expected).max() <= step
     assert expected[..., 2].max() < 0  # in front of the sensor = −Z

@@ -58,17 +58,19 @@ def backproject_pixels(rows: np.ndarray, cols: np.ndarray, depth_m: np.ndarray, 
 
 
 def project(points: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Project camera-frame points to pixels.
+    """Project camera-frame points to pixels (the one pinhole projection; lens distortion: ``io.registration``).
 
     points  : (n, 3) metres, z > 0 in front of the camera
-    returns : uv (n, 2) float64 as (x = column, y = row), and z (n,) depth in metres
+    returns : uv (n, 2) float64 as (x = column, y = row), and z (n,) depth in metres; a point at or behind the
+              camera (z ≤ 0) lands on the principal point, so callers test ``z > 0`` rather than meet inf/NaN
     """
     K = _check_k(K)
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ShapeError(f"points must be (n, 3), got {points.shape}")
     z = points[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        homog = points @ K.T
-        uv = homog[:, :2] / homog[:, 2:3]
+    inv_z = np.divide(1.0, z, out=np.zeros_like(z), where=z > 0)
+    uv = np.empty((points.shape[0], 2))
+    uv[:, 0] = (K[0, 0] * points[:, 0] + K[0, 1] * points[:, 1]) * inv_z + K[0, 2]
+    uv[:, 1] = (K[1, 0] * points[:, 0] + K[1, 1] * points[:, 1]) * inv_z + K[1, 2]
     return uv, z

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from transfer4d.camera import project
 from transfer4d.kinematics import nearest_rotation
 from transfer4d.metrics.transfer import mesh_edges
 from transfer4d.track.deformation_graph import DeformationGraph, build_deformation_graph, deform_points
@@ -39,20 +40,7 @@ from transfer4d.track.target import TargetFrame
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FrameFit", "FrameFitter", "predict_constant_velocity", "project", "quick_iou"]
-
-
-def project(points: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pinhole projection of (n, 3) points with z > 0 → uv (n, 2) (column, row), z (n,); no skew handling
-    beyond K[0, 1]. A lean version of ``camera.project`` for the per-frame loop."""
-    z = points[:, 2]
-    inv_z = 1.0 / np.where(z > 0, z, np.inf)
-    x = points[:, 0] * inv_z
-    y = points[:, 1] * inv_z
-    uv = np.empty((points.shape[0], 2))
-    uv[:, 0] = K[0, 0] * x + K[0, 1] * y + K[0, 2]
-    uv[:, 1] = K[1, 1] * y + K[1, 2]
-    return uv, z
+__all__ = ["FrameFit", "FrameFitter", "predict_constant_velocity", "quick_iou"]
 
 
 def quick_iou(vertices: np.ndarray, mask: np.ndarray, K: np.ndarray) -> float:

@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from transfer4d.camera import project
+
 __all__ = [
     "accumulate_arap",
     "accumulate_data",
@@ -228,11 +230,10 @@ def huber_energy(
 
 def pixels(points: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nearest pixel (row, column) int64 and depth z of (n, 3) camera-frame points (z ≤ 0: row = col = −1)."""
-    z = points[:, 2]
+    uv, z = project(points, K)
     good = z > 0
-    inv = np.divide(1.0, z, out=np.zeros_like(z), where=good)
-    col = np.rint((K[0, 0] * points[:, 0] + K[0, 1] * points[:, 1]) * inv + K[0, 2])
-    row = np.rint(K[1, 1] * points[:, 1] * inv + K[1, 2])
+    col = np.rint(uv[:, 0])
+    row = np.rint(uv[:, 1])
     col = np.where(good, np.clip(col, -1, 1 << 30), -1).astype(np.int64)
     row = np.where(good, np.clip(row, -1, 1 << 30), -1).astype(np.int64)
     return row, col, z

@@ -10,10 +10,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from transfer4d.camera import backproject_pixels
+from transfer4d.camera import backproject_pixels, project
 from transfer4d.errors import InputError
 from transfer4d.records import Capture
-from transfer4d.track.frame_fit import project
 from transfer4d.track.scene import SceneModel, build_scene, depth_tolerance
 from transfer4d.track.segment import (
     ObjectChoice,

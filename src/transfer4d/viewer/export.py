@@ -35,9 +35,7 @@ from transfer4d.io.gltf import GLTF_FROM_CAMERA
 
 log = logging.getLogger(__name__)
 
-#: camera frame → glTF / three.js frame (rotation by 180° about x): the one of ``transfer4d.io.gltf``.
-VIEW_FROM_CAMERA = GLTF_FROM_CAMERA
-_FLIP = np.diag(VIEW_FROM_CAMERA)
+_FLIP = np.diag(GLTF_FROM_CAMERA)  # camera frame → glTF / three.js frame (``transfer4d.io.gltf``)
 DEFAULT_MAX_POINTS = 30_000
 DEFAULT_MAX_MESH_VERTICES = 30_000
 DEFAULT_FPS = 30.0
