@@ -99,7 +99,8 @@ class ProgressWatcher:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         for folder in self._dirs.values():  # an earlier batch's last state is not this one's
-            (folder / ROW_PROGRESS).unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                (folder / ROW_PROGRESS).unlink(missing_ok=True)
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def poll(self) -> None:
