@@ -140,8 +140,8 @@ def test_every_track_setting_has_a_flag_whose_default_is_the_fields():
 
 
 @pytest.mark.parametrize("args", [["--poor-iou", "1.5"], ["--poor-iou", "nan"], ["--range-margin", "0"],
-                                  ["--region-margin", "-1"], ["--distant-iou", "inf"], ["--distant-margin", "1.5"],
-                                  ["--distant-strain-weight", "-1"]])  # fmt: skip
+                                  ["--region-margin", "-1"], ["--distant-iou", "inf"],
+                                  ["--distant-agreement", "1.5"]])  # fmt: skip
 def test_track_setting_flags_reject_out_of_range_values(capture_dir, tmp_path, capsys, args):
     assert main(["track", str(capture_dir), "-o", str(tmp_path / "x"), *args]) == 2
     err = capsys.readouterr().err.strip()

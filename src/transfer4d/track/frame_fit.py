@@ -3,17 +3,19 @@
 - ``local``: the default Gauss–Newton fit (or the reference optimiser) from the predicted pose;
 - ``retry``: a frame whose quick silhouette check drops suddenly after the local fit is registered again with a
   large-motion stage first (``settings.large_motion_settings``); the better of the two is kept;
-- ``distant-global`` / ``distant-local``: a frame whose silhouette barely overlaps its starting pose (frames far
-  apart), and still does after the local fit, is fitted by both of these too (``distant_frame_settings`` on a
-  coarser graph, and ``local_distant_settings``).
-"Better" is the quick silhouette check (``quick_iou``): projected vertices against the frame's mask. A retry must
-be strictly better than the local fit. A distant frame's fits are ranked by how far they may jump from the start
-(local, distant-local, distant-global), and a farther one is kept only if its quick IoU is higher by
-``distant_margin`` plus ``distant_strain_weight`` × its added ``strain`` (edge-length distortion against the
-source mesh): a silhouette that overlaps the start little can also be new surface the incomplete source mesh
-does not have (a real chicken lowering its head towards the camera). There the far jumps stretch the mesh over
-it, buying ~0.03–0.1 of quick IoU with twice the strain (it lost the whole track), while a true jump gains 0.25 or
-more at a modest strain.
+- ``distant-global`` / ``distant-local``: a frame far from its starting pose is fitted by both of these too
+  (``distant_frame_settings`` on a coarser graph, and ``local_distant_settings``).
+"Better" is the quick silhouette check (``quick_iou``): projected vertices against the frame's mask; a later fit
+must be strictly better (the local fit is tried first).
+
+A frame is *distant* when three things hold: the starting pose's silhouette overlap is below ``distant_iou``, it
+is still below after the local fit, and the starting pose disagrees with the depth where it is seen (``depth_
+agreement`` below ``distant_agreement``). The last test tells motion from new surface. A real chicken lowering its
+head towards the camera shows surface the incomplete source mesh never had, so its overlap falls while its
+(correct) start pose lies on the observed depth wherever it projects (agreement 0.44–0.86). There the far-jumping
+fits stretched the mesh over the new surface for a few points of quick IoU and lost the whole track. A frame that
+really moved has its start pose off the data: agreement 0.004–0.15 on a synthetic 25 px jump, the real moose pair
+and the real sensor pair 300 frames apart.
 """
 
 from __future__ import annotations
@@ -25,7 +27,6 @@ import numpy as np
 
 from transfer4d.camera import project
 from transfer4d.kinematics import nearest_rotation
-from transfer4d.metrics.transfer import mesh_edges
 from transfer4d.track.deformation_graph import DeformationGraph, build_deformation_graph, deform_points
 from transfer4d.track.depth_mesh import DepthMesh
 from transfer4d.track.settings import (
@@ -40,7 +41,7 @@ from transfer4d.track.target import TargetFrame
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FrameFit", "FrameFitter", "predict_constant_velocity", "quick_iou"]
+__all__ = ["FrameFit", "FrameFitter", "depth_agreement", "predict_constant_velocity", "quick_iou"]
 
 
 def quick_iou(vertices: np.ndarray, mask: np.ndarray, K: np.ndarray) -> float:
@@ -57,6 +58,27 @@ def quick_iou(vertices: np.ndarray, mask: np.ndarray, K: np.ndarray) -> float:
     splat[row[ok].astype(np.int64), col[ok].astype(np.int64)] = True
     union = np.count_nonzero(splat | mask)
     return 1.0 if union == 0 else float(np.count_nonzero(splat & mask) / union)
+
+
+def depth_agreement(vertices: np.ndarray, target: TargetFrame, tol_m: float) -> float:
+    """Share of the vertices in front of the camera and inside the image that land on a target depth point within
+    ``tol_m`` of their own depth (0 when none is seen). A pose that is where the object is agrees; one off it lands
+    on background or on other depth. Vertices hidden behind other parts of the model count against it, so a
+    correct pose of a self-occluding body agrees by less than 1 (0.4–0.9 measured).
+
+    vertices : (V, 3) camera frame, metres
+    """
+    H, W = target.valid.shape
+    uv, z = project(vertices, target.K)
+    col = np.rint(uv[:, 0])
+    row = np.rint(uv[:, 1])
+    seen = (z > 0) & (col >= 0) & (col < W) & (row >= 0) & (row < H)
+    if not seen.any():
+        return 0.0
+    index = target.pixel_index[row[seen].astype(np.int64), col[seen].astype(np.int64)]
+    hit = index >= 0
+    close = np.abs(z[seen][hit] - target.points[index[hit], 2]) < tol_m
+    return float(np.count_nonzero(close) / np.count_nonzero(seen))
 
 
 def predict_constant_velocity(R2: np.ndarray, T2: np.ndarray, R1: np.ndarray, T1: np.ndarray):
@@ -82,7 +104,6 @@ class FrameFit:
     info         : RegistrationInfo of the solver run
     quick_iou    : the quick silhouette check of ``moved`` against the frame's mask
     strategy     : "local", "retry", "distant-global" or "distant-local"
-    strain       : 90th percentile of |log(edge length ÷ its source-mesh length)| of ``moved`` (0 = rigid)
     """
 
     rotations: np.ndarray
@@ -91,7 +112,6 @@ class FrameFit:
     info: RegistrationInfo
     quick_iou: float
     strategy: str
-    strain: float
 
 
 class FrameFitter:
@@ -106,18 +126,6 @@ class FrameFitter:
         else:
             self.main = SGDRegistration(mesh.vertices, mesh.normals, graph, s.sgd, seed=s.seed)
         self._coarse_graph: DeformationGraph | None = None  # built on the first distant frame
-        self._edges = mesh_edges(mesh.faces)
-        self._rest_lengths = self._edge_lengths(mesh.vertices)
-
-    def _edge_lengths(self, vertices: np.ndarray) -> np.ndarray:
-        e = self._edges
-        return np.maximum(np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1), 1e-12)
-
-    def strain(self, moved: np.ndarray) -> float:
-        """90th percentile of |log(edge length ÷ source-mesh length)| over the mesh's edges (0 for no edges)."""
-        if self._edges.shape[0] == 0:
-            return 0.0
-        return float(np.percentile(np.abs(np.log(self._edge_lengths(moved) / self._rest_lengths)), 90))
 
     def deform(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
         g = self.graph
@@ -126,7 +134,7 @@ class FrameFitter:
     def _run(self, reg, target: TargetFrame, mask: np.ndarray, R0, T0, strategy: str) -> FrameFit:
         R, T, info = reg.register(target, R0, T0)
         moved = self.deform(R, T)
-        return FrameFit(R, T, moved, info, quick_iou(moved, mask, self.K), strategy, self.strain(moved))
+        return FrameFit(R, T, moved, info, quick_iou(moved, mask, self.K), strategy)
 
     def _registration(self, gn, t: int, coarse_graph=None) -> GraphRegistration:
         m = self.mesh
@@ -144,11 +152,18 @@ class FrameFitter:
         q0 = quick_iou(self.deform(R0, T0) if start is None else start, mask, self.K)
         return q0 < s.distant_iou, q0
 
+    def start_agrees(self, target: TargetFrame, start: np.ndarray) -> tuple[bool, float]:
+        """Whether the starting pose ``start`` (V, 3) lies on the frame's depth wherever it is seen
+        (``depth_agreement`` ≥ ``distant_agreement``), and that agreement."""
+        threshold = self.settings.distant_agreement  # 0: off, every low-overlap frame is distant
+        agreement = depth_agreement(start, target, self.settings.max_edge_m)
+        return threshold > 0 and agreement >= threshold, agreement
+
     def local(self, target: TargetFrame, mask: np.ndarray, R0, T0) -> FrameFit:
         return self._run(self.main, target, mask, R0, T0, "local")
 
     def distant(self, t: int, target: TargetFrame, mask: np.ndarray, R0, T0) -> list[FrameFit]:
-        """With ``distant_local`` the stiff local fit, and the global fit (on the coarse graph): nearest jump first."""
+        """With ``distant_local`` the stiff local fit, and the global fit (on the coarse graph)."""
         s = self.settings
         if self._coarse_graph is None and s.coarse_sigma_factor > 1:
             m = self.mesh
@@ -188,23 +203,20 @@ class FrameFitter:
         # the local fit often recovers a low start overlap by itself (then the distant fits are not needed)
         distant = distant and tried[0].quick_iou < self.settings.distant_iou
         if distant:
+            agrees, agreement = self.start_agrees(target, self.deform(R0, T0) if start is None else start)
+            if agrees:
+                log.info("frame %d: overlap at start %.3f, but the start lies on the depth (%.2f): new surface, "
+                         "not a distant frame", t, q0, agreement)  # fmt: skip
+            distant = not agrees
+        if distant:
             log.info("frame %d: silhouette overlap at start %.3f: registered as a distant frame", t, q0)
             tried += self.distant(t, target, mask, R0, T0)
-            log.info(
-                "frame %d: fits (quick IoU, strain) %s",
-                t,
-                ", ".join(f"{f.strategy} {f.quick_iou:.3f} {f.strain:.3f}" for f in tried),
-            )
+            log.info("frame %d: quick IoU %s", t, ", ".join(f"{f.strategy} {f.quick_iou:.3f}" for f in tried))
         elif self.wants_retry(tried[0], previous_quick):
             tried.append(self.retry(t, target, mask, R0, T0))
             log.info("frame %d: quick IoU %.3f, large-motion retry %.3f", t, tried[0].quick_iou, tried[1].quick_iou)
         best = tried[0]
-        for f in tried[1:]:  # nearest jump first: a farther one must be better by the margin
-            if f.quick_iou > best.quick_iou + (self._distant_margin(best, f) if distant else 0.0):
+        for f in tried[1:]:  # the local fit first: a later one must be strictly better
+            if f.quick_iou > best.quick_iou:
                 best = f
         return best, tried
-
-    def _distant_margin(self, near: FrameFit, far: FrameFit) -> float:
-        """How much more quick IoU the farther-jumping fit ``far`` must reach to be kept over ``near``."""
-        s = self.settings
-        return s.distant_margin + s.distant_strain_weight * max(0.0, far.strain - near.strain)

@@ -59,11 +59,11 @@ class TrackSettings:
                         this, and still does after the local fit, is registered with ``distant_frame_settings``
                         (and ``local_distant_settings``, see ``distant_local``) too (frames far apart; no flag
                         needed); 0 = off
-    distant_margin    : (gn) a distant frame keeps a fit that may jump farther (local < distant-local <
-                        distant-global) only if its quick silhouette check is higher by this much plus
-    distant_strain_weight : this times its added edge strain (``FrameFit.strain``; see ``frame_fit``: low
-                        overlap can be new surface, not motion, and a fit that stretches the mesh over it is
-                        a lost track)
+    distant_agreement : (gn) … and only if less than this share of the starting pose's visible vertices lies on
+                        the frame's depth (within ``max_edge_m``; ``frame_fit.depth_agreement``): a start that
+                        agrees with the depth but overlaps the silhouette little is new surface (a head lowered
+                        towards the camera), not motion, and the far-jumping fits would stretch the mesh over it;
+                        0 = off
     coarse_sigma_factor : (gn) distant frames run their large-motion stage on a coarser deformation graph
                         (node spacing ``coarse_sigma_factor`` × ``sigma_m``, built on the first such frame) whose
                         fit initialises the fine graph; ≤ 1 = on the fine graph itself
@@ -102,8 +102,7 @@ class TrackSettings:
     large_motion: bool = False
     coarse_iterations: int = 40
     distant_iou: float = 0.5
-    distant_margin: float = 0.1
-    distant_strain_weight: float = 0.2
+    distant_agreement: float = 0.3
     coarse_sigma_factor: float = 2.0
     distant_local: bool = True
     flow: bool = True
