@@ -14,7 +14,7 @@ is still below after the local fit, and the starting pose disagrees with the dep
 head towards the camera shows surface the incomplete source mesh never had, so its overlap falls while its
 (correct) start pose lies on the observed depth wherever it projects (agreement 0.44–0.86). There the far-jumping
 fits stretched the mesh over the new surface for a few points of quick IoU and lost the whole track. A frame that
-really moved has its start pose off the data: agreement 0.004–0.15 on a synthetic 25 px jump, the real moose pair
+really moved has its start pose off the data: agreement 0.004–0.22 on a synthetic 25 px jump, the real moose pair
 and the real sensor pair 300 frames apart.
 """
 
