@@ -10,12 +10,12 @@ must be strictly better (the local fit is tried first).
 
 A frame is *distant* when three things hold: the starting pose's silhouette overlap is below ``distant_iou``, it
 is still below after the local fit, and the starting pose disagrees with the depth where it is seen
-(``depth_agreement`` below ``distant_agreement``). The last test tells motion from new surface. A real chicken lowering its
-head towards the camera shows surface the incomplete source mesh never had, so its overlap falls while its
-(correct) start pose lies on the observed depth wherever it projects (agreement 0.44–0.86). There the far-jumping
-fits stretched the mesh over the new surface for a few points of quick IoU and lost the whole track. A frame that
-really moved has its start pose off the data: agreement 0.004–0.22 on a synthetic 25 px jump, the real moose pair
-and the real sensor pair 300 frames apart.
+(``depth_agreement`` below ``distant_agreement``). The last test tells motion from new surface. A real chicken
+lowering its head towards the camera shows surface the incomplete source mesh never had, so its overlap falls
+while its (correct) start pose lies on the observed depth wherever it projects (agreement 0.44–0.86). There the
+far-jumping fits stretched the mesh over the new surface for a few points of quick IoU and lost the whole track.
+A frame that really moved has its start pose off the data: agreement 0.004–0.22 on a synthetic 25 px jump, the
+real moose pair and the real sensor pair 300 frames apart.
 """
 
 from __future__ import annotations
