@@ -25,10 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from transfer4d.camera import project
 from transfer4d.kinematics import nearest_rotation
 from transfer4d.track.deformation_graph import DeformationGraph, build_deformation_graph, deform_points
 from transfer4d.track.depth_mesh import DepthMesh
+from transfer4d.track.kernels import pixels
 from transfer4d.track.settings import (
     TrackSettings,
     distant_frame_settings,
@@ -50,12 +50,10 @@ def quick_iou(vertices: np.ndarray, mask: np.ndarray, K: np.ndarray) -> float:
     vertices : (V, 3) camera frame, metres; mask : (H, W) bool; returns float in [0, 1]
     """
     H, W = mask.shape
-    uv, z = project(vertices, K)
-    col = np.rint(uv[:, 0])
-    row = np.rint(uv[:, 1])
-    ok = (z > 0) & (col >= 0) & (col < W) & (row >= 0) & (row < H)
+    row, col, _ = pixels(vertices, K)
+    ok = (col >= 0) & (col < W) & (row >= 0) & (row < H)  # pixels() gives −1 behind the camera
     splat = np.zeros((H, W), dtype=bool)
-    splat[row[ok].astype(np.int64), col[ok].astype(np.int64)] = True
+    splat[row[ok], col[ok]] = True
     union = np.count_nonzero(splat | mask)
     return 1.0 if union == 0 else float(np.count_nonzero(splat & mask) / union)
 
@@ -69,13 +67,11 @@ def depth_agreement(vertices: np.ndarray, target: TargetFrame, tol_m: float) -> 
     vertices : (V, 3) camera frame, metres
     """
     H, W = target.valid.shape
-    uv, z = project(vertices, target.K)
-    col = np.rint(uv[:, 0])
-    row = np.rint(uv[:, 1])
-    seen = (z > 0) & (col >= 0) & (col < W) & (row >= 0) & (row < H)
+    row, col, z = pixels(vertices, target.K)
+    seen = (col >= 0) & (col < W) & (row >= 0) & (row < H)
     if not seen.any():
         return 0.0
-    index = target.pixel_index[row[seen].astype(np.int64), col[seen].astype(np.int64)]
+    index = target.pixel_index[row[seen], col[seen]]
     hit = index >= 0
     close = np.abs(z[seen][hit] - target.points[index[hit], 2]) < tol_m
     return float(np.count_nonzero(close) / np.count_nonzero(seen))
@@ -142,15 +138,19 @@ class FrameFitter:
             m.vertices, m.normals, self.graph, gn, seed=self.settings.seed + t, coarse_graph=coarse_graph
         )
 
-    def is_distant(self, mask: np.ndarray, R0, T0, start: np.ndarray | None = None) -> tuple[bool, float]:
-        """Whether the frame's silhouette overlaps the starting pose's less than ``distant_iou`` (and that overlap).
-
-        start : the vertices deformed by (R0, T0), if the caller has them already"""
+    @property
+    def checks_distance(self) -> bool:
+        """Whether frames can be distant at all (GN, not every frame a large-motion one, ``distant_iou`` > 0)."""
         s = self.settings
-        if s.solver != "gn" or s.large_motion or s.distant_iou <= 0:
+        return s.solver == "gn" and not s.large_motion and s.distant_iou > 0
+
+    def is_distant(self, mask: np.ndarray, start: np.ndarray) -> tuple[bool, float]:
+        """Whether the frame's silhouette overlaps the starting pose ``start`` (V, 3) less than ``distant_iou``
+        (and that overlap)."""
+        if not self.checks_distance:
             return False, float("nan")
-        q0 = quick_iou(self.deform(R0, T0) if start is None else start, mask, self.K)
-        return q0 < s.distant_iou, q0
+        q0 = quick_iou(start, mask, self.K)
+        return q0 < self.settings.distant_iou, q0
 
     def start_agrees(self, target: TargetFrame, start: np.ndarray) -> tuple[bool, float]:
         """Whether the starting pose ``start`` (V, 3) lies on the frame's depth wherever it is seen
@@ -198,12 +198,14 @@ class FrameFitter:
         previous_quick : the quick check of the neighbouring (previous in tracking order) frame
         start          : (V, 3) the vertices deformed by (R0, T0), if the caller has them already
         """
-        distant, q0 = self.is_distant(mask, R0, T0, start)
+        if start is None and self.checks_distance:
+            start = self.deform(R0, T0)
+        distant, q0 = self.is_distant(mask, start)
         tried = [self.local(target, mask, R0, T0)]
         # the local fit often recovers a low start overlap by itself (then the distant fits are not needed)
         distant = distant and tried[0].quick_iou < self.settings.distant_iou
         if distant:
-            agrees, agreement = self.start_agrees(target, self.deform(R0, T0) if start is None else start)
+            agrees, agreement = self.start_agrees(target, start)
             if agrees:
                 log.info("frame %d: overlap at start %.3f, but the start lies on the depth (%.2f): new surface, "
                          "not a distant frame", t, q0, agreement)  # fmt: skip

@@ -11,7 +11,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -26,6 +26,9 @@ from transfer4d.transfer.bone_heat import (
 from transfer4d.transfer.embed import Embedding, embed_skeleton
 from transfer4d.transfer.prepare import AlignedTarget, PreparedTarget, align_target_candidates, prepare_target
 from transfer4d.transfer.retarget import deform, retarget_motion
+
+if TYPE_CHECKING:
+    from transfer4d.metrics.transfer import Plausibility
 
 log = logging.getLogger(__name__)
 
@@ -120,7 +123,7 @@ class TransferResult:
         skin = Skin(self.skin_joints, self.skin_weights)
         return write_glb(path, self.rest_vertices, self.faces, self.motion, skin, fps=fps)
 
-    def plausibility(self):
+    def plausibility(self) -> Plausibility:
         """Edge stretch of the animated target against its bind pose (``metrics.transfer.stretch_metrics``)."""
         from transfer4d.metrics.transfer import edge_stretch, stretch_metrics
 
