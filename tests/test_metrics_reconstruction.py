@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -12,6 +14,7 @@ from transfer4d.metrics.reconstruction import (
     limb_coverage,
     point_to_plane_error,
     reconstruction_error,
+    source_vertex_gt_joints,
 )
 
 
@@ -66,3 +69,20 @@ def test_gt_limbs_and_coverage():
     assert cov["covered"] == ["neck"] and cov["missing"] == ["arm"]
     bones2 = np.repeat([1, 2, 0, 0], [40, 40, 5, 50])
     assert limb_coverage(vg, bones2, limbs)["missing"] == []
+
+
+def test_source_vertex_gt_joints_unknown_for_no_face_and_no_pixel():
+    """−1 for a pixel without a GT face and for a vertex pixel −1 (not from the source frame: must not wrap)."""
+    faces = np.array([[0, 1, 2]])
+    skin = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 1.0]])  # corner 0 on joint 0, corners 1 and 2 on joint 1
+    pixel_face = np.full((2, 2, 2), -1, dtype=np.int32)
+    pixel_face[1, 1, :] = 0  # source frame 1: the face under the last row and column, where −1 wraps to
+    pixel_face[1, :, 1] = 0
+    pixel_bary = np.zeros((2, 2, 2, 3), dtype=np.float32)
+    pixel_bary[1, 0, 1] = [0.8, 0.1, 0.1]  # joint 0 dominates
+    pixel_bary[1, 1] = [0.1, 0.45, 0.45]  # joint 1 dominates
+    gt = SimpleNamespace(faces=faces, skin_weights=skin, pixel_face=pixel_face, pixel_bary=pixel_bary)
+    pix = np.array([[0, 1], [1, 0], [0, 0], [-1, -1], [-1, 1], [1, -1]], dtype=np.int64)
+    vg = source_vertex_gt_joints(gt, pix, 1)
+    assert vg.tolist() == [0, 1, -1, -1, -1, -1]
+    assert np.bincount(vg[vg >= 0], minlength=2).tolist() == [1, 1]  # as skeleton.py counts visible joints

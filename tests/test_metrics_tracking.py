@@ -57,6 +57,22 @@ def test_true_trajectory_and_error():
     assert err["per_frame"] == pytest.approx([0.0, 0.1])
 
 
+def test_true_trajectory_has_no_truth_for_vertices_without_a_pixel():
+    """Vertex pixel −1 (a vertex not from the source frame) must not wrap to the last row / column."""
+    faces = np.array([[0, 1, 2]])
+    V = np.array([[[0, 0, 1.0], [1, 0, 1.0], [0, 1, 1.0]]])
+    pixel_face = np.array([[-1, 0], [0, 0]])  # the last row and column (where −1 wraps to) all show the face
+    pixel_bary = np.full((2, 2, 3), 1.0 / 3.0, dtype=np.float32)
+    pix = np.array([[1, 1], [-1, -1], [-1, 0], [0, -1], [0, 0]])
+    traj, ok = true_trajectory(pix, pixel_face, pixel_bary, faces, V)
+    assert traj.shape == (1, 5, 3)
+    assert ok.tolist() == [True, False, False, False, False]
+    np.testing.assert_allclose(traj[0, 0], [1 / 3, 1 / 3, 1.0], atol=1e-7)
+    assert np.isnan(traj[:, 1:]).all()
+    err = tracking_error(traj + [0.0, 0.0, 0.1], traj, bbox_diag_m=1.0)  # only the vertex with truth counts
+    assert err["track_err_mean_m"] == pytest.approx(0.1)
+
+
 def test_render_masks_of_a_square():
     K = np.array([[10.0, 0, 4.5], [0, 10.0, 4.5], [0, 0, 1]])
     V = np.array([[-0.2, -0.2, 1.0], [0.2, -0.2, 1.0], [0.2, 0.2, 1.0], [-0.2, 0.2, 1.0]])

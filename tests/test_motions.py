@@ -30,7 +30,7 @@ def _joint_track(c: Creature, world, name: str) -> np.ndarray:
 
 
 def test_motion_names():
-    assert MOTIONS == ("walk", "nod", "jump", "turn")
+    assert MOTIONS == ("walk", "nod", "jump", "turn", "spin")
 
 
 @pytest.mark.parametrize("family", list(FAMILIES))
@@ -138,6 +138,46 @@ def test_turn_yaws_the_root_in_place(family, seed):
     )
     assert np.abs(centre[:, [0, 2]]).max() < 1e-9
     world = _world(c, R, root)
+    leg = creature_rig(c).legs[0]
+    toe_height = _joint_track(c, world, leg.joints[3])[:, 1]
+    assert toe_height.max() - toe_height[0] > 0.005  # stepping
+
+
+@pytest.mark.parametrize("family", list(FAMILIES))
+@pytest.mark.parametrize("seed", [0, 1, 5])
+def test_spin_half_turns_in_place_showing_both_sides(family, seed):
+    c = creature(family)
+    R, root = make_motion(c, "spin", FRAMES, seed=seed)
+    np.testing.assert_allclose(R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-10)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-10)
+    yaw = np.degrees(np.unwrap(np.arctan2(-R[:, 0, 2, 0], R[:, 0, 0, 0])))
+    assert yaw[0] == pytest.approx(0.0, abs=1e-9)
+    if seed == 0:
+        assert yaw[-1] == pytest.approx(180.0, abs=0.5)  # the last frame is t = (T - 1) / fps, just short of the end
+    else:
+        assert 165.0 < abs(yaw[-1]) <= 190.0
+    assert np.all(np.diff(yaw) * np.sign(yaw[-1]) >= -1e-9)  # one way round, no back-and-forth
+    np.testing.assert_allclose(
+        R[:, 0, 1], np.broadcast_to([0.0, 1.0, 0.0], (FRAMES, 3)), atol=1e-9
+    )  # about +y
+    # the body centre (x = z = 0 at rest) stays put; the root keeps its rest distance from it
+    rest_root = c.rest_joint_positions[0]
+    centre = root - np.einsum("tab,b->ta", R[:, 0], rest_root - [0.0, rest_root[1], 0.0])
+    assert np.abs(centre[:, [0, 2]]).max() < 1e-9
+    np.testing.assert_allclose(
+        np.linalg.norm(root[:, [0, 2]], axis=1), np.linalg.norm(rest_root[[0, 2]]), atol=1e-9
+    )
+    world = _world(c, R, root)
+    S = skinning_matrices(world, c.rest_joint_positions)
+    V = linear_blend_skinning(c.rest_vertices, c.skin_weights, S)
+    # the mesh stays over its rest footprint: its centroid never wanders more than a few cm from the spin axis
+    centroid = np.linalg.norm(V.mean(axis=1)[:, [0, 2]], axis=1)
+    assert centroid.max() < np.linalg.norm(c.rest_vertices.mean(axis=0)[[0, 2]]) + 0.03
+    # the side facing +z at rest faces -z at the end (a fixed camera sees both sides), and the head end swaps x
+    right = c.rest_vertices[:, 2] > 0.5 * c.rest_vertices[:, 2].max()
+    assert V[0, right, 2].mean() > 0.0 and V[-1, right, 2].mean() < 0.0
+    front = c.rest_vertices[:, 0] > 0.5 * c.rest_vertices[:, 0].max()
+    assert V[-1, front, 0].mean() < 0.0
     leg = creature_rig(c).legs[0]
     toe_height = _joint_track(c, world, leg.joints[3])[:, 1]
     assert toe_height.max() - toe_height[0] > 0.005  # stepping

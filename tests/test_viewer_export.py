@@ -239,6 +239,36 @@ def test_decimate_grid_mesh_keeps_the_grid_and_its_holes():
     assert len(faces) > 0 and np.all(z.max(1) - z.min(1) < 0.5)  # no triangle bridges the depth jump
 
 
+def test_decimate_grid_mesh_keeps_vertices_without_a_pixel():
+    """Vertex pixel −1 (added by fusion, not from the source frame): kept with their faces, never gridded."""
+    v, f, pix = _plane_grid(40, 40)
+    n = len(v)
+    pv, pf, _ = _plane_grid(5, 6)  # a small patch of added surface behind the plane
+    extra_faces = pf + n
+    bridge = np.array([[0, n, 1], [n, n + 1, 0]])  # to grid vertex 0 (pixel (0, 0): kept) and 1 (dropped)
+    v2 = np.concatenate([v, pv + [0.0, 0.0, 0.5]])
+    f2 = np.concatenate([f, extra_faces, bridge])
+    pix2 = np.concatenate([pix, np.full((len(pv), 2), -1)])
+    pix2[n + 3] = [-1, 7]  # one negative entry is enough
+    keep, faces = decimate_grid_mesh(v2, f2, pix2, max_vertices=500)
+    assert len(keep) <= 500 and np.all(np.diff(keep) > 0)
+    assert faces.dtype == np.int64 and faces.min() >= 0 and faces.max() < len(keep)
+    extra = np.arange(n, len(v2))
+    assert np.isin(extra, keep).all()  # every added vertex is kept
+    on_grid = keep[keep < n]
+    np.testing.assert_array_equal(pix[on_grid] % 2, 0)  # the grid part is decimated at stride 2 as before
+    grid_only, no_extra = decimate_grid_mesh(v, f, pix, max_vertices=500 - len(pv))
+    np.testing.assert_array_equal(on_grid, grid_only)
+    original = {tuple(t) for t in keep[faces].tolist()}
+    assert {tuple(t) for t in extra_faces.tolist()} <= original  # the added surface stays whole
+    assert (0, n, 1) not in original and (n, n + 1, 0) in original  # only faces to kept grid vertices survive
+    assert len(faces) == len(no_extra) + len(extra_faces) + 1
+    # the added vertices alone fill the budget: the mesh is returned as is
+    keep, faces = decimate_grid_mesh(v2, f2, pix2, max_vertices=len(pv))
+    np.testing.assert_array_equal(keep, np.arange(len(v2)))
+    np.testing.assert_array_equal(faces, f2)
+
+
 def test_per_frame_series_and_scalars():
     m = {
         "iou_mean": 0.9,

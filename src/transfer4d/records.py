@@ -246,13 +246,17 @@ class Track:
     faces             : (F, 3) int64
     normals           : (V, 3) float64 — unit vertex normals (pointing towards the camera)
     source_frame      : index of the source frame in the capture
-    vertex_pixel      : (V, 2) int64 — (row, column) of each vertex's pixel in the source frame
-    trajectory        : (T, V, 3) float64 — where each source vertex is at every frame
+    vertex_pixel      : (V, 2) int64 — (row, column) of each vertex's pixel in the source frame; −1 for vertices
+                        added to the model later (fusion)
+    trajectory        : (T, V, 3) float64 — where each model vertex is at every frame
     node_positions    : (N, 3) float64 — deformation graph nodes (N = 0 for ground-truth tracks)
     node_edges        : (E, 2) int64
     node_rotations    : (T, N, 3, 3) float64
     node_translations : (T, N, 3) float64
     fps               : frames per second of the capture (the animation's timing downstream)
+    first_seen        : (V,) int64 — the frame in which each vertex entered the model (None: the source frame
+                        for all)
+    first_pixel       : (V, 2) int64 — its pixel (row, column) in that frame (None: ``vertex_pixel``)
     """
 
     vertices: np.ndarray
@@ -266,8 +270,15 @@ class Track:
     node_rotations: np.ndarray
     node_translations: np.ndarray
     fps: float = 30.0
+    first_seen: np.ndarray | None = None
+    first_pixel: np.ndarray | None = None
 
     def __post_init__(self):
+        V = self.vertices.shape[0] if self.vertices.ndim == 2 else 0
+        if self.first_seen is None:
+            object.__setattr__(self, "first_seen", np.full(V, self.source_frame, dtype=np.int64))
+        if self.first_pixel is None:
+            object.__setattr__(self, "first_pixel", np.asarray(self.vertex_pixel))
         if not (np.isfinite(self.fps) and self.fps > 0):
             raise ShapeError(f"fps must be a positive number, got {self.fps}")
         dims: dict[str, int] = {}
@@ -275,11 +286,18 @@ class Track:
         _check("faces", self.faces, ("F", 3), dims)
         _check("normals", self.normals, ("V", 3), dims)
         _check("vertex_pixel", self.vertex_pixel, ("V", 2), dims)
+        _check("first_seen", self.first_seen, ("V",), dims)
+        _check("first_pixel", self.first_pixel, ("V", 2), dims)
         _check("trajectory", self.trajectory, ("T", "V", 3), dims)
         _check("node_positions", self.node_positions, ("N", 3), dims)
         _check("node_edges", self.node_edges, ("E", 2), dims)
         _check("node_rotations", self.node_rotations, ("T", "N", 3, 3), dims)
         _check("node_translations", self.node_translations, ("T", "N", 3), dims)
+
+    @property
+    def added(self) -> np.ndarray:
+        """(V,) bool — the vertices added to the model after the source frame (fusion)."""
+        return np.asarray(self.vertex_pixel)[:, 0] < 0
 
 
 @dataclass(frozen=True)

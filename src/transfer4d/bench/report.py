@@ -44,6 +44,8 @@ AGGREGATE = (
     ("dic_mean", "tracking DIC (1/m²)", ".2e"),
     ("track_err_rel", "tracking error / GT diagonal", ".4f"),
     ("epe_last_rel", "end-point error at the last frame / GT diagonal", ".4f"),
+    ("coverage_source", "GT surface within 1 cm of the source mesh, source frame", ".3f"),
+    ("coverage_final", "GT surface within 1 cm of the whole model, last frame", ".3f"),
     ("poor_frames", "frames flagged poor (IoU < 0.8) per sequence", ".1f"),
     ("track_s_per_frame", "tracking s / frame", ".2f"),
     ("joints", "skeleton joints", ".0f"),

@@ -15,6 +15,7 @@ import shlex
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import click
@@ -88,8 +89,13 @@ def machine_description() -> str:
     is_flag=True,
     help="Do not run anything: rebuild the report from BENCH/seq/*/bench_row.json.",
 )
+@click.option(
+    "--fusion",
+    is_flag=True,
+    help="Track every sequence with `t4d track --fusion` (the model grows with the surface later frames see).",
+)
 @out_option("Benchmark folder (results.csv, summary.md, report.html, seq/<name>/).")
-def command(suite_name, anime_dir, anime_frames, jobs, engine, scheduler, only, report_only, out) -> None:
+def command(suite_name, anime_dir, anime_frames, jobs, engine, scheduler, only, report_only, fusion, out) -> None:
     """Run the benchmark suite and write BENCH/results.csv, BENCH/summary.md and BENCH/report.html."""
     from transfer4d.bench.report import write_report
     from transfer4d.bench.runner import ROW_FILE, run_suite
@@ -108,6 +114,8 @@ def command(suite_name, anime_dir, anime_frames, jobs, engine, scheduler, only, 
     if only:
         wanted = [w.strip() for w in only.split(",") if w.strip()]
         specs = [s for s in specs if any(w in s.name for w in wanted)]
+    if fusion:
+        specs = [replace(s, track=s.track + (("fusion", True),)) for s in specs]
     if not specs:
         raise InputError("nothing to run: the suite is empty (give --suite or --anime-dir, check --only)")
     if jobs is not None and jobs < 1:

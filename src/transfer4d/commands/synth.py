@@ -60,7 +60,7 @@ def _write_target(out: Path, target_of: Path, preset: str, vertices: int | None,
     help="Creature family (quadruped, biped, ...; see --list).",
 )
 @click.option("--preset", default=None, help="Family member (e.g. bear, cow). Default: the family's first.")
-@click.option("--motion", default="walk", show_default=True, help="walk, nod, jump or turn.")
+@click.option("--motion", default="walk", show_default=True, help="walk, nod, jump, turn or spin (see --list).")
 @click.option("--frames", type=POSITIVE_INT, default=60, show_default=True, help="Number of frames (30 fps).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Proportion jitter and noise seed.")
 @click.option(

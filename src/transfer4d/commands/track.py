@@ -55,6 +55,8 @@ EXPERT_OPTIONS = (
      "Distant frames: node spacing of the coarse graph ÷ --sigma (≤ 1: the fine graph)."),
     ("--distant-local/--no-distant-local", "distant_local", None, True,
      "Distant frames: also try a stiff local fit and keep the better."),
+    ("--fusion/--no-fusion", "fusion", None, False,
+     "Grow the model with the surface later frames see (the far side after a turn, a far leg)."),
 )  # fmt: skip
 
 
@@ -224,8 +226,9 @@ def command(
     select_s = time.perf_counter()
     settings = replace(settings, source_frame=resolve_source_frame(capture, settings))  # checks the range
     select_s = time.perf_counter() - select_s
-    # the error metrics need the per-pixel truth of the source frame only: read just that frame of it
-    gt = find_ground_truth(capture_path, pixel_frames=[settings.source_frame])
+    # the error metrics need the per-pixel truth of the source frame only (read just that frame of it), and with
+    # fusion that of the frames the model grows in, which are not known yet: all of it
+    gt = find_ground_truth(capture_path, pixel_frames=None if settings.fusion else [settings.source_frame])
     if fps is None and gt is not None and not states_frame_rate(capture_path):
         fps = float(gt.metadata.get("fps", capture.fps))  # a synthetic capture's
     fps = fps or capture.fps  # the recording's (its timestamps, capture.json), else 30

@@ -75,12 +75,15 @@ def source_vertex_gt_joints(gt, vertex_pixel: np.ndarray, source_frame: int) -> 
     """Dominant GT joint (V,) of each source vertex: argmax of its surface point's blended GT skin weights.
 
     gt           : ``records.GroundTruth`` with a skeleton and pixel correspondences
-    vertex_pixel : (V, 2) int64 (row, column) in the source frame
+    vertex_pixel : (V, 2) int64 (row, column) in the source frame; negative entries = not from the source frame
+    returns      : (V,) int64 GT joint id, −1 where the pixel shows no GT face or the vertex has no pixel
     """
-    r, c = vertex_pixel[:, 0], vertex_pixel[:, 1]
+    px = np.asarray(vertex_pixel, dtype=np.int64)
+    in_frame = (px >= 0).all(axis=1)  # −1 would wrap to the last row / column
+    r, c = np.where(in_frame, px[:, 0], 0), np.where(in_frame, px[:, 1], 0)
     face = gt.pixel_face[source_frame, r, c]
     bary = gt.pixel_bary[source_frame, r, c].astype(np.float64)
-    ok = face >= 0
+    ok = in_frame & (face >= 0)
     corners = gt.faces[np.maximum(face, 0)]
     w = np.einsum("vk,vkj->vj", bary, gt.skin_weights[corners])
     out = np.argmax(w, axis=1)

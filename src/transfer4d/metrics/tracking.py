@@ -86,17 +86,20 @@ def true_trajectory(
 ) -> tuple[np.ndarray, np.ndarray]:
     """True positions of source-frame pixels through a GT mesh sequence.
 
-    vertex_pixel : (n, 2) int (row, column) in the source frame
+    vertex_pixel : (n, 2) int (row, column) in the source frame; a row with a negative entry (a vertex that did
+                   not come from the source frame, e.g. added by fusion) has no truth
     pixel_face   : (H, W) int — GT face under each pixel of the source frame, −1 = none
     pixel_bary   : (H, W, 3) — barycentrics in that face
     faces        : (F, 3) GT faces
     vertices_TV3 : (T, Vgt, 3) GT vertices per frame
-    returns      : trajectory (T, n, 3) float64 (NaN where no face) and has_truth (n,) bool
+    returns      : trajectory (T, n, 3) float64 (NaN where no face or no pixel) and has_truth (n,) bool
     """
     px = np.asarray(vertex_pixel, dtype=np.int64)
+    in_frame = (px >= 0).all(axis=1)  # −1 would wrap to the last row / column
+    px = np.where(in_frame[:, None], px, 0)
     face = np.asarray(pixel_face)[px[:, 0], px[:, 1]].astype(np.int64)
     bary = np.asarray(pixel_bary)[px[:, 0], px[:, 1]].astype(np.float64)  # pick, then widen: (n, 3) only
-    ok = face >= 0
+    ok = in_frame & (face >= 0)
     V = np.asarray(vertices_TV3, dtype=np.float64)
     tri = np.asarray(faces, dtype=np.int64)[np.where(ok, face, 0)]  # (n, 3)
     traj = np.empty((V.shape[0], px.shape[0], 3))

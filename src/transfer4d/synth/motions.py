@@ -1,4 +1,4 @@
-"""Procedural motions for the synthetic creatures: walk, nod, jump, turn.
+"""Procedural motions for the synthetic creatures: walk, nod, jump, turn, spin.
 
 ``make_motion(creature, motion, frames, fps=30, seed=0)`` returns ``local_rotations (T, J, 3, 3)`` and
 ``root_translations (T, 3)`` in the creature frame, in the skeleton convention of ``transfer4d.records``
@@ -20,9 +20,11 @@ the walk its body bob and the jump its crouch; only the jump's flight phase leav
 - jump : cycles of crouch → push-off → flight (root rises ``clip(0.4 · leg + 0.05, 0.2, 0.4)`` m) → landing →
   recovery, one cycle per ~2.4 s of sequence (at least one).
 - turn : root yaw about +y through 75° (seed 0; other seeds: ±60–90°) about the body centre, legs stepping.
+- spin : the turn's construction through a half turn: root yaw about +y through 180° (seed 0; other seeds:
+  ±170–190°) in place about the body centre, legs stepping, so a fixed camera sees both sides of the animal.
 
 ``seed = 0`` gives the nominal motion; other seeds jitter amplitudes and speed by ±10 % and pick the turn
-direction.
+(and spin) direction.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from transfer4d.synth.creatures import Creature, LegChain, creature_rig
 
 log = logging.getLogger(__name__)
 
-MOTIONS: tuple[str, ...] = ("walk", "nod", "jump", "turn")
+MOTIONS: tuple[str, ...] = ("walk", "nod", "jump", "turn", "spin")
 
 MAX_TRAVEL_M = 0.25
 RAMP_S = 0.4
@@ -150,7 +152,7 @@ def make_motion(
     motion   : one of ``MOTIONS``
     frames   : T ≥ 1
     fps      : frames per second
-    seed     : 0 = nominal; other seeds jitter amplitudes / speed ±10 % and pick the turn direction
+    seed     : 0 = nominal; other seeds jitter amplitudes / speed ±10 % and pick the turn / spin direction
     returns  : local_rotations (T, J, 3, 3) float64 (proper rotations),
                root_translations (T, 3) float64 metres,
                creature frame
@@ -232,9 +234,10 @@ def make_motion(
         lift_m = np.where(flight, height * 4.0 * s * (1.0 - s), 0.0)
         for name in rig.neck:
             pose.turn(name, Z, 0.15 * crouch)
-    elif motion == "turn":
+    elif motion in ("turn", "spin"):
+        nominal, low, high = (75.0, 60.0, 90.0) if motion == "turn" else (180.0, 170.0, 190.0)
         total = (
-            np.deg2rad(75.0) if seed == 0 else rng.choice([-1.0, 1.0]) * np.deg2rad(rng.uniform(60.0, 90.0))
+            np.deg2rad(nominal) if seed == 0 else rng.choice([-1.0, 1.0]) * np.deg2rad(rng.uniform(low, high))
         )
         yaw = total * _smoothstep(t / duration)
         gait(0.6)

@@ -37,6 +37,7 @@ __all__ = [
     "deform_points",
     "deform_points_and_normals",
     "farthest_point_cover",
+    "skin_to_cells",
 ]
 
 MAX_INFLUENCES = 4
@@ -113,10 +114,12 @@ def mesh_edge_graph(vertices: np.ndarray, faces: np.ndarray):
     """Symmetric sparse (V, V) csr matrix of mesh edge lengths (metres)."""
     F = np.asarray(faces, dtype=np.int64)
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
+    e = np.sort(e, axis=1)
+    n = vertices.shape[0]
+    key = np.unique(e[:, 0] * n + e[:, 1])  # 1-D keys: np.unique(axis=0) sorts rows ~10× slower
+    e = np.stack([key // n, key % n], axis=1)
     length = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1)
     length = np.maximum(length, 1e-12)  # zero weights would read as missing edges
-    n = vertices.shape[0]
     g = coo_matrix((np.r_[length, length], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
     return g.tocsr(), e
 
@@ -195,7 +198,38 @@ def build_deformation_graph(
         node_edges = np.zeros((0, 2), dtype=np.int64)
 
     # 4. skinning: ≤4 nearest among the cell node and its neighbours
-    nbr = np.full((N, max_neighbours + 1), -1, dtype=np.int64)
+    vertex_nodes, w = skin_to_cells(V, cell, node_pos, node_edges, sigma_m)
+    log.info(
+        "deformation graph: %d nodes, %d edges (σ = %.3f m) on %d vertices",
+        N,
+        node_edges.shape[0],
+        sigma_m,
+        n_vert,
+    )
+    return DeformationGraph(
+        node_positions=node_pos,
+        node_edges=node_edges,
+        vertex_nodes=vertex_nodes,
+        vertex_weights=w,
+        node_vertex=node_vertex,
+        sigma_m=float(sigma_m),
+    )
+
+
+def skin_to_cells(
+    vertices: np.ndarray, cell: np.ndarray, node_positions: np.ndarray, node_edges: np.ndarray, sigma_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Skinning of vertices to the ≤ 4 nearest (Euclidean) nodes among their cell's node and its graph
+    neighbours, w ∝ exp(−‖v − g‖² / (2σ²)), normalised (step 4 of ``build_deformation_graph``).
+
+    vertices       : (V, 3) metres
+    cell           : (V,) int64 — the node whose geodesic cell holds each vertex
+    node_positions : (N, 3); node_edges : (E, 2)
+    returns        : vertex_nodes (V, 4) int64 (−1 = unused), vertex_weights (V, 4) float64, rows sum to 1
+    """
+    N = node_positions.shape[0]
+    degree = np.bincount(node_edges.ravel(), minlength=N) if node_edges.size else np.zeros(N, dtype=np.int64)
+    nbr = np.full((N, int(degree.max(initial=0)) + 1), -1, dtype=np.int64)
     nbr[:, 0] = np.arange(N)
     if node_edges.shape[0]:
         ends = np.r_[node_edges[:, 0], node_edges[:, 1]]
@@ -204,8 +238,8 @@ def build_deformation_graph(
         ends, other = ends[o], other[o]
         slot = np.arange(ends.size) - np.searchsorted(ends, ends, side="left")
         nbr[ends, slot + 1] = other
-    cand = nbr[cell]  # (V, 9)
-    d2 = np.where(cand >= 0, ((V[:, None, :] - node_pos[np.maximum(cand, 0)]) ** 2).sum(-1), np.inf)
+    cand = nbr[cell]  # (V, degree + 1)
+    d2 = np.where(cand >= 0, ((vertices[:, None, :] - node_positions[np.maximum(cand, 0)]) ** 2).sum(-1), np.inf)
     k = min(MAX_INFLUENCES, cand.shape[1])
     pick = np.argsort(d2, axis=1)[:, :k]
     vertex_nodes = np.take_along_axis(cand, pick, axis=1)
@@ -217,21 +251,7 @@ def build_deformation_graph(
         pad = MAX_INFLUENCES - k
         vertex_nodes = np.pad(vertex_nodes, ((0, 0), (0, pad)), constant_values=-1)
         w = np.pad(w, ((0, 0), (0, pad)))
-    log.info(
-        "deformation graph: %d nodes, %d edges (σ = %.3f m) on %d vertices",
-        N,
-        node_edges.shape[0],
-        sigma_m,
-        n_vert,
-    )
-    return DeformationGraph(
-        node_positions=node_pos,
-        node_edges=node_edges,
-        vertex_nodes=vertex_nodes.astype(np.int64),
-        vertex_weights=w,
-        node_vertex=node_vertex,
-        sigma_m=float(sigma_m),
-    )
+    return vertex_nodes.astype(np.int64), w
 
 
 @njit(cache=True)

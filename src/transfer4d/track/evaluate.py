@@ -13,7 +13,14 @@ from transfer4d.records import Capture, GroundTruth, Track
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ground_truth_error", "oracle_silhouette", "silhouette_summary", "source_truth"]
+__all__ = [
+    "coverage",
+    "coverage_summary",
+    "ground_truth_error",
+    "oracle_silhouette",
+    "silhouette_summary",
+    "source_truth",
+]
 
 
 def silhouette_summary(track: Track, capture: Capture, masks: np.ndarray, *, poor_iou: float = 0.8) -> dict:
@@ -45,17 +52,72 @@ def silhouette_summary(track: Track, capture: Capture, masks: np.ndarray, *, poo
 
 
 def source_truth(track: Track, gt: GroundTruth) -> tuple[np.ndarray, np.ndarray]:
-    """True trajectory of every tracked vertex: its source-frame pixel's GT face and barycentrics moved with
-    ``gt.vertices`` (uses the source frame's pixel correspondence only).
+    """True trajectory of every model vertex: the GT face and barycentrics of its pixel in the frame it was first
+    seen in (``track.first_seen`` / ``first_pixel``: the source frame for the source mesh) moved with
+    ``gt.vertices``. Added vertices whose frame's per-pixel truth was not loaded have none (a warning says so).
 
     returns : truth (T, V, 3) float64 metres (NaN rows where the pixel has no GT face), has_truth (V,) bool
     """
     from transfer4d.metrics.tracking import true_trajectory
+    from transfer4d.records import FrameNotLoadedError
 
     if gt.num_frames != track.trajectory.shape[0]:
         raise InputError(f"ground truth has {gt.num_frames} frames but the track has {track.trajectory.shape[0]}")
     s = track.source_frame
-    return true_trajectory(track.vertex_pixel, gt.pixel_face[s], gt.pixel_bary[s], gt.faces, gt.vertices)
+    added = track.added
+    if not added.any():
+        return true_trajectory(track.vertex_pixel, gt.pixel_face[s], gt.pixel_bary[s], gt.faces, gt.vertices)
+    traj = np.full(track.trajectory.shape, np.nan)
+    ok = np.zeros(added.size, dtype=bool)
+    frames = np.where(added, track.first_seen, s)
+    missing = []
+    for f in np.unique(frames):
+        ids = np.flatnonzero(frames == f)
+        try:
+            face, bary = gt.pixel_face[f], gt.pixel_bary[f]
+        except FrameNotLoadedError:
+            missing.append(int(f))
+            continue
+        traj[:, ids], ok[ids] = true_trajectory(track.first_pixel[ids], face, bary, gt.faces, gt.vertices)
+    if missing:
+        log.warning("no per-pixel truth loaded for frames %s: their added vertices have no GT error", missing)
+    return traj, ok
+
+
+def coverage(points: np.ndarray, gt_vertices: np.ndarray, gt_faces: np.ndarray, *, radius_m: float = 0.01) -> float:
+    """Share of a GT surface (area-weighted by its vertices: a third of each incident face's area) within
+    ``radius_m`` of a point set.
+
+    points : (n, 3) metres; gt_vertices : (Vgt, 3); gt_faces : (F, 3); returns float in [0, 1]
+    """
+    from scipy.spatial import cKDTree
+
+    P = np.asarray(points, dtype=np.float64)
+    P = P[np.isfinite(P).all(axis=1)]
+    tri = gt_vertices[gt_faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    weight = np.bincount(gt_faces.ravel(), weights=np.repeat(area / 3.0, 3), minlength=gt_vertices.shape[0])
+    if P.shape[0] == 0 or weight.sum() <= 0:
+        return 0.0
+    d, _ = cKDTree(P).query(gt_vertices, k=1, distance_upper_bound=radius_m)
+    return float(weight[np.isfinite(d)].sum() / weight.sum())
+
+
+def coverage_summary(track: Track, gt: GroundTruth, *, last: int, radius_m: float = 0.01) -> dict:
+    """How much of the GT surface the model covers: ``coverage_source`` (the source mesh at the source frame),
+    ``coverage_final`` (the whole model at frame ``last``, the end of tracking) and ``coverage_final_source``
+    (the source mesh alone at that frame: what tracking without growth would hold there)."""
+    s = track.source_frame
+    added = track.added
+    gt_faces = np.asarray(gt.faces, dtype=np.int64)
+    return {
+        "coverage_source": coverage(track.trajectory[s][~added], gt.vertices[s], gt_faces, radius_m=radius_m),
+        "coverage_final": coverage(track.trajectory[last], gt.vertices[last], gt_faces, radius_m=radius_m),
+        "coverage_final_source": coverage(
+            track.trajectory[last][~added], gt.vertices[last], gt_faces, radius_m=radius_m
+        ),
+        "coverage_radius_m": float(radius_m),
+    }
 
 
 def ground_truth_error(track: Track, gt: GroundTruth, *, truth: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
@@ -89,6 +151,22 @@ def ground_truth_error(track: Track, gt: GroundTruth, *, truth: tuple[np.ndarray
         "bbox_diag_m": err["bbox_diag_m"],
         "track_err_per_frame_m": err["per_frame"],
         "gt_vertices_with_truth": int(ok.sum()),
+        **_added_error(track, traj, ok, diag),
+    }
+
+
+def _added_error(track: Track, truth: np.ndarray, has_truth: np.ndarray, diag: float) -> dict:
+    """track_err_*_added: the error of the vertices added to the model (fusion), {} if none has truth."""
+    from transfer4d.metrics.tracking import tracking_error
+
+    added = track.added & has_truth
+    if not added.any():
+        return {}
+    err = tracking_error(track.trajectory[:, added], truth[:, added], bbox_diag_m=diag)
+    return {
+        "track_err_mean_m_added": err["track_err_mean_m"],
+        "track_err_rel_added": err["track_err_rel"],
+        "gt_vertices_added_with_truth": int(added.sum()),
     }
 
 

@@ -8,6 +8,7 @@ import numpy as np
 
 from transfer4d.errors import InputError
 from transfer4d.track.flow import FlowSettings
+from transfer4d.track.fusion import FusionSettings
 from transfer4d.track.sgd import SGDSettings
 from transfer4d.track.solver import GNSettings
 
@@ -75,6 +76,9 @@ class TrackSettings:
                         ``track.flow``; their weight is ``gn.match_weight``), on the capture's colour where it
                         has ``color/``, else on a shading of the depth
     flow_settings     : options of those matches
+    fusion            : (gn) grow the model with the surface later frames see (``track.fusion``): the track's
+                        vertices are then the source mesh's followed by the added ones (``Track.first_seen``)
+    fusion_settings   : options of that growth
     metrics           : render the tracked mesh into every frame for IoU/DIC (off: faster, no IoU)
     seed              : random seed of point sampling
     """
@@ -107,6 +111,8 @@ class TrackSettings:
     distant_local: bool = True
     flow: bool = True
     flow_settings: FlowSettings = field(default_factory=FlowSettings)
+    fusion: bool = False
+    fusion_settings: FusionSettings = field(default_factory=FusionSettings)
     metrics: bool = True
     seed: int = 0
 

@@ -22,9 +22,16 @@ import numpy as np
 from transfer4d.records import Capture, GroundTruth, Track
 from transfer4d.track.deformation_graph import DeformationGraph, build_deformation_graph
 from transfer4d.track.depth_mesh import DepthMesh, build_depth_mesh
-from transfer4d.track.evaluate import ground_truth_error, oracle_silhouette, silhouette_summary, source_truth
+from transfer4d.track.evaluate import (
+    coverage_summary,
+    ground_truth_error,
+    oracle_silhouette,
+    silhouette_summary,
+    source_truth,
+)
 from transfer4d.track.flow import FlowSettings, flow_matches, frame_image
 from transfer4d.track.frame_fit import FrameFitter, predict_constant_velocity
+from transfer4d.track.fusion import Model, extend_motion, grow_model
 from transfer4d.track.settings import TrackSettings
 from transfer4d.track.source import resolve_source_frame, scene_of, segment_source, segment_tracked
 from transfer4d.track.target import TargetFrame
@@ -112,6 +119,11 @@ def run_track(
     graph = build_deformation_graph(mesh.vertices, mesh.faces, sigma_m=settings.sigma_m)
     N = graph.num_nodes
     fitter = FrameFitter(mesh, graph, settings, capture.K)
+    model = Model.from_source(mesh, graph, s)
+    fuse = settings.fusion and settings.solver == "gn"
+    fitted = np.zeros(T, dtype=bool)
+    fitted[s] = True
+    growth_frames: list[int] = []
     rotations = np.tile(np.eye(3), (T, N, 1, 1))
     translations = np.zeros((T, N, 3))
     trajectory = np.empty((T, mesh.num_vertices, 3))
@@ -179,6 +191,26 @@ def run_track(
         rotations[t], translations[t] = fit.rotations, fit.translations
         trajectory[t] = fit.moved
         quick[t], strategy[t] = fit.quick_iou, fit.strategy
+        fitted[t] = True
+        if fuse:
+            growth = grow_model(
+                model,
+                t,
+                target,
+                capture.depth_m[t],
+                rotations[t],
+                translations[t],
+                settings=settings.fusion_settings,
+                max_edge_m=settings.max_edge_m,
+                source_vertices=mesh.num_vertices,
+            )
+            if growth is not None:
+                rotations, translations, trajectory = extend_motion(
+                    growth, model, rotations, translations, trajectory, fitted
+                )
+                model = growth.model
+                fitter = FrameFitter(model.mesh, model.graph, settings, capture.K)
+                growth_frames.append(int(t))
         frame_seconds[t] = time.perf_counter() - t0
         frame_cpu[t] = time.process_time() - c0
         rmse[t], inliers[t] = fit.info.rmse_m, fit.info.inliers
@@ -196,27 +228,30 @@ def run_track(
             progress(done, T)
     seconds = time.perf_counter() - t_start
 
+    graph = model.graph
     track = Track(
-        vertices=mesh.vertices,
-        faces=mesh.faces,
-        normals=mesh.normals,
+        vertices=model.mesh.vertices,
+        faces=model.mesh.faces,
+        normals=model.mesh.normals,
         source_frame=int(s),
-        vertex_pixel=mesh.vertex_pixel,
+        vertex_pixel=model.mesh.vertex_pixel,
         trajectory=trajectory,
         node_positions=graph.node_positions,
         node_edges=graph.node_edges,
         node_rotations=rotations,
         node_translations=translations,
         fps=capture.fps,
+        first_seen=model.first_seen,
+        first_pixel=model.first_pixel,
     )
     metrics = {
         "solver": settings.solver,
         "frames": int(T),
         "source_frame": int(s),
         "source_frame_auto": bool(auto_source),
-        "vertices": int(mesh.num_vertices),
-        "faces": int(mesh.faces.shape[0]),
-        "nodes": int(N),
+        "vertices": int(model.num_vertices),
+        "faces": int(model.mesh.faces.shape[0]),
+        "nodes": int(graph.num_nodes),
         "edges": int(graph.node_edges.shape[0]),
         "sigma_m": float(settings.sigma_m),
         "seconds": float(seconds),
@@ -229,6 +264,12 @@ def run_track(
         "distant_local_frames": [t for t in range(T) if strategy[t] == "distant-local"],
         "segmentation": {**source_choice.report, **({} if scene is None else scene.summary())},
     }
+    metrics["fusion"] = bool(fuse)
+    if fuse:
+        metrics["vertices_source"] = int(mesh.num_vertices)
+        metrics["vertices_added"] = int(model.num_vertices - mesh.num_vertices)
+        metrics["nodes_added"] = int(graph.num_nodes - N)
+        metrics["growth_frames"] = growth_frames
     if use_flow:
         metrics["flow_image"] = "color" if capture.color is not None else "depth shading"
         metrics["flow_matches_per_frame"] = match_counts.tolist()
@@ -241,8 +282,11 @@ def run_track(
     if gt is not None and gt.pixel_face is not None:
         truth = source_truth(track, gt)
         metrics.update(ground_truth_error(track, gt, truth=truth))
+        metrics.update(coverage_summary(track, gt, last=metrics["epe_last_frame"]))
         if settings.metrics:
-            metrics.update(oracle_silhouette(track, capture, masks, truth=truth))
+            # the ceiling of the source mesh alone (what a perfect tracker without growth would score)
+            source_only = (truth[0], truth[1] & ~track.added)
+            metrics.update(oracle_silhouette(track, capture, masks, truth=source_only))
             if metrics.get("iou_oracle_mean"):
                 metrics["iou_vs_oracle"] = float(metrics["iou_mean"] / metrics["iou_oracle_mean"])
         del truth
@@ -250,8 +294,8 @@ def run_track(
     log.info(
         "tracked %d frames (%d vertices, %d nodes) in %.1f s (%.3f s/frame)%s",
         T,
-        mesh.num_vertices,
-        N,
+        model.num_vertices,
+        graph.num_nodes,
         seconds,
         metrics["seconds_per_frame"],
         f", IoU {metrics['iou_mean']:.3f}" if "iou_mean" in metrics else "",
@@ -299,6 +343,8 @@ def track_arrays(tr: Track, graph: DeformationGraph | None = None) -> dict[str, 
         "node_translations": tr.node_translations.astype(np.float32),
         "trajectory": tr.trajectory.astype(np.float32),
         "fps": np.float64(tr.fps),
+        "first_seen": tr.first_seen.astype(np.int32),
+        "first_pixel": tr.first_pixel.astype(np.int32),
     }
     if graph is not None:
         arrays["vertex_nodes"] = graph.vertex_nodes.astype(np.int32)
@@ -337,6 +383,9 @@ def load_track(path, *, trajectory_dtype=np.float64) -> Track:
             node_rotations=np.asarray(a["node_rotations"], dtype=np.float64),
             node_translations=np.asarray(a["node_translations"], dtype=np.float64),
             fps=float(a["fps"]) if "fps" in a else 30.0,  # written since 0.3.0
+            # written since 0.4.0 (fusion); older tracks are the source mesh alone
+            first_seen=np.asarray(a["first_seen"], dtype=np.int64) if "first_seen" in a else None,
+            first_pixel=np.asarray(a["first_pixel"], dtype=np.int64) if "first_pixel" in a else None,
         )
     except ShapeError as exc:
         raise ArtefactError(f"{path}: inconsistent track arrays ({exc})") from None
@@ -349,7 +398,12 @@ def read_track_timing(path) -> tuple[int, float]:
     from transfer4d.artefacts import load_npz
     from transfer4d.errors import ArtefactError
 
-    bulk = tuple(k for k in TRACK_KEYS if k not in ("source_frame", "fps")) + ("vertex_nodes", "vertex_weights")
+    bulk = tuple(k for k in TRACK_KEYS if k not in ("source_frame", "fps")) + (
+        "vertex_nodes",
+        "vertex_weights",
+        "first_seen",
+        "first_pixel",
+    )
     a = load_npz(path, required=("source_frame",), skip=bulk)
     fps = float(a["fps"]) if "fps" in a else 30.0  # written since 0.3.0
     if not (np.isfinite(fps) and fps > 0) or int(a["source_frame"]) < 0:
@@ -370,6 +424,8 @@ def _check_track_values(tr: Track, path) -> None:
         raise ArtefactError(f"{path}: node_edges index nodes outside 0..{N - 1}")
     if not 0 <= tr.source_frame < T:
         raise ArtefactError(f"{path}: source_frame {tr.source_frame} outside 0..{T - 1}")
+    if V and (tr.first_seen.min() < 0 or tr.first_seen.max() >= T):
+        raise ArtefactError(f"{path}: first_seen holds frames outside 0..{T - 1}")
     for name in ("vertices", "trajectory", "node_positions", "node_rotations", "node_translations"):
         values = getattr(tr, name)
         if not np.isfinite(values).all():

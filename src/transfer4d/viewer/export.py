@@ -173,12 +173,18 @@ def decimate_grid_mesh(
 
     Keeps the vertices whose pixel row and column are multiples of a stride s and re-triangulates the coarse
     grid: two triangles per s×s block whose 4 corners exist and whose 5 edges are all shorter than 1.5 s × the
-    longest edge of the original mesh (so holes and depth jumps stay open).
+    longest edge of the original grid mesh (so holes and depth jumps stay open).
+
+    Vertices without a pixel (a negative row or column: not from the source frame, e.g. added by fusion) are off
+    the grid, so they are never placed by their (wrapped) pixel: all of them are kept, with the original faces
+    whose three corners are all kept (the added surface stays whole; its faces to grid vertices the stride drops
+    are dropped too, so a seam up to one coarse cell wide can open where it meets the grid). They count against
+    ``max_vertices``; when they alone fill it (or no vertex has a pixel), the mesh is returned as is.
 
     vertices     : (V, 3) metres (source frame)
     faces        : (F, 3) int
-    vertex_pixel : (V, 2) int (row, column) or None (then only a mesh small enough is accepted as is)
-    returns      : keep (V',) int64 indices into ``vertices``; faces (F', 3) int64 into ``keep``
+    vertex_pixel : (V, 2) int (row, column), negative = no pixel; or None (then the mesh is returned as is)
+    returns      : keep (V',) int64 increasing indices into ``vertices``; faces (F', 3) int64 into ``keep``
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
@@ -188,30 +194,51 @@ def decimate_grid_mesh(
     pix = np.asarray(vertex_pixel, dtype=np.int64)
     if pix.shape != (V, 2):
         raise ShapeError(f"vertex_pixel must be (V={V}, 2), got {pix.shape}")
-    e = vertices[faces] - vertices[np.roll(faces, 1, axis=1)]
+    on_grid = (pix >= 0).all(axis=1)
+    off_grid = np.flatnonzero(~on_grid)
+    budget = max_vertices - len(off_grid)
+    if budget < 1 or len(off_grid) == V:
+        log.debug("decimate: %d of %d vertices have no pixel; mesh kept as is", len(off_grid), V)
+        return np.arange(V, dtype=np.int64), faces
+    grid_faces = faces[on_grid[faces].all(axis=1)]
+    ref = grid_faces if len(grid_faces) else faces
+    e = vertices[ref] - vertices[np.roll(ref, 1, axis=1)]
     max_edge = float(np.sqrt((e**2).sum(-1)).max())
     s = max(2, math.ceil(math.sqrt(V / max_vertices)))
     while True:
-        keep = np.flatnonzero((pix[:, 0] % s == 0) & (pix[:, 1] % s == 0))
-        if len(keep) <= max_vertices:
+        keep = np.flatnonzero(on_grid & (pix[:, 0] % s == 0) & (pix[:, 1] % s == 0))
+        if len(keep) <= budget:
             break
         s += 1
-    rows, cols = pix[keep, 0] // s, pix[keep, 1] // s
-    rows -= rows.min()
-    cols -= cols.min()
+    new_faces = _coarse_grid_faces(vertices[keep], pix[keep] // s, 1.5 * s * max_edge)
+    if len(off_grid) == 0:
+        return keep, new_faces
+    kept = np.union1d(keep, off_grid)
+    slot = np.full(V, -1, dtype=np.int64)
+    slot[kept] = np.arange(len(kept))
+    added = faces[~on_grid[faces].all(axis=1) & (slot[faces] >= 0).all(axis=1)]  # faces touching added vertices
+    return kept, np.concatenate([slot[keep[new_faces]], slot[added]]).reshape(-1, 3)
+
+
+def _coarse_grid_faces(p: np.ndarray, cells: np.ndarray, limit: float) -> np.ndarray:
+    """Two triangles (F, 3) int64 into ``p`` per block of 4 existing corners whose 5 edges are < ``limit``.
+
+    p     : (n, 3) kept vertices
+    cells : (n, 2) int coarse-grid (row, column) of each
+    """
+    if len(p) == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    rows, cols = cells[:, 0] - cells[:, 0].min(), cells[:, 1] - cells[:, 1].min()
     grid = np.full((rows.max() + 2, cols.max() + 2), -1, dtype=np.int64)
-    grid[rows, cols] = np.arange(len(keep))
+    grid[rows, cols] = np.arange(len(p))
     a, b, c, d = grid[:-1, :-1], grid[:-1, 1:], grid[1:, :-1], grid[1:, 1:]
     ok = (a >= 0) & (b >= 0) & (c >= 0) & (d >= 0)
     a, b, c, d = a[ok], b[ok], c[ok], d[ok]
-    p = vertices[keep]
-    limit = 1.5 * s * max_edge  # coarse diagonals are s × the original ones: leave a margin
-    short = np.ones(len(a), dtype=bool)
+    short = np.ones(len(a), dtype=bool)  # coarse diagonals are s × the original ones: the limit leaves a margin
     for i, j in ((a, b), (a, c), (b, d), (c, d), (b, c)):
         short &= np.linalg.norm(p[i] - p[j], axis=1) < limit
     a, b, c, d = a[short], b[short], c[short], d[short]
-    new_faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
-    return keep, new_faces
+    return np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
 
 
 # --------------------------------------------------------------------------------------------- metrics
