@@ -264,6 +264,7 @@ def new_patch(
     min_pixels: int,
     explained_model: np.ndarray,
     border_factor: float = 0.5,
+    on_model: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The new part of a frame's depth mesh (module docstring, step 2).
 
@@ -272,6 +273,8 @@ def new_patch(
     min_pixels      : smallest piece (vertices)
     explained_model : (Vf,) int64 — the model vertex each explained frame-mesh vertex stands for
     border_factor   : a piece of n vertices must be stitched to ≥ max(MIN_BORDER, border_factor √n) model vertices
+    on_model        : (Vf,) bool — the frame-mesh vertices that lie on the model (within ``gap_m`` of it); only
+                      these may stitch (None: every vertex not unexplained)
     returns         : is_new (Vf,) bool — the frame-mesh vertices to add; faces (F', 3) int64 — frame-mesh faces
                       with at least one new vertex (the others stitch to the model)
     """
@@ -288,8 +291,9 @@ def new_patch(
     in_face[new_faces.ravel()] = True
     sizes = np.bincount(label[in_face], minlength=label.max() + 1)
     is_new = in_face & (sizes[label] >= min_pixels)
-    # a face may stitch a new vertex only to explained ones (not to a dropped small piece's)
-    usable = is_new | ~pixel_new
+    # a face may stitch a new vertex only to vertices on the model (not to a dropped piece's, nor to pixels of a
+    # misfit piece, whose nearest model vertex can be 30 cm away)
+    usable = is_new | (~pixel_new if on_model is None else on_model)
     touching = faces[is_new[faces].any(axis=1) & usable[faces].all(axis=1)]
     # a piece must hang on the model along a border, not at a point: a far leg seen below the belly touched it at
     # 2-4 model vertices and drifted off by 6-10 cm, a flank turning into view joins along 12-34; a piece held by
@@ -486,9 +490,11 @@ def grow_model(
     except InputError:
         return None
     moved = deform_points(m.vertices, g.vertex_nodes, g.vertex_weights, g.node_positions, rotations, translations)
-    _, nearest = tree.query(frame_mesh.vertices, k=1)
+    distance, nearest = tree.query(frame_mesh.vertices, k=1)
     explained_model = sample[nearest]
-    is_new, faces = new_patch(frame_mesh, unexplained, smallest, explained_model, settings.border_factor)
+    is_new, faces = new_patch(
+        frame_mesh, unexplained, smallest, explained_model, settings.border_factor, on_model=distance < settings.gap_m
+    )
     if not is_new.any():
         return None
     new_ids = np.flatnonzero(is_new)
