@@ -78,6 +78,24 @@ def test_unexplained_pixels_are_the_depth_away_from_the_model_or_seen_from_its_o
     assert back[2:-2, 2 : W // 2].all()
 
 
+def test_large_frames_are_tested_at_every_second_pixel_with_the_same_answer(monkeypatch):
+    import transfer4d.track.fusion as fusion
+
+    big_h, big_w = 240, 320
+    K_big = np.array([[800.0, 0.0, big_w / 2], [0.0, 800.0, big_h / 2], [0.0, 0.0, 1.0]])
+    depth = np.full((big_h, big_w), 1.0)
+    half = np.zeros((big_h, big_w), dtype=bool)
+    half[:, : big_w // 2] = True
+    mesh = build_depth_mesh(depth, half, K_big)
+    target = TargetFrame.from_depth(depth, np.ones((big_h, big_w), dtype=bool), K_big)
+    settings = FusionSettings()
+    coarse = unexplained_pixels(target, mesh.vertices, mesh.normals, settings)
+    monkeypatch.setattr(fusion, "FULL_RESOLUTION_PIXELS", 10**9)
+    full = unexplained_pixels(target, mesh.vertices, mesh.normals, settings)
+    assert full.sum() > 10000 and target.points.shape[0] > 20000
+    assert (coarse & full).sum() / (coarse | full).sum() > 0.97
+
+
 def test_new_patch_keeps_pieces_large_enough_and_faces_that_stitch_them_to_the_model():
     depth, mask = wall()
     frame_mesh = build_depth_mesh(depth, mask, K)

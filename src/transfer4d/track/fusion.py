@@ -61,6 +61,7 @@ log = logging.getLogger(__name__)
 
 MIN_BORDER = 6  # fewest model vertices a new piece must be stitched to
 SAMPLE = 16384  # model vertices the per-frame tests look at
+FULL_RESOLUTION_PIXELS = 20000  # larger frames are tested at every second pixel (``unexplained_pixels``)
 STITCH_BAND_PX = 8  # explained pixels around the new pieces that their frame mesh keeps
 ANCHOR_NEIGHBOURS = 64  # model vertices in an anchor's rigid fit: a few centimetres of surface at depth density
 
@@ -192,6 +193,10 @@ def unexplained_pixels(
 ) -> np.ndarray:
     """Object pixels of a frame that the warped model does not explain (module docstring, step 1).
 
+    A frame of more than ``FULL_RESOLUTION_PIXELS`` object pixels is tested on every second pixel of every second
+    row (pieces worth adding are ≥ 1% of the source mesh, far above a 2 × 2 block) and the answer spread to the
+    block: the test runs on every frame, and this quarters its k-d tree queries.
+
     target        : the frame (its points (M, 3), normals, pixel grid)
     moved         : (V, 3) model vertices warped into the frame, metres
     moved_normals : (V, 3) their unit normals
@@ -199,20 +204,24 @@ def unexplained_pixels(
     returns       : (H, W) bool
     """
     H, W = target.valid.shape
-    out = np.zeros((H, W), dtype=bool)
     if target.points.shape[0] == 0 or moved.shape[0] == 0:
-        return out
+        return np.zeros((H, W), dtype=bool)
+    step = 2 if target.points.shape[0] > FULL_RESOLUTION_PIXELS else 1
+    on = target.pixel_index >= 0
+    rows, cols = np.nonzero(on[::step, ::step])
+    points = target.pixel_index[rows * step, cols * step]
     tree = cKDTree(moved) if tree is None else tree
-    distance, nearest = tree.query(target.points, k=1, distance_upper_bound=settings.gap_m)
+    distance, nearest = tree.query(target.points[points], k=1, distance_upper_bound=settings.gap_m)
     far = ~np.isfinite(distance)
     near = np.where(far, 0, nearest)
-    other_side = np.einsum("ij,ij->i", moved_normals[near], target.normals) < 0.0
-    new = far | other_side
-    rows, cols = np.nonzero(target.pixel_index >= 0)
-    out[rows, cols] = new[target.pixel_index[rows, cols]]
+    other_side = np.einsum("ij,ij->i", moved_normals[near], target.normals[points]) < 0.0
+    coarse = np.zeros(on[::step, ::step].shape, dtype=bool)
+    coarse[rows, cols] = far | other_side
     if settings.open_px > 0:
-        out = binary_opening(out, iterations=settings.open_px)
-    return out
+        coarse = binary_opening(coarse, iterations=max(1, settings.open_px // step))
+    if step == 1:
+        return coarse
+    return np.repeat(np.repeat(coarse, step, axis=0), step, axis=1)[:H, :W] & on
 
 
 def misfit_pieces(

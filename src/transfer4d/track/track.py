@@ -6,7 +6,9 @@ deformation graph (``deformation_graph``) → for every other frame, outwards fr
 (``source.segment_tracked``), its image-flow matches from the previous frame (``flow``), and a fit starting from a
 constant-velocity prediction from the two neighbouring frames' results, by the strategies of ``frame_fit`` (a local
 Gauss–Newton fit, a large-motion retry, or the two fits of a distant frame; the best kept, the strategy recorded
-per frame). Options and solver recipes: ``settings``; metrics: ``evaluate``. Pure function: no I/O.
+per frame). With ``settings.fusion`` the model then grows with the frame's unexplained surface (``fusion``: new
+vertices and nodes, attached in the frames already fitted). Options and solver recipes: ``settings``; metrics:
+``evaluate``. Pure function: no I/O.
 """
 
 from __future__ import annotations
@@ -383,7 +385,7 @@ def load_track(path, *, trajectory_dtype=np.float64) -> Track:
             node_rotations=np.asarray(a["node_rotations"], dtype=np.float64),
             node_translations=np.asarray(a["node_translations"], dtype=np.float64),
             fps=float(a["fps"]) if "fps" in a else 30.0,  # written since 0.3.0
-            # written since 0.4.0 (fusion); older tracks are the source mesh alone
+            # written since fusion (after 0.3.0); older tracks are the source mesh alone
             first_seen=np.asarray(a["first_seen"], dtype=np.int64) if "first_seen" in a else None,
             first_pixel=np.asarray(a["first_pixel"], dtype=np.int64) if "first_pixel" in a else None,
         )
