@@ -37,6 +37,7 @@ __all__ = [
     "deform_points",
     "deform_points_and_normals",
     "farthest_point_cover",
+    "geodesic_cells",
     "skin_to_cells",
 ]
 
@@ -124,6 +125,29 @@ def mesh_edge_graph(vertices: np.ndarray, faces: np.ndarray):
     return g.tocsr(), e
 
 
+def geodesic_cells(vertices: np.ndarray, edge_graph, sigma_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 1–2 of ``build_deformation_graph``: farthest-point σ-coverage nodes in every connected piece of a
+    mesh, and the geodesic Voronoi cell of every vertex (one multi-source Dijkstra along the mesh edges).
+
+    vertices   : (V, 3) metres
+    edge_graph : (V, V) sparse mesh edge lengths (``mesh_edge_graph``; a vertex in no edge is a piece alone)
+    returns    : node_vertex (N,) int64 — the vertex each node sits on; cell (V,) int64 — node index 0 … N − 1;
+                 piece (V,) int — the connected piece of each vertex
+    """
+    n_comp, comp = connected_components(edge_graph, directed=False)
+    order = np.argsort(comp, kind="stable")
+    bounds = np.searchsorted(comp[order], np.arange(n_comp + 1))
+    pieces = [order[bounds[k] : bounds[k + 1]] for k in range(n_comp)]
+    node_vertex = np.concatenate([p[farthest_point_cover(vertices[p], sigma_m)] for p in pieces]).astype(np.int64)
+    _, _, source = dijkstra(edge_graph, directed=False, indices=node_vertex, min_only=True, return_predecessors=True)
+    node_of_vertex = np.full(vertices.shape[0], -1, dtype=np.int64)
+    node_of_vertex[node_vertex] = np.arange(node_vertex.size)
+    cell = node_of_vertex[source]  # source is the vertex index of the nearest node
+    if np.any(cell < 0):  # cannot happen: every piece has a node
+        raise RuntimeError("deformation graph: a vertex is unreachable from every node")
+    return node_vertex, cell, comp
+
+
 def build_deformation_graph(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -154,31 +178,9 @@ def build_deformation_graph(
         raise InputError(f"sigma must be > 0 m, got {sigma_m}")
     n_vert = V.shape[0]
     graph, mesh_edges = mesh_edge_graph(V, F)
-    n_comp, comp = connected_components(graph, directed=False)
-
-    # 1. σ-coverage nodes, per connected piece
-    order = np.argsort(comp, kind="stable")
-    bounds = np.searchsorted(comp[order], np.arange(n_comp + 1))
-    node_vertex = np.concatenate(
-        [
-            order[bounds[k] : bounds[k + 1]][
-                farthest_point_cover(V[order[bounds[k] : bounds[k + 1]]], sigma_m)
-            ]
-            for k in range(n_comp)
-        ]
-    ).astype(np.int64)
+    # 1–2. σ-coverage nodes per connected piece, and their geodesic Voronoi cells
+    node_vertex, cell, _ = geodesic_cells(V, graph, sigma_m)
     node_pos = V[node_vertex].copy()
-    N = node_vertex.size
-
-    # 2. geodesic Voronoi cells
-    _, _, source = dijkstra(
-        graph, directed=False, indices=node_vertex, min_only=True, return_predecessors=True
-    )
-    node_of_vertex = np.full(n_vert, -1, dtype=np.int64)
-    node_of_vertex[node_vertex] = np.arange(N)
-    cell = node_of_vertex[source]  # source is the vertex index of the nearest node
-    if np.any(cell < 0):  # cannot happen: every piece has a node
-        raise RuntimeError("deformation graph: a vertex is unreachable from every node")
 
     # 3. edges between touching cells, ≤ max_neighbours per node (kept when in both ends' shortest lists)
     pairs = np.sort(cell[mesh_edges], axis=1)
@@ -201,7 +203,7 @@ def build_deformation_graph(
     vertex_nodes, w = skin_to_cells(V, cell, node_pos, node_edges, sigma_m)
     log.info(
         "deformation graph: %d nodes, %d edges (σ = %.3f m) on %d vertices",
-        N,
+        node_vertex.size,
         node_edges.shape[0],
         sigma_m,
         n_vert,

@@ -49,7 +49,7 @@ from transfer4d.track.deformation_graph import (
     DeformationGraph,
     deform_points,
     deform_points_and_normals,
-    farthest_point_cover,
+    geodesic_cells,
     mesh_edge_graph,
     skin_to_cells,
 )
@@ -367,16 +367,9 @@ def extend_graph(
         patch_graph, patch_edges = mesh_edge_graph(new_vertices, new_faces)
     else:  # vertices in no face: each a piece of its own
         patch_graph, patch_edges = csr_matrix((n, n)), np.zeros((0, 2), dtype=np.int64)
-    n_comp, comp = connected_components(patch_graph, directed=False)
-    order = np.argsort(comp, kind="stable")
-    bounds = np.searchsorted(comp[order], np.arange(n_comp + 1))
-    pieces = [order[bounds[k] : bounds[k + 1]] for k in range(n_comp)]
-    node_local = np.concatenate([p[farthest_point_cover(new_vertices[p], sigma)] for p in pieces]).astype(np.int64)
+    node_local, local_cell, comp = geodesic_cells(new_vertices, patch_graph, sigma)
     Nn = node_local.size
-    _, _, source = dijkstra(patch_graph, directed=False, indices=node_local, min_only=True, return_predecessors=True)
-    local_node = np.full(n, -1, dtype=np.int64)
-    local_node[node_local] = np.arange(Nn)
-    cell = local_node[source] + N_old  # global node id of each new vertex's cell
+    cell = local_cell + N_old  # global node id of each new vertex's cell
     # candidate edges: touching new cells, and new cells stitched to an old vertex's nearest node
     inner = np.sort(cell[patch_edges], axis=1) if patch_edges.size else np.zeros((0, 2), dtype=np.int64)
     outer = (
