@@ -13,7 +13,16 @@ from transfer4d.kinematics import axis_angle_to_matrix
 from transfer4d.render.rasterize import rasterize
 from transfer4d.track.deformation_graph import build_deformation_graph, deform_points
 from transfer4d.track.depth_mesh import build_depth_mesh
-from transfer4d.track.flow import FlowSettings, Matches, _locally_consistent, flow_matches, frame_image
+from transfer4d.track.flow import (
+    FlowSettings,
+    Matches,
+    _locally_consistent,
+    confirmed_matches,
+    flow_matches,
+    frame_image,
+    model_image,
+    vertex_grey,
+)
 from transfer4d.track.solver import GNSettings, GraphRegistration
 from transfer4d.track.target import TargetFrame
 
@@ -211,3 +220,78 @@ def test_registration_with_colour_matches_recovers_the_turn(ball_turn):
     target.matches, _ = _match(mesh.vertices, depth0, mask0, depth1, mask1, colors=(color0, color1))
     with_colour = error(*reg.register(target, R0, T0)[:2])
     assert without > 0.04 and with_colour < 0.005, (with_colour, without)
+
+
+# --- the model as the flow's reference: rendered at the predicted pose with the colour it was first seen with --
+
+
+def test_model_image_renders_depth_mask_and_the_vertex_colours():
+    # a 0.4 m square 1.5 m away, split in two triangles; grey 0 at one corner leaves its triangle out
+    square = np.array([[-0.2, -0.2, 1.5], [0.2, -0.2, 1.5], [0.2, 0.2, 1.5], [-0.2, 0.2, 1.5]])
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    depth, mask, image = model_image(square, faces, np.array([100, 100, 100, 100], np.uint8), K, (320, 320))
+    assert np.allclose(depth[mask], 1.5) and (depth[~mask] == 0).all()
+    assert abs(mask.sum() - (0.4 * 400 / 1.5) ** 2) < 0.05 * mask.sum()  # the square's projected area
+    assert (image[mask] == 100).all() and (image[~mask] == 0).all()
+    depth, half, image = model_image(square, faces, np.array([50, 100, 150, 0], np.uint8), K, (320, 320))
+    assert abs(half.sum() - mask.sum() / 2) < 0.05 * mask.sum()
+    assert image[half].min() >= 50 and image[half].max() <= 150 and image[half].std() > 10  # interpolated
+    assert (vertex_grey(image, np.array([[160, 160], [-1, -1]])) == [image[160, 160], 0]).all()
+
+
+def _turning_ball_capture(frames: int, step_deg: float):
+    """A textured ball turning ``step_deg`` per frame about its vertical axis: a capture with colour and masks, and
+    the rotation of each frame."""
+    from transfer4d.records import Capture
+    from transfer4d.synth.texture import vertex_colors
+
+    ball = trimesh.creation.icosphere(subdivisions=5, radius=0.25)
+    albedo = vertex_colors(ball.vertices, seed=2).astype(np.float64)
+    depth, masks, colors, turns = [], [], [], []
+    for t in range(frames):
+        R = axis_angle_to_matrix(np.array([0.0, np.deg2rad(step_deg) * t, 0.0]))
+        r = rasterize(ball.vertices @ R.T + BALL_CENTRE, ball.faces, K, 320, 320)
+        on = r.face_id >= 0
+        color = np.zeros((320, 320, 3), dtype=np.uint8)
+        color[on] = np.rint(np.einsum("nk,nkc->nc", r.bary[on], albedo[ball.faces[r.face_id[on]]]))
+        depth.append(r.depth_m.astype(np.float32))
+        masks.append(on)
+        colors.append(color)
+        turns.append(R)
+    names = tuple(f"frame_{t:06d}" for t in range(frames))
+    capture = Capture(np.stack(depth), K, names, np.stack(masks), np.ones(frames, dtype=bool), color=np.stack(colors))
+    return capture, turns
+
+
+def test_flow_from_the_rendered_model_does_not_drift_where_frame_to_frame_flow_does():
+    # 36° in nine steps of 4°: the ball's outline never moves, so only the colour says it turns. Frame-to-frame
+    # flow adds each frame's error to the last (measured: 1 mm per frame); the model keeps its colours, so its
+    # flow measures the whole error of the predicted pose each frame (measured: ≤ 2.3 mm to the end)
+    from transfer4d.track.settings import TrackSettings
+    from transfer4d.track.track import run_track
+
+    capture, turns = _turning_ball_capture(10, 4.0)
+    errors = {}
+    for reference in ("previous", "model"):
+        settings = TrackSettings(metrics=False, flow_settings=FlowSettings(gate_m=0.0, reference=reference))
+        track = run_track(capture, settings=settings).track
+        truth = (track.vertices - BALL_CENTRE) @ turns[-1].T + BALL_CENTRE
+        errors[reference] = float(np.median(np.linalg.norm(track.trajectory[-1] - truth, axis=1)))
+    assert errors["model"] < 0.004 and errors["previous"] > 2 * errors["model"], errors
+
+
+def test_confirmed_matches_take_the_model_where_the_frame_to_frame_flow_agrees():
+    model = Matches(np.array([0, 1, 2]), np.array([[0.0, 0, 1], [1.0, 0, 1], [2.0, 0, 1]]))
+    local = Matches(np.array([1, 2, 3]), np.array([[1.01, 0, 1], [2.5, 0, 1], [3.0, 0, 1]]), considered=7)
+    out, from_model = confirmed_matches(model, local, 0.03)
+    assert out.vertex_ids.tolist() == [1, 2, 3] and out.considered == 7 and from_model == 1
+    # vertex 1: confirmed (1 cm apart) → the model's point; 2: 50 cm apart → the local one; 3: no model match;
+    # 0: no local match to confirm it → dropped
+    assert np.allclose(out.points, [[1.0, 0, 1], [2.5, 0, 1], [3.0, 0, 1]])
+
+
+def test_flow_reference_is_checked():
+    from transfer4d.errors import InputError
+
+    with pytest.raises(InputError, match="reference"):
+        FlowSettings(reference="keyframe")

@@ -154,6 +154,15 @@ def expert_options(func):
     "each frame's fit: helps where parts move more than their own width per frame.",
 )
 @click.option(
+    "--flow-reference",
+    type=click.Choice(["model", "previous"]),
+    default="model",
+    show_default=True,
+    help="On a capture with colour: also flow from the model rendered at the predicted pose with the colours it "
+    "was first seen with (no drift from frame to frame), used where the frame-to-frame flow confirms it; "
+    "previous: the frame-to-frame flow alone.",
+)
+@click.option(
     "--metrics/--no-metrics", default=True, show_default=True, help="Render the track into every frame for IoU/DIC."
 )
 @click.option("--seed", type=int, default=0, show_default=True, help="Point sampling seed.")
@@ -187,6 +196,7 @@ def command(
     large_motion,
     retry_poor,
     flow,
+    flow_reference,
     metrics,
     seed,
     fps,
@@ -195,6 +205,7 @@ def command(
     """Track the incomplete source mesh through every frame of CAPTURE."""
     from transfer4d.io.capture import read_capture, states_frame_rate
     from transfer4d.io.ground_truth import find_ground_truth
+    from transfer4d.track.flow import FlowSettings
     from transfer4d.track.track import TrackSettings, resolve_source_frame, run_track, save_track
 
     auto_source = source_frame == "auto"
@@ -217,6 +228,7 @@ def command(
         large_motion=large_motion,
         retry_poor=retry_poor,
         flow=flow,
+        flow_settings=FlowSettings(reference=flow_reference),
         seed=seed,
         **expert,
     )

@@ -15,11 +15,19 @@ displacements are found), independently of the tracker's state:
    target pixel it lands on;
 4. a match whose displacement differs from the median displacement of its neighbouring matches by more than
    ``consistency_m`` is dropped (a match that disagrees with the locally smooth motion is an error, not a
-   measurement to be averaged in).
+   measurement to be averaged in);
+5. on colour, a second flow starts from the *model*: rendered at the frame's predicted pose, each vertex with the
+   grey it had when it entered the model (``model_image``). Frame-to-frame matches inherit the previous frame's
+   error and pass it on, so a slow drift builds up (1 mm a frame on a textured ball turning in place); the
+   rendered model is the same texture every frame, so its matches measure the predicted pose's whole error.
+   But a part the model has wrong is rendered where it is not and follows whatever colour is found there, so a
+   model match is used only where the frame-to-frame match of the same vertex confirms it (within
+   ``consistency_m``; ``confirmed_matches``), the frame-to-frame match elsewhere.
 
 The solver (``GraphRegistration``) adds the kept matches as a point-to-point term with robust (IRLS) weights, in
 the same Gauss–Newton energy as the data and ARAP terms, and drops matches that the fitted motion cannot explain.
-The track loop leaves a frame's matches out where its predicted pose already agrees with them (``gate_m``).
+The track loop leaves a frame's frame-to-frame matches out where its predicted pose already agrees with them
+(``gate_m``).
 """
 
 from __future__ import annotations
@@ -32,7 +40,15 @@ from scipy.spatial import cKDTree
 from transfer4d.errors import InputError
 from transfer4d.track.target import TargetFrame
 
-__all__ = ["FlowSettings", "Matches", "flow_matches", "frame_image"]
+__all__ = [
+    "FlowSettings",
+    "Matches",
+    "confirmed_matches",
+    "flow_matches",
+    "frame_image",
+    "model_image",
+    "vertex_grey",
+]
 
 
 @dataclass(frozen=True)
@@ -48,9 +64,18 @@ class FlowSettings:
     neighbours    : matches in the local median of the consistency test
     max_matches   : at most this many matches per frame (a random subset, seeded)
     margin_px     : the flow is computed on the bounding box of both masks grown by this margin
-    gate_m        : a frame uses its matches only where some (the 90th percentile) lie farther than this from
-                    where the predicted pose puts their vertices (metres; 0 = always): on gentle motion the
-                    prediction already agrees, and the matches, a pixel or two off, would only add their noise
+    gate_m        : a frame uses its frame-to-frame matches only where some (the 90th percentile) lie farther
+                    than this from where the predicted pose puts their vertices (metres; 0 = always): on gentle
+                    motion the prediction already agrees, and the matches, a pixel or two off, would only add
+                    their noise. Not applied with the "model" reference on colour: those matches carry no drift,
+                    and a frame left without them starts the next one off (measured: error up and down by 5–20 mm
+                    frame to frame on a turning ball)
+    reference     : on a capture with colour, "model": a second flow starts from the model at the frame's
+                    predicted pose, rendered with the colour each vertex had when it entered the model
+                    (``model_image``); its matches carry no drift from frame to frame, and replace the
+                    frame-to-frame ones where those confirm them (``confirmed_matches``); "previous": the
+                    frame-to-frame flow alone (each frame's error adds to the last). Without colour the
+                    frame-to-frame flow alone (a shading of the depth is not fixed to the surface)
     """
 
     preset: str = "medium"
@@ -61,6 +86,11 @@ class FlowSettings:
     max_matches: int = 2000
     margin_px: int = 16
     gate_m: float = 0.02
+    reference: str = "model"
+
+    def __post_init__(self):
+        if self.reference not in ("model", "previous"):
+            raise InputError(f"flow reference must be 'model' or 'previous', got {self.reference!r}")
 
 
 @dataclass(frozen=True)
@@ -109,6 +139,39 @@ def frame_image(target: TargetFrame, color: np.ndarray | None = None) -> np.ndar
     stretched = np.clip((shade - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
     image[valid] = np.rint(16 + 239 * stretched).astype(np.uint8)
     return image
+
+
+def vertex_grey(image: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """(V,) uint8 grey value of ``image`` (H, W) uint8 at each vertex's pixel (V, 2) (row, column); 0 (no colour)
+    where the pixel is −1."""
+    pixels = np.asarray(pixels, dtype=np.int64)
+    ok = (pixels >= 0).all(axis=1)
+    grey = np.zeros(pixels.shape[0], dtype=np.uint8)
+    grey[ok] = image[pixels[ok, 0], pixels[ok, 1]]
+    return grey
+
+
+def model_image(
+    vertices: np.ndarray, faces: np.ndarray, grey: np.ndarray, K: np.ndarray, shape: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The model rendered as the camera would see it: depth (H, W) metres, mask (H, W) bool, image (H, W) uint8.
+
+    vertices : (V, 3) the model at some pose (metres, camera frame); faces (F, 3)
+    grey     : (V,) uint8 colour of each vertex, 0 = none (faces touching such a vertex are left out of the mask)
+    """
+    from transfer4d.render.rasterize import rasterize
+
+    V = np.asarray(vertices, dtype=np.float64)
+    raster = rasterize(V, faces, K, shape[0], shape[1])
+    mask = raster.mask
+    corner = np.asarray(grey, dtype=np.float64)[np.asarray(faces)[raster.face_id[mask]]]  # (P, 3)
+    coloured = (corner > 0).all(axis=1)
+    mask[mask] = coloured
+    image = np.zeros(shape, dtype=np.uint8)
+    value = np.einsum("pk,pk->p", raster.bary[mask], corner[coloured])
+    image[mask] = np.clip(np.rint(value), 1, 255).astype(np.uint8)
+    depth = np.where(mask, raster.depth_m, 0.0)
+    return depth, mask, image
 
 
 def _dis(preset: str):
@@ -164,6 +227,7 @@ def flow_matches(
     *,
     settings: FlowSettings = FlowSettings(),
     seed: int = 0,
+    only: np.ndarray | None = None,
 ) -> Matches:
     """Matches from the model in the previous frame to this frame's points, by image flow.
 
@@ -171,6 +235,7 @@ def flow_matches(
     previous_depth_m : (H, W) the previous frame's depth; previous_mask (H, W) bool its object mask
     previous_image, image : (H, W) uint8 ``frame_image`` of the previous frame and of this one
     target           : this frame's TargetFrame (its points, pixel index and mask)
+    only             : (M,) int vertex ids: match only these (None: every visible vertex)
     returns          : Matches (at most ``settings.max_matches``)
     """
     K = target.K
@@ -189,6 +254,8 @@ def flow_matches(
         v = K[1, 1] * x[:, 1] / z + K[1, 2] - r0
     col, row = np.rint(u), np.rint(v)
     inside = (z > 0) & (row >= 0) & (row < h) & (col >= 0) & (col < w)
+    if only is not None:
+        inside &= np.isin(np.arange(x.shape[0]), only)
     vid = np.flatnonzero(inside)
     r, c = row[vid].astype(np.int64), col[vid].astype(np.int64)
     observed = previous_depth_m[box][r, c]
@@ -219,6 +286,26 @@ def flow_matches(
     keep = _locally_consistent(x[vid], points - x[vid], settings)
     vid, points = _subset(rng, settings.max_matches, vid[keep], points[keep])
     return Matches(vid.astype(np.int64), points, considered)
+
+
+def confirmed_matches(model: Matches, local: Matches, tol_m: float) -> tuple[Matches, int]:
+    """The model's matches where the frame-to-frame ones confirm them, the frame-to-frame ones elsewhere.
+
+    model : matches from the rendered model (``model_image``): free of drift, but a part the model has wrong is
+            rendered where it is not, and follows the colours found there
+    local : matches from the previous frame's image to this one: real images both, but each frame's error adds
+            to the last
+    tol_m : a vertex takes its model match if its local match lies within this (metres), else its local match;
+            a model match without a local one is dropped
+    returns : the matches, and how many of them are the model's
+    """
+    vertices = int(max(model.vertex_ids.max(initial=-1), local.vertex_ids.max(initial=-1))) + 1
+    model_point = np.full((vertices, 3), np.nan)
+    model_point[model.vertex_ids] = model.points
+    gap = np.linalg.norm(model_point[local.vertex_ids] - local.points, axis=1)  # nan: no model match
+    confirmed = gap < tol_m
+    points = np.where(confirmed[:, None], model_point[local.vertex_ids], local.points)
+    return Matches(local.vertex_ids, points, local.considered), int(confirmed.sum())
 
 
 def _subset(rng, count: int, *arrays):

@@ -31,7 +31,7 @@ from transfer4d.track.evaluate import (
     silhouette_summary,
     source_truth,
 )
-from transfer4d.track.flow import FlowSettings, flow_matches, frame_image
+from transfer4d.track.flow import FlowSettings, confirmed_matches, flow_matches, frame_image, model_image, vertex_grey
 from transfer4d.track.frame_fit import FrameFitter, predict_constant_velocity
 from transfer4d.track.fusion import Model, extend_motion, grow_model
 from transfer4d.track.settings import TrackSettings
@@ -144,6 +144,7 @@ def run_track(
     use_flow = settings.flow and settings.solver == "gn" and settings.gn.match_weight > 0
     match_counts = np.zeros(T, dtype=np.int64)
     match_kept = np.zeros(T, dtype=np.int64)
+    from_model = np.zeros(T, dtype=np.int64)  # matches taken from the rendered model
     flow_used: list[int] = []
     images: dict[int, np.ndarray] = {}  # the flow image of each frame still needed as a previous frame
     if use_flow:
@@ -151,6 +152,9 @@ def run_track(
             capture.depth_m[s], source_mask, capture.K, max_step_m=settings.max_edge_m
         )
         images[s] = frame_image(source_target, None if capture.color is None else capture.color[s])
+    # colour fixed to the surface: each model vertex keeps the grey it had when it entered the model
+    model_flow = use_flow and capture.color is not None and settings.flow_settings.reference == "model"
+    grey = vertex_grey(images[s], mesh.vertex_pixel) if model_flow else None
     done = 1
     if progress is not None:
         progress(done, T)
@@ -159,29 +163,33 @@ def run_track(
         c0 = time.process_time()
         masks[t] = segment_tracked(capture, t, trajectory[prev], settings, scene, source_choice.others)
         target = TargetFrame.from_depth(capture.depth_m[t], masks[t], capture.K, max_step_m=settings.max_edge_m)
-        if use_flow:
-            images[t] = frame_image(target, None if capture.color is None else capture.color[t])
-            target.matches = flow_matches(
-                trajectory[prev],
-                capture.depth_m[prev],
-                masks[prev],
-                images[prev],
-                target,
-                images[t],
-                settings=settings.flow_settings,
-                seed=settings.seed + t,
-            )
-            match_counts[t] = target.matches.count
-            if prev != s:  # only the source frame's image is needed again (the backward pass starts there)
-                del images[prev]
         R0, T0 = rotations[prev], translations[prev]
         prev2 = 2 * prev - t  # the frame before ``prev`` in tracking order
         already = (prev2 >= s) if t > s else (prev2 <= s)
         if predict and 0 <= prev2 < T and already:
             R0, T0 = predict_constant_velocity(rotations[prev2], translations[prev2], R0, T0)
         start = fitter.deform(R0, T0) if use_flow else None  # the predicted pose, for the gate and the fitter
-        if use_flow and not _flow_needed(target.matches, start, settings.flow_settings):
-            target.matches = None  # the prediction already agrees with the flow: its matches would add only noise
+        if use_flow:
+            images[t] = frame_image(target, None if capture.color is None else capture.color[t])
+            flow = settings.flow_settings
+            target.matches = flow_matches(
+                trajectory[prev], capture.depth_m[prev], masks[prev], images[prev], target, images[t],
+                settings=flow, seed=settings.seed + t,
+            )  # fmt: skip
+            if grey is not None:  # the model at the predicted pose, rendered with its own colours, as a reference
+                rendered = model_image(start, model.mesh.faces, grey, capture.K, capture.image_size)
+                drift_free = flow_matches(
+                    start, *rendered, target, images[t], settings=flow, seed=settings.seed + t,
+                    only=target.matches.vertex_ids,
+                )  # fmt: skip
+                target.matches, from_model[t] = confirmed_matches(drift_free, target.matches, flow.consistency_m)
+            match_counts[t] = target.matches.count
+            if prev != s:  # only the source frame's image is needed again (the backward pass starts there)
+                del images[prev]
+        # frame-to-frame matches only where the prediction disagrees with them: on gentle motion they would add
+        # only their noise; matches confirmed by the model are used every frame, as they keep drift out
+        if use_flow and grey is None and not _flow_needed(target.matches, start, settings.flow_settings):
+            target.matches = None
         fit, fits = fitter.fit(t, target, masks[t], R0, T0, quick[prev], start)
         if len(fits) > 1:
             tried[int(t)] = [f.strategy for f in fits]
@@ -207,6 +215,9 @@ def run_track(
                 source_vertices=mesh.num_vertices,
             )
             if growth is not None:
+                if grey is not None:
+                    added = growth.model.first_pixel[model.num_vertices :]
+                    grey = np.concatenate([grey, vertex_grey(images[t], added)])
                 rotations, translations, trajectory = extend_motion(
                     growth, model, rotations, translations, trajectory, fitted
                 )
@@ -276,6 +287,9 @@ def run_track(
         metrics["flow_image"] = "color" if capture.color is not None else "depth shading"
         metrics["flow_matches_per_frame"] = match_counts.tolist()
         metrics["flow_matches_kept_per_frame"] = match_kept.tolist()
+        metrics["flow_reference"] = "model" if grey is not None else "previous"
+        if grey is not None:
+            metrics["flow_matches_from_model_per_frame"] = from_model.tolist()
         metrics["flow_used_frames"] = flow_used
     if auto_source:
         metrics["source_frame_select_s"] = float(select_seconds)
