@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from test_viewer_export import write_fixture_run
+from test_viewer_export import grow_fixture_track, write_fixture_run
 from transfer4d.viewer import page as viewer_page
 from transfer4d.viewer.screenshot import CHROMIUM, chromium_context
 
@@ -55,9 +55,11 @@ def runs(tmp_path_factory):
     partial = write_fixture_run(
         root / "partial", frames=FRAMES, capture=False, skeleton=False, glb=False, metrics=False
     )
-    for out in (full, partial):
+    grown = write_fixture_run(root / "grown", frames=FRAMES, skeleton=False, glb=False)
+    grow_fixture_track(grown, FRAMES // 2)
+    for out in (full, partial, grown):
         viewer_page.write_viewer(out)
-    return {"full": full, "partial": partial}
+    return {"full": full, "partial": partial, "grown": grown}
 
 
 def _open(browser, url: str):
@@ -171,3 +173,20 @@ def test_take_screenshot_writes_the_page_png(browser, runs, tmp_path):
     )
     image = np.asarray(Image.open(png).convert("RGB"), dtype=np.int16)
     assert image.shape == (600, 900, 3) and _content_fraction(image) > 0.05
+
+
+def test_grown_model_is_drawn_as_it_was_at_each_frame(browser, runs):
+    page, errors, _ = _open(browser, (runs["grown"] / "index.html").resolve().as_uri())
+    before = page.evaluate("window.T4D_setFrame(0), window.T4D_meshFaces()")
+    shot_before = _pixels(page.locator("#view-capture .stage").screenshot())
+    after = page.evaluate(f"window.T4D_setFrame({FRAMES - 1}), window.T4D_meshFaces()")
+    shot_after = _pixels(page.locator("#view-capture .stage").screenshot())
+    assert 0 < before < after, (before, after)
+    assert "added by fusion" in page.locator("#note-capture").inner_text() or "added by fusion" in page.content()
+
+    def orange(img):  # the added surface's tint: red well above blue
+        return float(((img[..., 0] - img[..., 2]) > 40).mean())
+
+    assert orange(shot_after) > orange(shot_before) + 0.002, (orange(shot_before), orange(shot_after))
+    assert errors == []
+    page.close()

@@ -31,6 +31,7 @@ from transfer4d.viewer.export import (
     decimate_grid_mesh,
     dequantize,
     export_viewer_data,
+    growth_order,
     parse_data_script,
     per_frame_series,
     quantize,
@@ -434,3 +435,43 @@ def test_cli_view_missing_folder(tmp_path):
     from transfer4d.cli import main
 
     assert main(["view", str(tmp_path / "missing"), "--no-browser"]) == 2
+
+
+def test_growth_order_follows_the_tracking_order():
+    # 5 frames tracked from frame 2: 2, 3, 4, then 1, 0. Faces of the source, of frame 3, of frame 0, and one
+    # joining all three (it exists once its last corner does)
+    first_seen = np.array([2, 2, 2, 3, 3, 3, 0, 0, 0])
+    faces = np.array([[6, 7, 8], [3, 4, 5], [0, 1, 2], [0, 3, 6]])
+    order, counts = growth_order(faces, first_seen, 5, 2)
+    assert order.tolist() == [2, 1, 0, 3]
+    assert counts.tolist() == [4, 2, 1, 2, 2]  # frames 0…4
+
+
+def grow_fixture_track(out: Path, frame: int) -> int:
+    """Make the first third of the fixture run's track vertices enter the model at ``frame`` (as ``--fusion``
+    would); returns the number of vertices."""
+    from dataclasses import replace
+
+    from transfer4d.track.track import load_track
+
+    track = load_track(out / "track.npz")
+    V = track.vertices.shape[0]
+    first_seen = track.first_seen.copy()
+    first_seen[: V // 3] = frame
+    pixel = track.vertex_pixel.copy()
+    pixel[: V // 3] = -1
+    save_track(out / "track.npz", replace(track, first_seen=first_seen, vertex_pixel=pixel))
+    return V
+
+
+def test_export_of_a_grown_model_draws_it_as_it_grew(tmp_path):
+    out = write_fixture_run(tmp_path / "run", capture=False, skeleton=False, glb=False, metrics=False)
+    V = grow_fixture_track(out, 5)
+    data = export_viewer_data(out, max_mesh_vertices=10 * V)
+    faces = np.frombuffer(data.blobs["mesh_faces"], np.uint32).reshape(-1, 3)
+    counts = np.frombuffer(data.blobs["mesh_face_counts"], np.uint32)
+    added = np.frombuffer(data.blobs["mesh_added"], np.uint8).astype(bool)
+    assert data.meta["mesh"]["added_vertices"] == V // 3 == added.sum() and added[: V // 3].all()
+    old = int((~added[faces]).all(axis=1).sum())  # faces without an added corner
+    assert counts.tolist() == [old] * 5 + [len(faces)] * 3
+    assert not added[faces[:old]].any() and added[faces[old:]].any(axis=1).all()

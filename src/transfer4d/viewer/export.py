@@ -425,8 +425,36 @@ def _pack_points(data: ViewerData, capture, clouds, lo, hi, max_points: int) -> 
     }
 
 
+def tracking_rank(frames: np.ndarray, num_frames: int, source_frame: int) -> np.ndarray:
+    """Where each frame (any int array) comes in the tracking order: the source frame 0, then forwards, then
+    backwards from the frame before it (``track._frame_order``)."""
+    f = np.asarray(frames, dtype=np.int64)
+    return np.where(f >= source_frame, f - source_frame, num_frames - 1 - f)
+
+
+def growth_order(faces: np.ndarray, first_seen: np.ndarray, num_frames: int, source_frame: int):
+    """Faces in the order the model grew, and how many of them the model had at each frame.
+
+    faces      : (F, 3) int; first_seen (V,) int — the frame each vertex entered the model
+    returns    : order (F,) int64 (a stable sort of the faces by when their last corner entered, in tracking
+                 order) and counts (T,) int64: the faces of the model as it was when frame t was tracked
+    """
+    face_rank = tracking_rank(first_seen, num_frames, source_frame)[np.asarray(faces, dtype=np.int64)].max(axis=1)
+    order = np.argsort(face_rank, kind="stable")
+    frame_rank = tracking_rank(np.arange(num_frames), num_frames, source_frame)
+    counts = np.searchsorted(face_rank[order], frame_rank, side="right")
+    return order, counts.astype(np.int64)
+
+
 def _pack_mesh(data: ViewerData, track, mesh, lo, hi) -> None:
     traj, faces, keep = mesh
+    first_seen = np.asarray(track.first_seen)[keep]
+    added = first_seen != track.source_frame
+    if added.any():  # a grown model: faces in the order it grew, the page draws the first counts[t] of them
+        order, counts = growth_order(faces, first_seen, traj.shape[0], int(track.source_frame))
+        faces = faces[order]
+        data.blobs["mesh_face_counts"] = counts.astype(np.uint32).tobytes()
+        data.blobs["mesh_added"] = added.astype(np.uint8).tobytes()
     data.blobs["mesh_positions"] = quantize(to_view(traj), lo, hi).tobytes()
     data.blobs["mesh_faces"] = faces.astype(np.uint32).tobytes()
     data.meta["mesh"] = {
@@ -436,6 +464,7 @@ def _pack_mesh(data: ViewerData, track, mesh, lo, hi) -> None:
         "source_vertices": int(track.vertices.shape[0]),
         "source_faces": len(track.faces),
         "source_frame": int(track.source_frame),
+        "added_vertices": int(added.sum()),
     }
 
 

@@ -3,7 +3,7 @@
 // Bundled by esbuild into one classic script (viewer/t4d-viewer.js) so the page also works from file://;
 // the data comes from viewer/data.js (window.T4D_DATA = {meta, blobs: {name: base64}}), see export.py.
 // Test hooks: window.T4D_READY, window.T4D_setFrame(i) (renders synchronously, returns ms),
-// window.T4D_info, window.T4D_stats.
+// window.T4D_info, window.T4D_stats, window.T4D_meshFaces() (faces of the tracked mesh drawn at this frame).
 
 import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
@@ -247,14 +247,23 @@ class Viewer {
     const geo = new THREE.BufferGeometry();
     geo.setAttribute('position', attr);
     geo.setIndex(new THREE.BufferAttribute(faces, 1));
+    // a grown model (t4d track --fusion): faces come in the order the model grew, and frame t draws the
+    // model as it was when t was tracked; the added surface is tinted orange
+    this.meshFaceCounts = blob(D, 'mesh_face_counts', Uint32Array);
+    const added = blob(D, 'mesh_added', Uint8Array);
+    if (added) {
+      const rgb = new Float32Array(added.length * 3).fill(1);
+      for (let v = 0; v < added.length; v++) if (added[v]) { rgb[3 * v + 1] = 0.62; rgb[3 * v + 2] = 0.3; }
+      geo.setAttribute('color', new THREE.BufferAttribute(rgb, 3));
+    }
     // Lambert + one pass for double-sided transparency: several times cheaper than PBR on software GL
     const solid = new THREE.MeshLambertMaterial({
       color: 0xe8f0ff, flatShading: true, side: THREE.DoubleSide, transparent: true, opacity: 0.55,
-      forceSinglePass: true,
+      forceSinglePass: true, vertexColors: Boolean(added),
     });
     const faint = new THREE.MeshLambertMaterial({
       color: 0xb9c2d3, flatShading: true, side: THREE.DoubleSide, transparent: true, opacity: 0.35,
-      depthWrite: false, forceSinglePass: true,
+      depthWrite: false, forceSinglePass: true, vertexColors: Boolean(added),
     });
     this.mesh = new THREE.Mesh(geo, solid);
     this.sourceMesh = new THREE.Mesh(geo, faint);
@@ -357,7 +366,10 @@ class Viewer {
     const has = m.has || {};
     const parts = [];
     if (has.points) parts.push(`≤${m.points.max_per_frame} pts/frame`);
-    if (has.mesh) parts.push(`mesh ${m.mesh.vertices} v` + (m.mesh.vertices < m.mesh.source_vertices ? ` (of ${m.mesh.source_vertices})` : ''));
+    if (has.mesh) {
+      parts.push(`mesh ${m.mesh.vertices} v` + (m.mesh.vertices < m.mesh.source_vertices ? ` (of ${m.mesh.source_vertices})` : ''));
+      if (m.mesh.added_vertices) parts.push(`${m.mesh.added_vertices} v added by fusion (orange)`);
+    }
     $('info-capture').textContent = parts.join(', ');
     if (!has.points && !has.mesh) $('note-capture').textContent = 'No input depth frames and no tracked mesh (see above).';
     else if (!has.points) $('note-capture').textContent = 'Input depth frames not available (see above).';
@@ -408,6 +420,7 @@ class Viewer {
       const off = k * n;
       for (let i = 0; i < n; i++) live[i] = src[off + i] * (1 / 32767);
       this.meshAttr.needsUpdate = true;
+      if (this.meshFaceCounts) this.mesh.geometry.setDrawRange(0, 3 * this.meshFaceCounts[k]);
     }
     if (this.jointAttr) {
       const k = Math.min(t, this.jointFrames - 1);
@@ -545,6 +558,11 @@ async function main() {
   };
   window.T4D_play = (on) => viewer.setPlaying(on !== false);
   window.T4D_stats = viewer.stats;
+  window.T4D_meshFaces = () => {
+    if (!viewer.mesh) return 0;
+    const geo = viewer.mesh.geometry;
+    return Math.min(geo.drawRange.count, geo.index.count) / 3;
+  };
   window.T4D_info = {
     frames: viewer.frames,
     softwareGL: viewer.software,
