@@ -90,3 +90,74 @@ def test_a_limb_ending_far_from_every_tip_of_the_target_is_reported():
     diag = float(np.linalg.norm(np.ptp(aligned.vertices, axis=0)))
     far = _limbs_without_a_tip(_target_tips(aligned, parents), P, parents, diag)
     assert [list(c) for c in far] == [[5, 6]]
+
+
+def _body_with_two_slanted_legs():
+    """A box body with two thin legs (radius 4 cm) 24 cm apart, slanted forward by 25°: vertices, faces, and the
+    surface points at the feet."""
+    import trimesh
+
+    body = trimesh.creation.box(extents=(1.0, 0.3, 0.4))
+    body.apply_translation([0.0, -0.15, 0.0])
+    parts, feet = [body], []
+    tilt = axis_angle_to_matrix(np.array([0.0, 0.0, np.radians(25.0)]))
+    for z in (-0.12, 0.12):
+        leg = trimesh.creation.cylinder(radius=0.04, height=0.6, sections=24)
+        leg.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))  # along y
+        leg.apply_translation([0.0, 0.3, 0.0])  # from y = 0 down to 0.6
+        leg.vertices = leg.vertices @ tilt.T + np.array([0.3, -0.05, z])
+        parts.append(leg)
+        feet.append(tilt @ np.array([0.0, 0.6, 0.0]) + np.array([0.3, -0.05, z]))
+    mesh = trimesh.util.concatenate(parts)
+    mesh = trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, 0.03))
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces), np.array(feet)
+
+
+def test_a_limb_between_two_legs_is_laid_into_one():
+    """A partial view's one chain for a pair of legs: straight down the body's mid-plane, between the target's
+    two slanted legs and outside both. Laid along the medial graph to a foot, every joint of it is inside."""
+    from scipy.spatial import cKDTree
+
+    from transfer4d.transfer.embed import _embedded_joints, snap_limbs
+    from transfer4d.transfer.medial import medial_samples
+
+    V, F, feet = _body_with_two_slanted_legs()
+    joints = np.array([
+        [0.0, -0.15, 0.0],  # root, in the body
+        [0.3, -0.15, 0.0],  # the limb's first joint, in the body (the limb branches off at the root)
+        [0.3, 0.15, 0.0], [0.3, 0.35, 0.0], [0.3, 0.55, 0.0],  # then straight down between the legs
+        [-0.4, -0.15, 0.0],  # another limb, inside already
+    ])  # fmt: skip
+    parents = np.array([-1, 0, 1, 2, 3, 0])
+    step = float(np.linalg.norm(np.ptp(V, axis=0))) / 80.0
+    tree = cKDTree(medial_samples(V, F).points)
+    before = _embedded_joints(joints, parents, V, F, step, 0.75)
+    assert not before[2:5].any()
+    moved, count = snap_limbs(joints, parents, V, F, tree, step=step, threshold=0.75, tips=feet)
+    after = _embedded_joints(moved, parents, V, F, step, 0.75)
+    assert count == 1 and after.all(), after
+    assert np.allclose(moved[[0, 5]], joints[[0, 5]])  # only the limb below its branch moved
+    # the leaf ends near a foot, the chain keeps its order down the leg
+    assert np.linalg.norm(feet - moved[4], axis=1).min() < 0.08
+    assert moved[2, 1] < moved[3, 1] < moved[4, 1]
+    # without the feet (no tips), the whole-limb translations alone cannot follow the slant
+    shifted, _ = snap_limbs(joints, parents, V, F, tree, step=step, threshold=0.75, tips=None)
+    assert _embedded_joints(shifted, parents, V, F, step, 0.75)[2:5].sum() < 3
+
+
+def test_medial_graph_does_not_step_between_legs():
+    from scipy.sparse.csgraph import dijkstra
+
+    from transfer4d.transfer.embed import medial_graph
+    from transfer4d.transfer.medial import medial_samples
+
+    V, F, feet = _body_with_two_slanted_legs()
+    M = medial_samples(V, F).points
+    graph = medial_graph(V, F, M)
+    low = M[:, 1] > 0.35  # the legs' lower halves
+    left, right = np.flatnonzero(low & (M[:, 2] < 0)), np.flatnonzero(low & (M[:, 2] > 0))
+    assert left.size and right.size
+    assert graph[left][:, right].nnz == 0  # 24 cm apart, 16 cm of air between them: no direct edge
+    # but they are joined through the body: the path is longer than the straight gap
+    d = dijkstra(graph, indices=int(left[0]))[right[0]]
+    assert np.isfinite(d) and d > 2 * np.linalg.norm(M[left[0]] - M[right[0]])

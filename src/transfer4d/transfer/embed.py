@@ -26,6 +26,7 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from transfer4d.kinematics import descendant_matrix, limb_chains, nearest_rotation
@@ -143,6 +144,118 @@ def _limbs_without_a_tip(tips: np.ndarray, joints: np.ndarray, parents: np.ndarr
 TIP_REACH = 0.15  # × target diagonal: a limb whose leaf ends farther than this from every tip has no part
 
 
+def _embedded_joints(joints: np.ndarray, parents: np.ndarray, V, F, step: float, threshold: float) -> np.ndarray:
+    """(J,) bool: joint inside the target with at least ``threshold`` of its bone inside."""
+    pts, owner, _ = bone_samples(joints, parents, step=step)
+    ins = inside(V, F, pts)
+    return ins[: joints.shape[0]] & (_fraction_by_owner(ins, owner, joints.shape[0]) >= threshold)
+
+
+def medial_graph(V, F, medial: np.ndarray, *, k: int = 8) -> sp.csr_matrix:
+    """Graph over the target's medial samples (n, 3): each to its ``k`` nearest, kept where the edge's midpoint
+    is inside the target (an edge between two legs, or a leg and the belly, runs outside). Weights: lengths."""
+    n = medial.shape[0]
+    k = min(k, n - 1)
+    dist, idx = cKDTree(medial).query(medial, k=k + 1)
+    rows = np.repeat(np.arange(n), k)
+    cols, length = idx[:, 1:].ravel(), dist[:, 1:].ravel()
+    keep = inside(V, F, 0.5 * (medial[rows] + medial[cols]))
+    graph = sp.csr_matrix((length[keep], (rows[keep], cols[keep])), shape=(n, n))
+    return graph.maximum(graph.T).tocsr()
+
+
+def _along(path: np.ndarray, fractions: np.ndarray) -> np.ndarray:
+    """Points at the given fractions (m,) of the arc length of a polyline path (p, 3)."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    if arc[-1] <= 0:
+        return np.repeat(path[:1], fractions.size, axis=0)
+    return np.stack([np.interp(fractions * arc[-1], arc, path[:, d]) for d in range(3)], axis=1)
+
+
+def _medial_paths(chain, joints, parents, tips, graph, tree_medial) -> list[np.ndarray]:
+    """Placements of a limb along the target's medial graph, from its branch joint to each of the two tips
+    nearest its leaf: its joints at the arc-length fractions their bones have in the limb."""
+    from scipy.sparse.csgraph import dijkstra
+
+    if tips.shape[0] == 0 or graph is None:
+        return []
+    medial = tree_medial.data
+    branch = int(parents[chain[0]])
+    points = joints[np.concatenate([[branch], chain])]
+    bones = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    fractions = np.cumsum(bones) / max(float(bones.sum()), 1e-12)
+    start = int(tree_medial.query(joints[branch])[1])
+    _, pred = dijkstra(graph, indices=start, return_predecessors=True)
+    nearest_tips = tips[np.argsort(np.linalg.norm(tips - joints[chain[-1]], axis=1))[:2]]
+    placements = []
+    for end in tree_medial.query(nearest_tips)[1]:
+        if end != start and pred[end] < 0:
+            continue  # not reachable inside the target
+        path = [int(end)]
+        while path[-1] != start:
+            path.append(int(pred[path[-1]]))
+        placements.append(_along(np.vstack([joints[branch], medial[path[::-1]]]), fractions))
+    return placements
+
+
+def snap_limbs(
+    joints: np.ndarray,
+    parents: np.ndarray,
+    V,
+    F,
+    tree_medial: cKDTree,
+    *,
+    step: float,
+    threshold: float,
+    tips: np.ndarray | None = None,
+) -> tuple[np.ndarray, int]:
+    """Limbs with joints outside the target, placed again whole where more of their joints are embedded.
+
+    A skeleton from a partial view has one chain for a pair of legs (seen from the side, the far leg hides behind
+    the near one), and another animal's leg bends elsewhere; placed in the target such a limb lands between its
+    two legs or across a thin leg, outside, and moving each joint to its own nearest medial sample can split the
+    chain over two legs. Candidates for the limb's joints below its branch: the whole limb translated by the
+    offset of each of its joints to the nearest medial sample, and the limb laid along the target's medial graph
+    from its branch joint to each of the two tips (``tips``) nearest its leaf. The best is kept when it embeds
+    more of the limb's joints than before (the bone into the limb counts: it is the limb's first joint's).
+
+    joints (J, 3), parents (J,); tree_medial: k-d tree of the target's medial samples; tips (n, 3) or None
+    returns : joints (J, 3) and how many limbs were placed again
+    """
+    now = _embedded_joints(joints, parents, V, F, step, threshold)
+    medial = tree_medial.data
+    chains = [c for c in limb_chains(parents) if not now[c].all()]
+    if not chains:
+        return joints, 0
+    graph = medial_graph(V, F, medial) if tips is not None and tips.shape[0] else None
+    trials: list[tuple[np.ndarray, np.ndarray]] = []
+    for chain in chains:
+        offsets = medial[tree_medial.query(joints[chain])[1]] - joints[chain]
+        placements = [joints[chain] + d for d in np.unique(np.round(offsets, 6), axis=0)]
+        placements += _medial_paths(chain, joints, parents, tips, graph, tree_medial) if graph is not None else []
+        for placed in placements:
+            trial = joints.copy()
+            trial[chain] = placed
+            trials.append((chain, trial))
+    samples = [bone_samples(t, parents, step=step) for _, t in trials]
+    ins = inside(V, F, np.vstack([pts for pts, _, _ in samples]))
+    bounds = np.cumsum([0] + [pts.shape[0] for pts, _, _ in samples])
+    best: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}  # limb leaf → (embedded joints, chain, trial)
+    J = joints.shape[0]
+    for n, ((chain, trial), (_, owner, _)) in enumerate(zip(trials, samples, strict=True)):
+        part = ins[bounds[n] : bounds[n + 1]]
+        ok = part[:J] & (_fraction_by_owner(part, owner, J) >= threshold)
+        count = int(ok[chain].sum())
+        leaf = int(chain[-1])
+        if count > best.get(leaf, (int(now[chain].sum()), None, None))[0]:
+            best[leaf] = (count, chain, trial)
+    out = joints.copy()
+    for _, chain, trial in best.values():
+        out[chain] = trial[chain]
+    return out, len(best)
+
+
 def embed_skeleton(
     target: AlignedTarget,
     rest_joint_positions: np.ndarray,
@@ -156,6 +269,7 @@ def embed_skeleton(
     anchor_weight: float = 2.0,
     articulation_weight: float = 0.1,
     repair_rounds: int = 3,
+    snap: bool = True,
 ) -> Embedding:
     """Embed the source skeleton into the aligned target.
 
@@ -163,6 +277,7 @@ def embed_skeleton(
     joint_parents        : (J,) root first
     refine               : run the articulated ICP (None: unless the skeleton already sits inside unscaled)
     repair_rounds        : rounds of moving bad joints to the medial axis (0 for a quick trial embedding)
+    snap                 : first move limbs with joints outside whole to where more of them embed (``snap_limbs``)
     returns              : the embedding (joints in the source frame, where ``target.vertices`` are)
     """
     V, F = target.vertices, target.faces
@@ -239,6 +354,11 @@ def embed_skeleton(
                 k = float(np.clip(cumulative[c] * k, *scale_bounds) / cumulative[c])
                 cumulative[desc[c]] *= k
                 joints[sub] = pivot + k * (joints[sub] - pivot) @ R.T
+    snapped = 0
+    if snap:
+        joints, snapped = snap_limbs(
+            joints, parents, V, F, tree_m, step=step, threshold=inside_threshold, tips=tips
+        )
     # last resort: joints outside the volume, or whose bones leave it, go to the nearest medial sample when
     # that keeps more of their bones inside (trial moves are tested in one batch: one winding-number call)
     pts, owner, _ = bone_samples(joints, parents, step=step)
@@ -301,6 +421,7 @@ def embed_skeleton(
         "anchored_leaves": int(anchor_joint.size),
         "refined": bool(refine),
         "moved_to_medial": int(moved.sum()),
+        "limbs_snapped": int(snapped),
         "not_embedded": [int(j) for j in np.nonzero(~embedded)[0]],
         "limbs_without_a_tip": [[int(j) for j in c] for c in unhosted],
         "min_bone_inside_fraction": float(frac.min()),
