@@ -182,7 +182,7 @@ def test_grown_model_is_drawn_as_it_was_at_each_frame(browser, runs):
     after = page.evaluate(f"window.T4D_setFrame({FRAMES - 1}), window.T4D_meshFaces()")
     shot_after = _pixels(page.locator("#view-capture .stage").screenshot())
     assert 0 < before < after, (before, after)
-    assert "added by fusion" in page.locator("#note-capture").inner_text() or "added by fusion" in page.content()
+    assert "added by fusion" in page.locator("#info-capture").inner_text()
 
     def orange(img):  # the added surface's tint: red well above blue
         return float(((img[..., 0] - img[..., 2]) > 40).mean())
