@@ -255,7 +255,9 @@ def flow_matches(
     col, row = np.rint(u), np.rint(v)
     inside = (z > 0) & (row >= 0) & (row < h) & (col >= 0) & (col < w)
     if only is not None:
-        inside &= np.isin(np.arange(x.shape[0]), only)
+        wanted = np.zeros(x.shape[0], dtype=bool)
+        wanted[only] = True
+        inside &= wanted
     vid = np.flatnonzero(inside)
     r, c = row[vid].astype(np.int64), col[vid].astype(np.int64)
     observed = previous_depth_m[box][r, c]

@@ -146,9 +146,22 @@ TIP_REACH = 0.15  # × target diagonal: a limb whose leaf ends farther than this
 
 def _embedded_joints(joints: np.ndarray, parents: np.ndarray, V, F, step: float, threshold: float) -> np.ndarray:
     """(J,) bool: joint inside the target with at least ``threshold`` of its bone inside."""
-    pts, owner, _ = bone_samples(joints, parents, step=step)
-    ins = inside(V, F, pts)
-    return ins[: joints.shape[0]] & (_fraction_by_owner(ins, owner, joints.shape[0]) >= threshold)
+    joint_in, frac = _test_trials([joints], parents, V, F, step)[0]
+    return joint_in & (frac >= threshold)
+
+
+def _test_trials(trials: list[np.ndarray], parents: np.ndarray, V, F, step: float) -> list[tuple]:
+    """Several trial skeletons (each (J, 3)) tested in one winding-number call: per trial, (J,) bool joint inside
+    and (J,) fraction of its bone inside."""
+    samples = [bone_samples(t, parents, step=step) for t in trials]
+    ins = inside(V, F, np.vstack([pts for pts, _, _ in samples]))
+    bounds = np.cumsum([0] + [pts.shape[0] for pts, _, _ in samples])
+    out = []
+    for n, (_, owner, _) in enumerate(samples):
+        part = ins[bounds[n] : bounds[n + 1]]
+        J = trials[n].shape[0]
+        out.append((part[:J], _fraction_by_owner(part, owner, J)))
+    return out
 
 
 def medial_graph(V, F, medial: np.ndarray, *, k: int = 8) -> sp.csr_matrix:
@@ -238,15 +251,10 @@ def snap_limbs(
             trial = joints.copy()
             trial[chain] = placed
             trials.append((chain, trial))
-    samples = [bone_samples(t, parents, step=step) for _, t in trials]
-    ins = inside(V, F, np.vstack([pts for pts, _, _ in samples]))
-    bounds = np.cumsum([0] + [pts.shape[0] for pts, _, _ in samples])
+    tested = _test_trials([t for _, t in trials], parents, V, F, step)
     best: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}  # limb leaf → (embedded joints, chain, trial)
-    J = joints.shape[0]
-    for n, ((chain, trial), (_, owner, _)) in enumerate(zip(trials, samples, strict=True)):
-        part = ins[bounds[n] : bounds[n + 1]]
-        ok = part[:J] & (_fraction_by_owner(part, owner, J) >= threshold)
-        count = int(ok[chain].sum())
+    for (chain, trial), (joint_in, frac) in zip(trials, tested, strict=True):
+        count = int((joint_in & (frac >= threshold))[chain].sum())
         leaf = int(chain[-1])
         if count > best.get(leaf, (int(now[chain].sum()), None, None))[0]:
             best[leaf] = (count, chain, trial)
@@ -374,7 +382,7 @@ def embed_skeleton(
             break
         # trial move per bad joint: to the nearest medial sample; all trials tested in one batch
         nearest = M[tree_m.query(joints[bad])[1]]
-        trials, owners = [], []
+        trials = []
         for j, q in zip(bad, nearest, strict=True):
             options = [(j, q - joints[j], False)]
             # pulling the joint in along its bone (subtree following) was tried as well: it did not repair a
@@ -382,15 +390,11 @@ def embed_skeleton(
             for jj, delta, carry in options:
                 trial = joints.copy()
                 trial[desc[jj] if carry else [jj]] += delta
-                pts_t, own_t, _ = bone_samples(trial, parents, step=step)
-                trials.append((jj, trial, pts_t, own_t))
-                owners.append(jj)
-        trial_ins = inside(V, F, np.vstack([t[2] for t in trials]))
-        bounds = np.cumsum([0] + [t[2].shape[0] for t in trials])
+                trials.append((jj, trial))
         best: dict[int, tuple[float, np.ndarray]] = {}
-        for n, (j, trial, _, own_t) in enumerate(trials):
-            tf = _fraction_by_owner(trial_ins[bounds[n] : bounds[n + 1]], own_t, J)
-            score = float(tf[touching[j]].mean()) + (1.0 if trial_ins[bounds[n] + j] else 0.0)
+        tested = _test_trials([t for _, t in trials], parents, V, F, step)
+        for (j, trial), (joint_in, tf) in zip(trials, tested, strict=True):
+            score = float(tf[touching[j]].mean()) + (1.0 if joint_in[j] else 0.0)
             if score > best.get(j, (-np.inf, None))[0] + 1e-9:
                 best[j] = (score, trial)
         stale = np.zeros(J, dtype=bool)  # below an applied trial, other trials were scored on old joints

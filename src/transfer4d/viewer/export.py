@@ -426,10 +426,14 @@ def _pack_points(data: ViewerData, capture, clouds, lo, hi, max_points: int) -> 
 
 
 def tracking_rank(frames: np.ndarray, num_frames: int, source_frame: int) -> np.ndarray:
-    """Where each frame (any int array) comes in the tracking order: the source frame 0, then forwards, then
-    backwards from the frame before it (``track._frame_order``)."""
-    f = np.asarray(frames, dtype=np.int64)
-    return np.where(f >= source_frame, f - source_frame, num_frames - 1 - f)
+    """Where each frame (any int array) comes in the tracking order: the source frame 0, then the frames in the
+    order the track loop fits them (``track._frame_order``: forwards, then backwards)."""
+    from transfer4d.track.track import _frame_order
+
+    order = [source_frame] + [t for t, _ in _frame_order(num_frames, source_frame)]
+    rank = np.empty(num_frames, dtype=np.int64)
+    rank[order] = np.arange(num_frames)
+    return rank[np.asarray(frames, dtype=np.int64)]
 
 
 def growth_order(faces: np.ndarray, first_seen: np.ndarray, num_frames: int, source_frame: int):
