@@ -129,8 +129,9 @@ def test_every_track_setting_has_a_flag_whose_default_is_the_fields():
     for _flags, name, _kind, default, _help in EXPERT_OPTIONS:
         assert getattr(defaults, name) == default, name
     keys = set(stage_options(STAGES["track"]))
-    # reached through --iterations/--points and the solver recipes; fusion_settings through the Python API
-    nested = {"gn", "sgd", "flow_settings", "fusion_settings"}
+    # reached through --iterations/--points and the solver recipes; fusion_settings and feature_settings through the
+    # Python API
+    nested = {"gn", "sgd", "flow_settings", "fusion_settings", "feature_settings"}
     for field in dataclasses.fields(TrackSettings):
         key = field.name
         for unit in ("_m", "_px"):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from shape_fixtures import K, body_and_limb, render_depth
 from transfer4d.camera import backproject_image
 from transfer4d.kinematics import axis_angle_to_matrix
 from transfer4d.render.rasterize import rasterize
@@ -26,42 +27,13 @@ from transfer4d.track.flow import (
 from transfer4d.track.solver import GNSettings, GraphRegistration
 from transfer4d.track.target import TargetFrame
 
-K = np.array([[400.0, 0.0, 160.0], [0.0, 400.0, 160.0], [0.0, 0.0, 1.0]])
 SWING = np.array([0.10, 0.0, 0.0])  # the limb's motion between the frames, metres
-
-
-def _bumpy(mesh: trimesh.Trimesh, rng, count: int, height: float, width: float) -> trimesh.Trimesh:
-    """Push the vertices of ``mesh`` along their normals by seeded random Gaussian bumps."""
-    centres = mesh.vertices[rng.choice(len(mesh.vertices), count, replace=False)]
-    d2 = np.sum((mesh.vertices[:, None] - centres[None]) ** 2, axis=2)
-    bump = (rng.uniform(0.5, 1.0, count) * height * np.exp(-d2 / (2 * width**2))).sum(axis=1)
-    return trimesh.Trimesh(mesh.vertices + mesh.vertex_normals * bump[:, None], mesh.faces, process=False)
-
-
-def _scene(limb_offset: np.ndarray) -> trimesh.Trimesh:
-    """A bumpy body 1.5 m away and a bumpy limb (a rod 5 cm thick) 25 cm in front of it, shifted by the offset."""
-    rng = np.random.default_rng(3)
-    body = trimesh.creation.box(extents=(0.7, 0.6, 0.1))
-    body = trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(body.vertices, body.faces, 0.01))
-    body = _bumpy(body, rng, 60, 0.015, 0.03)
-    body.apply_translation([0.0, 0.0, 1.55])
-    limb = trimesh.creation.cylinder(radius=0.025, height=0.5, sections=48)
-    limb.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))  # along the image y
-    limb = trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(limb.vertices, limb.faces, 0.008))
-    limb = _bumpy(limb, rng, 40, 0.01, 0.02)
-    limb.apply_translation(np.array([-0.05, 0.0, 1.25]) + limb_offset)
-    return trimesh.util.concatenate([body, limb])
-
-
-def _render(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
-    r = rasterize(mesh.vertices, mesh.faces, K, 320, 320)
-    return r.depth_m, r.depth_m > 0
 
 
 @pytest.fixture(scope="module")
 def swing():
-    depth0, mask0 = _render(_scene(np.zeros(3)))
-    depth1, mask1 = _render(_scene(SWING))
+    depth0, mask0 = render_depth(body_and_limb(np.zeros(3)))
+    depth1, mask1 = render_depth(body_and_limb(SWING))
     return depth0, mask0, depth1, mask1
 
 

@@ -123,21 +123,28 @@ def test_poor_frames_are_flagged_and_retried(walk, caplog):
     cap = Capture(depth_m=depth, K=capture.K, frame_names=capture.frame_names)
     gn = GNSettings(iterations=3)
     with caplog.at_level("WARNING"):
-        # without the flow matches (which follow the jump: below) nothing recovers it
-        _, metrics = track(cap, settings=TrackSettings(gn=gn, retry_poor=False, distant_iou=0.0, flow=False))
+        # without the flow matches and the shape matches (which follow the jump: below) nothing recovers it
+        _, metrics = track(
+            cap, settings=TrackSettings(gn=gn, retry_poor=False, distant_iou=0.0, flow=False, features=False)
+        )
     assert 3 in metrics["poor_frames"] and metrics["retried_frames"] == []
     assert any("fit poorly" in r.message for r in caplog.records)
     # the large-motion retry recovers (most of) the jump
-    _, retried = track(cap, settings=TrackSettings(gn=gn, distant_iou=0.0, flow=False))
+    _, retried = track(cap, settings=TrackSettings(gn=gn, distant_iou=0.0, flow=False, features=False))
     assert 3 in retried["retried_frames"]
     assert retried["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2)
     # the flow matches alone, without retry or distant-frame handling, follow it too
     _, flowed = track(cap, settings=TrackSettings(gn=gn, retry_poor=False, distant_iou=0.0))
     assert flowed["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2), flowed["iou_per_frame"]
     assert 3 in flowed["flow_used_frames"] and flowed["flow_matches_kept_per_frame"][3] > 0
+    # so do the shape matches (FPFH) alone: a frame the local fit leaves poor is fitted from them too
+    _, shaped = track(cap, settings=TrackSettings(gn=gn, retry_poor=False, distant_iou=0.0, flow=False))
+    assert 3 in shaped["feature_frames"] and shaped["feature_matches_per_frame"][3] >= 12
+    assert shaped["strategy_per_frame"][3] == "features"
+    assert shaped["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2), shaped["iou_per_frame"]
     # by default the jump is seen before fitting (the silhouettes barely overlap): registered at once as a
     # distant frame (frame 4 too: the constant-velocity prediction repeats the jump), no retry, as well
-    _, distant = track(cap, settings=TrackSettings(gn=gn, flow=False))
+    _, distant = track(cap, settings=TrackSettings(gn=gn, flow=False, features=False))
     assert 3 in distant["distant_frames"] and 3 not in distant["retried_frames"]
     # the kept strategy of every frame is in the metrics
     assert retried["strategy_per_frame"][0] == "source" and retried["strategy_per_frame"][1] == "local"

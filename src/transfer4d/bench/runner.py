@@ -218,6 +218,8 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
         poor_frames=len(track.get("poor_frames") or []),
         distant_frames=len(track.get("distant_frames") or []),
         retried_frames=len(track.get("retried_frames") or []),
+        feature_frames=len(track.get("feature_frames") or []),
+        feature_kept_frames=sum(1 for name in track.get("strategy_per_frame") or [] if name == "features"),
         track_s=_f(track, "seconds"),
         track_s_per_frame=_f(track, "seconds_per_frame"),
         track_peak_mb=_f(track, "peak_rss_mb"),

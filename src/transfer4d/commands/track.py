@@ -55,6 +55,10 @@ EXPERT_OPTIONS = (
      "Distant frames: node spacing of the coarse graph ÷ --sigma (≤ 1: the fine graph)."),
     ("--distant-local/--no-distant-local", "distant_local", None, True,
      "Distant frames: also try a stiff local fit and keep the better."),
+    ("--features/--no-features", "features", None, True,
+     "Distant, retried frames: also fit from matches of local shape (FPFH), which need no near start."),
+    ("--feature-agreement", "feature_agreement", FRACTION, 0.85,
+     "…and a frame left poor whose fit lies on the depth less than this (new surface, not a lost pose, above)."),
     ("--fusion/--no-fusion", "fusion", None, False,
      "Grow the model with the surface later frames see (the far side after a turn, a far leg)."),
 )  # fmt: skip

@@ -4,7 +4,11 @@
 - ``retry``: a frame whose quick silhouette check drops suddenly after the local fit is registered again with a
   large-motion stage first (``settings.large_motion_settings``); the better of the two is kept;
 - ``distant-global`` / ``distant-local``: a frame far from its starting pose is fitted by both of these too
-  (``distant_frame_settings`` on a coarser graph, and ``local_distant_settings``).
+  (``distant_frame_settings`` on a coarser graph, and ``local_distant_settings``);
+- ``features``: a distant or retried frame, or one the local fit leaves poor and off the depth, is also fitted
+  from matches of local shape (``track.features``: FPFH, mutual nearest descriptors, spectral consistency): the
+  model carried onto them, then the local fit with them added to the flow's matches; they do not depend on the
+  start being near (``TrackSettings.features``).
 "Better" is the quick silhouette check (``quick_iou``): projected vertices against the frame's mask; a later fit
 must be strictly better (the local fit is tried first).
 
@@ -21,13 +25,15 @@ real moose pair and the real sensor pair 300 frames apart.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from transfer4d.kinematics import nearest_rotation
 from transfer4d.track.deformation_graph import DeformationGraph, build_deformation_graph, deform_points
 from transfer4d.track.depth_mesh import DepthMesh
+from transfer4d.track.features import DescribedCloud, describe, feature_matches, rigid_start
+from transfer4d.track.flow import Matches
 from transfer4d.track.kernels import pixels
 from transfer4d.track.settings import (
     TrackSettings,
@@ -99,7 +105,8 @@ class FrameFit:
     moved        : (V, 3) the source vertices deformed by them, metres
     info         : RegistrationInfo of the solver run
     quick_iou    : the quick silhouette check of ``moved`` against the frame's mask
-    strategy     : "local", "retry", "distant-global" or "distant-local"
+    strategy     : "local", "retry", "distant-global", "distant-local" or "features"
+    matches      : how many feature matches the fit started from ("features" only)
     """
 
     rotations: np.ndarray
@@ -108,6 +115,18 @@ class FrameFit:
     info: RegistrationInfo
     quick_iou: float
     strategy: str
+    matches: int = 0
+
+
+def _joined(first: Matches | None, second: Matches) -> Matches:
+    """Both sets of matches as one (``first`` may be None)."""
+    if first is None or first.count == 0:
+        return second
+    return Matches(
+        np.concatenate([first.vertex_ids, second.vertex_ids]),
+        np.concatenate([first.points, second.points]),
+        first.considered + second.considered,
+    )
 
 
 class FrameFitter:
@@ -122,6 +141,8 @@ class FrameFitter:
         else:
             self.main = SGDRegistration(mesh.vertices, mesh.normals, graph, s.sgd, seed=s.seed)
         self._coarse_graph: DeformationGraph | None = None  # built on the first distant frame
+        self._described: DescribedCloud | None = None  # built on the first frame fitted from features
+        self._carry: GraphRegistration | None = None  # …and so is the registration carrying the model onto them
 
     def deform(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
         g = self.graph
@@ -181,6 +202,42 @@ class FrameFitter:
         gn = large_motion_settings(self.settings.gn, self.settings.coarse_iterations)
         return self._run(self._registration(gn, t), target, mask, R0, T0, "retry")
 
+    def features(self, target: TargetFrame, mask: np.ndarray, R0, T0, start: np.ndarray) -> FrameFit | None:
+        """The fit from feature matches (module docstring), or None where too few matches survive."""
+        g, s = self.graph, self.settings
+        fs = s.feature_settings
+        if self._described is None:  # the rest model's descriptors, once per model
+            self._described = describe(self.mesh.vertices, self.mesh.normals, fs)
+        vid, points = feature_matches(self._described, describe(target.points, target.normals, fs), fs)
+        if vid.size == 0:
+            return None
+        found = Matches(vid, points, int(vid.size))
+        R1, T1 = rigid_start(g.node_positions, R0, T0, start[vid], points)
+        if self._carry is None:  # matches and ARAP only: no sampling, so one registration serves every frame
+            carry = replace(s.gn, data_term=False, iterations=fs.arap_iterations, match_scale_m=fs.scale_m, tol=0.0)
+            self._carry = self._registration(carry, 0)
+        R1, T1, _ = self._carry.register(replace(target, matches=found), R1, T1)
+        # the full fit keeps the frame's other matches (image flow) too: a shape without features of its own (a
+        # ball) matches in any rotation, and the flow, which follows its texture, outweighs those matches
+        fit = self._run(self.main, replace(target, matches=_joined(target.matches, found)), mask, R1, T1, "features")
+        return replace(fit, matches=int(vid.size))
+
+    def wants_features(self, tried: list[FrameFit], target: TargetFrame) -> bool:
+        """Shape matches for a frame that is distant or retried, or that every fit so far leaves below
+        ``poor_iou`` with the best of them off the depth (``depth_agreement`` below ``feature_agreement``): a
+        frame the tracker cannot reach from its start, however slowly it got there. A low overlap with the fit on
+        the depth is surface the model does not have (a real chicken's lowered head: agreement 0.90–1.0 on the
+        real suite's tracked sequences, 0.71–0.79 on the lost key-pose wolf), which no other fit mends."""
+        s = self.settings
+        if s.solver != "gn" or not s.features or s.large_motion:
+            return False
+        if len(tried) > 1:
+            return True
+        best = max(tried, key=lambda f: f.quick_iou)
+        if best.quick_iou >= s.poor_iou:
+            return False
+        return depth_agreement(best.moved, target, s.max_edge_m) < s.feature_agreement
+
     def wants_retry(self, fit: FrameFit, previous_quick: float) -> bool:
         """A sudden drop of the quick check below ``poor_iou`` after a local GN fit (a slow decline is the
         incomplete source mesh not covering newly seen surface, e.g. a leg hidden in the source frame, which a
@@ -213,10 +270,13 @@ class FrameFitter:
         if distant:
             log.info("frame %d: silhouette overlap at start %.3f: registered as a distant frame", t, q0)
             tried += self.distant(t, target, mask, R0, T0)
-            log.info("frame %d: quick IoU %s", t, ", ".join(f"{f.strategy} {f.quick_iou:.3f}" for f in tried))
         elif self.wants_retry(tried[0], previous_quick):
             tried.append(self.retry(t, target, mask, R0, T0))
-            log.info("frame %d: quick IoU %.3f, large-motion retry %.3f", t, tried[0].quick_iou, tried[1].quick_iou)
+        if self.wants_features(tried, target):
+            fit = self.features(target, mask, R0, T0, self.deform(R0, T0) if start is None else start)
+            tried += [fit] if fit is not None else []
+        if len(tried) > 1:
+            log.info("frame %d: quick IoU %s", t, ", ".join(f"{f.strategy} {f.quick_iou:.3f}" for f in tried))
         best = tried[0]
         for f in tried[1:]:  # the local fit first: a later one must be strictly better
             if f.quick_iou > best.quick_iou:

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from transfer4d.errors import InputError
+from transfer4d.track.features import FeatureSettings
 from transfer4d.track.flow import FlowSettings
 from transfer4d.track.fusion import FusionSettings
 from transfer4d.track.sgd import SGDSettings
@@ -76,6 +77,11 @@ class TrackSettings:
                         ``track.flow``; their weight is ``gn.match_weight``), on the capture's colour where it
                         has ``color/``, else on a shading of the depth
     flow_settings     : options of those matches
+    features          : (gn) a distant or retried frame is also fitted from matches of local shape (FPFH,
+                        ``track.features``) that do not depend on the start being near; the better fit is kept. So
+                        is a frame every fit leaves below ``poor_iou`` whose best fit lies on the frame's depth
+                        less than ``feature_agreement`` (``frame_fit.depth_agreement``, within ``max_edge_m``)
+    feature_settings  : options of those matches
     fusion            : (gn) grow the model with the surface later frames see (``track.fusion``): the track's
                         vertices are then the source mesh's followed by the added ones (``Track.first_seen``)
     fusion_settings   : options of that growth
@@ -111,6 +117,9 @@ class TrackSettings:
     distant_local: bool = True
     flow: bool = True
     flow_settings: FlowSettings = field(default_factory=FlowSettings)
+    features: bool = True
+    feature_agreement: float = 0.85
+    feature_settings: FeatureSettings = field(default_factory=FeatureSettings)
     fusion: bool = False
     fusion_settings: FusionSettings = field(default_factory=FusionSettings)
     metrics: bool = True

@@ -111,6 +111,8 @@ class GNSettings:
     match_scale_m       : τ of that weight at the last GN iterations; the first iterations start at 8 τ and halve
                           it each iteration (graduated non-convexity: from a far start every match is far), so a
                           match the fitted, ARAP-smooth motion cannot explain ends with almost no weight
+    data_term           : False: the fixed matches and ARAP only, no depth data and no rigid ICP (a frame's pose
+                          initialised from matches that do not depend on the start, ``track.features``)
     """
 
     iterations: int = 8
@@ -139,6 +141,7 @@ class GNSettings:
     coverage_weight: float = 0.0
     match_weight: float = 1.0
     match_scale_m: float = 0.02
+    data_term: bool = True
 
     def __post_init__(self):
         if self.association not in ("nearest", "projective"):
@@ -280,6 +283,8 @@ class GraphRegistration:
 
     def _correspondences(self, target: TargetFrame, R, T):
         s = self.settings
+        if not s.data_term:
+            return self._only_matches(target, R, T)
         cos_max = np.cos(np.deg2rad(s.max_normal_angle_deg))
         # forward: source samples → target
         vid = self._sample(s.points, self.V.shape[0])
@@ -335,6 +340,17 @@ class GraphRegistration:
         if len(parts) == 1:
             return parts[0]
         return tuple(np.concatenate(column) for column in zip(*parts, strict=True))
+
+    def _only_matches(self, target: TargetFrame, R, T):
+        """The match pairs alone (``data_term`` off)."""
+        matches = getattr(target, "matches", None)
+        if matches is None or not matches.count:
+            self._match_count = 0
+            empty = np.zeros(0)
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)), empty, empty
+        pairs = self._match_pairs(matches, R, T)
+        self._match_count = 0  # they are the data here: the RMSE is theirs
+        return pairs
 
     def _match_pairs(self, matches, R, T):
         """Fixed matches → point-to-point pulls (zero normal: no plane part) with IRLS weights at scale τ."""
@@ -645,7 +661,8 @@ class GraphRegistration:
         returns R, T, (iterations, energy history, inliers, rmse_m)
         """
         s = self.settings
-        R, T = self._rigid_align(target, R, T)
+        if s.data_term:
+            R, T = self._rigid_align(target, R, T)
         history = []
         mu = s.damping
         it = 0

@@ -143,6 +143,7 @@ def run_track(
     predict = settings.predict_motion and settings.solver == "gn"
     use_flow = settings.flow and settings.solver == "gn" and settings.gn.match_weight > 0
     match_counts = np.zeros(T, dtype=np.int64)
+    feature_counts = np.zeros(T, dtype=np.int64)  # feature matches of frames fitted from them too
     match_kept = np.zeros(T, dtype=np.int64)
     from_model = np.zeros(T, dtype=np.int64)  # matches taken from the rendered model
     flow_used: list[int] = []
@@ -193,6 +194,7 @@ def run_track(
         fit, fits = fitter.fit(t, target, masks[t], R0, T0, quick[prev], start)
         if len(fits) > 1:
             tried[int(t)] = [f.strategy for f in fits]
+        feature_counts[t] = max(f.matches for f in fits)
         if use_flow and target.matches is not None:
             flow_used.append(int(t))
             # matches the fitted motion explains (within 3 τ): the others were outliers
@@ -275,6 +277,8 @@ def run_track(
         "retried_frames": [t for t, names in tried.items() if "retry" in names],
         "distant_frames": [t for t, names in tried.items() if "distant-global" in names],
         "distant_local_frames": [t for t in range(T) if strategy[t] == "distant-local"],
+        "feature_frames": [t for t, names in tried.items() if "features" in names],
+        "feature_matches_per_frame": feature_counts.tolist(),
         "segmentation": {**source_choice.report, **({} if scene is None else scene.summary())},
     }
     metrics["fusion"] = bool(fuse)
