@@ -161,3 +161,19 @@ def test_medial_graph_does_not_step_between_legs():
     # but they are joined through the body: the path is longer than the straight gap
     d = dijkstra(graph, indices=int(left[0]))[right[0]]
     assert np.isfinite(d) and d > 2 * np.linalg.norm(M[left[0]] - M[right[0]])
+
+
+def test_medial_graph_is_built_once_for_the_rigid_copies_of_a_target():
+    from transfer4d.transfer.embed import medial_graph
+    from transfer4d.transfer.medial import medial_samples
+
+    V, F, _ = _body_with_two_slanted_legs()
+    samples = medial_samples(V, F)
+    shared = samples.shared
+    first = medial_graph(V, F, samples.points, shared=shared)
+    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    turned = medial_graph(V @ R.T, F, samples.points @ R.T, shared=shared)  # an orientation candidate
+    assert turned is first
+    fresh = medial_graph(V @ R.T, F, samples.points @ R.T)
+    differ = (abs(fresh - first) > 1e-9).nnz
+    assert differ <= 0.01 * first.nnz  # edges whose midpoints lie on the surface, to rounding (8 of 4266)

@@ -46,14 +46,16 @@ def _fit(fitter, strategy, quick):
     return FrameFit(np.eye(3)[None], np.zeros((1, 3)), np.zeros((V, 3)), info, quick, strategy)
 
 
-def _choose(fitter, monkeypatch, fits, target, *, overlap=0.3):
-    """``fit`` with canned strategy results ``fits`` = (local, distant-local, distant-global); the start pose is
-    the fitter's source mesh, the starting silhouette overlap ``overlap``. Returns (kept, tried) strategies."""
+def _choose(fitter, monkeypatch, fits, target, *, overlap=0.3, features=None):
+    """``fit`` with canned strategy results ``fits`` = (local, distant-local, distant-global) and ``features``
+    (the shape-match fit, None: too few matches); the start pose is the fitter's source mesh, the starting
+    silhouette overlap ``overlap``. Returns (kept, tried) strategies."""
     local, *far = fits
     monkeypatch.setattr(fitter, "is_distant", lambda *a, **k: (overlap < fitter.settings.distant_iou, overlap))
     monkeypatch.setattr(fitter, "local", lambda *a, **k: local)
     monkeypatch.setattr(fitter, "distant", lambda *a, **k: list(far))
     monkeypatch.setattr(fitter, "wants_retry", lambda *a, **k: False)
+    monkeypatch.setattr(fitter, "features", lambda *a, **k: features)
     start = fitter.mesh.vertices
     best, tried = fitter.fit(1, target, target.mask, None, None, 1.0, start)
     return best.strategy, [f.strategy for f in tried]
@@ -89,3 +91,16 @@ def test_the_distant_fits_run_only_when_the_local_fit_leaves_the_overlap_low(pla
     tie = [_fit(plane_fitter, "local", 0.4), _fit(plane_fitter, "distant-local", 0.4),
            _fit(plane_fitter, "distant-global", 0.4)]  # fmt: skip
     assert _choose(plane_fitter, monkeypatch, tie, _target(1.3))[0] == "local"
+
+
+def test_the_shape_match_fit_must_beat_the_others_by_a_margin(plane_fitter, monkeypatch):
+    # the real gallop from the front, every second frame dropped, frame 11: a wrong shape-match fit covered the
+    # silhouette a little better (0.769 against 0.743) and lost a leg
+    fits = [_fit(plane_fitter, "local", 0.743), _fit(plane_fitter, "distant-local", 0.70),
+            _fit(plane_fitter, "distant-global", 0.72)]  # fmt: skip
+    moved = _target(1.3)
+    wrong = _fit(plane_fitter, "features", 0.769)
+    # (the local fit leaves the overlap above distant_iou: not distant; poor and off the depth: shape matches)
+    assert _choose(plane_fitter, monkeypatch, fits, moved, features=wrong) == ("local", ["local", "features"])
+    better = _fit(plane_fitter, "features", 0.80)
+    assert _choose(plane_fitter, monkeypatch, fits, moved, features=better)[0] == "features"

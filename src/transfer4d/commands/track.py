@@ -59,6 +59,8 @@ EXPERT_OPTIONS = (
      "Distant, retried frames: also fit from matches of local shape (FPFH), which need no near start."),
     ("--feature-agreement", "feature_agreement", FRACTION, 0.85,
      "…and a frame left poor whose fit lies on the depth less than this (new surface, not a lost pose, above)."),
+    ("--feature-margin", "feature_margin", FRACTION, 0.03,
+     "The shape-match fit is kept only if its quick IoU beats the others' by more than this."),
     ("--fusion/--no-fusion", "fusion", None, False,
      "Grow the model with the surface later frames see (the far side after a turn, a far leg)."),
 )  # fmt: skip

@@ -10,7 +10,7 @@
   model carried onto them, then the local fit with them added to the flow's matches; they do not depend on the
   start being near (``TrackSettings.features``).
 "Better" is the quick silhouette check (``quick_iou``): projected vertices against the frame's mask; a later fit
-must be strictly better (the local fit is tried first).
+must be strictly better (the local fit is tried first), the shape-match fit by ``feature_margin``.
 
 A frame is *distant* when three things hold: the starting pose's silhouette overlap is below ``distant_iou``, it
 is still below after the local fit, and the starting pose disagrees with the depth where it is seen
@@ -279,6 +279,7 @@ class FrameFitter:
             log.info("frame %d: quick IoU %s", t, ", ".join(f"{f.strategy} {f.quick_iou:.3f}" for f in tried))
         best = tried[0]
         for f in tried[1:]:  # the local fit first: a later one must be strictly better
-            if f.quick_iou > best.quick_iou:
+            margin = self.settings.feature_margin if f.strategy == "features" else 0.0
+            if f.quick_iou > best.quick_iou + margin:
                 best = f
         return best, tried

@@ -81,6 +81,10 @@ class TrackSettings:
                         ``track.features``) that do not depend on the start being near; the better fit is kept. So
                         is a frame every fit leaves below ``poor_iou`` whose best fit lies on the frame's depth
                         less than ``feature_agreement`` (``frame_fit.depth_agreement``, within ``max_edge_m``)
+    feature_margin    : (gn) … and it is kept only if its quick silhouette check beats the best other fit's by
+                        more than this (the check cannot see a limb in front of the body, and a wrong fit can
+                        cover the silhouette a little better: the gallop from the front with every second frame
+                        dropped, 0.769 against 0.743, lost a leg)
     feature_settings  : options of those matches
     fusion            : (gn) grow the model with the surface later frames see (``track.fusion``): the track's
                         vertices are then the source mesh's followed by the added ones (``Track.first_seen``)
@@ -119,6 +123,7 @@ class TrackSettings:
     flow_settings: FlowSettings = field(default_factory=FlowSettings)
     features: bool = True
     feature_agreement: float = 0.85
+    feature_margin: float = 0.03
     feature_settings: FeatureSettings = field(default_factory=FeatureSettings)
     fusion: bool = False
     fusion_settings: FusionSettings = field(default_factory=FusionSettings)

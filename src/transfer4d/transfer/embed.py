@@ -164,9 +164,16 @@ def _test_trials(trials: list[np.ndarray], parents: np.ndarray, V, F, step: floa
     return out
 
 
-def medial_graph(V, F, medial: np.ndarray, *, k: int = 8) -> sp.csr_matrix:
+def medial_graph(V, F, medial: np.ndarray, *, k: int = 8, shared: dict | None = None) -> sp.csr_matrix:
     """Graph over the target's medial samples (n, 3): each to its ``k`` nearest, kept where the edge's midpoint
-    is inside the target (an edge between two legs, or a leg and the belly, runs outside). Weights: lengths."""
+    is inside the target (an edge between two legs, or a leg and the belly, runs outside). Weights: lengths.
+
+    shared : ``MedialSamples.shared`` of these samples: the graph is built once there and reused (a rigid copy of
+             the samples with the same mesh has the same graph, lengths and insides unchanged, but for the few
+             edges whose midpoints lie on the surface to rounding)
+    """
+    if shared is not None and ("medial_graph", k) in shared:
+        return shared[("medial_graph", k)]
     n = medial.shape[0]
     k = min(k, n - 1)
     dist, idx = cKDTree(medial).query(medial, k=k + 1)
@@ -174,7 +181,10 @@ def medial_graph(V, F, medial: np.ndarray, *, k: int = 8) -> sp.csr_matrix:
     cols, length = idx[:, 1:].ravel(), dist[:, 1:].ravel()
     keep = inside(V, F, 0.5 * (medial[rows] + medial[cols]))
     graph = sp.csr_matrix((length[keep], (rows[keep], cols[keep])), shape=(n, n))
-    return graph.maximum(graph.T).tocsr()
+    graph = graph.maximum(graph.T).tocsr()
+    if shared is not None:
+        shared[("medial_graph", k)] = graph
+    return graph
 
 
 def _along(path: np.ndarray, fractions: np.ndarray) -> np.ndarray:
@@ -222,6 +232,7 @@ def snap_limbs(
     step: float,
     threshold: float,
     tips: np.ndarray | None = None,
+    shared: dict | None = None,
 ) -> tuple[np.ndarray, int]:
     """Limbs with joints outside the target, placed again whole where more of their joints are embedded.
 
@@ -233,7 +244,8 @@ def snap_limbs(
     from its branch joint to each of the two tips (``tips``) nearest its leaf. The best is kept when it embeds
     more of the limb's joints than before (the bone into the limb counts: it is the limb's first joint's).
 
-    joints (J, 3), parents (J,); tree_medial: k-d tree of the target's medial samples; tips (n, 3) or None
+    joints (J, 3), parents (J,); tree_medial: k-d tree of the target's medial samples; tips (n, 3) or None;
+    shared: the samples' ``MedialSamples.shared`` (the medial graph is built once per target, not per embedding)
     returns : joints (J, 3) and how many limbs were placed again
     """
     now = _embedded_joints(joints, parents, V, F, step, threshold)
@@ -241,7 +253,7 @@ def snap_limbs(
     chains = [c for c in limb_chains(parents) if not now[c].all()]
     if not chains:
         return joints, 0
-    graph = medial_graph(V, F, medial) if tips is not None and tips.shape[0] else None
+    graph = medial_graph(V, F, medial, shared=shared) if tips is not None and tips.shape[0] else None
     trials: list[tuple[np.ndarray, np.ndarray]] = []
     for chain in chains:
         offsets = medial[tree_medial.query(joints[chain])[1]] - joints[chain]
@@ -365,8 +377,9 @@ def embed_skeleton(
     snapped = 0
     if snap:
         joints, snapped = snap_limbs(
-            joints, parents, V, F, tree_m, step=step, threshold=inside_threshold, tips=tips
-        )
+            joints, parents, V, F, tree_m, step=step, threshold=inside_threshold, tips=tips,
+            shared=target.medial.shared,
+        )  # fmt: skip
     # last resort: joints outside the volume, or whose bones leave it, go to the nearest medial sample when
     # that keeps more of their bones inside (trial moves are tested in one batch: one winding-number call)
     pts, owner, _ = bone_samples(joints, parents, step=step)

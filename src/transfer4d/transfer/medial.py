@@ -6,7 +6,7 @@ Everything here works on a cleaned, outward-oriented mesh (see ``prepare.py``).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -64,10 +64,13 @@ class MedialSamples:
 
     points : (n, 3) float64 — metres, inside the mesh
     radii  : (n,) float64 — local half thickness, metres
+    shared : what is computed once for these samples and every rigid copy of them with the same mesh (the
+             orientation candidates of one target share it: ``embed.medial_graph`` keeps its graph there)
     """
 
     points: np.ndarray
     radii: np.ndarray
+    shared: dict = field(default_factory=dict, compare=False, repr=False)
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

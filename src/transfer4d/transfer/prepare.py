@@ -524,7 +524,9 @@ def align_target_candidates(
                 size_ratio=float(s),
                 root_position=root.copy(),
                 score=float(cost),
-                medial=MedialSamples(points=medial.points @ R_final.T + trans, radii=medial.radii),
+                medial=MedialSamples(
+                    points=medial.points @ R_final.T + trans, radii=medial.radii, shared=medial.shared
+                ),
                 report=report,
             )
         )
