@@ -182,7 +182,7 @@ def test_the_feature_fit_recovers_a_limb_swing_the_local_fit_leaves_behind(sourc
     fitter = FrameFitter(mesh, graph, TrackSettings(feature_settings=FEATURES), K)
     I, Z = np.tile(np.eye(3), (N, 1, 1)), np.zeros((N, 3))
     local = fitter.local(swung, swung.mask, I, Z)
-    fit = fitter.features(swung, swung.mask, I, Z, mesh.vertices)
+    fit = fitter.features(1, swung, swung.mask, I, Z, mesh.vertices)
     on_limb = mesh.vertices[:, 2] < 1.4
     truth = _swing(mesh.vertices)
 

@@ -142,6 +142,12 @@ def test_poor_frames_are_flagged_and_retried(walk, caplog):
     assert 3 in shaped["feature_frames"] and shaped["feature_matches_per_frame"][3] >= 12
     assert shaped["strategy_per_frame"][3] == "features"
     assert shaped["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2), shaped["iou_per_frame"]
+    # a shape-match fit that is not kept (margin 1) leaves the track as it was without it, bit for bit
+    plain = TrackSettings(gn=gn, retry_poor=False, distant_iou=0.0, flow=False)
+    tried_only = track(cap, settings=replace(plain, feature_margin=1.0))
+    without = track(cap, settings=replace(plain, features=False))
+    assert 3 in tried_only[1]["feature_frames"] and "features" not in tried_only[1]["strategy_per_frame"]
+    np.testing.assert_array_equal(tried_only[0].trajectory, without[0].trajectory)
     # by default the jump is seen before fitting (the silhouettes barely overlap): registered at once as a
     # distant frame (frame 4 too: the constant-velocity prediction repeats the jump), no retry, as well
     _, distant = track(cap, settings=TrackSettings(gn=gn, flow=False, features=False))

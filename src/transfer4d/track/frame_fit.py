@@ -142,7 +142,8 @@ class FrameFitter:
             self.main = SGDRegistration(mesh.vertices, mesh.normals, graph, s.sgd, seed=s.seed)
         self._coarse_graph: DeformationGraph | None = None  # built on the first distant frame
         self._described: DescribedCloud | None = None  # built on the first frame fitted from features
-        self._carry: GraphRegistration | None = None  # …and so is the registration carrying the model onto them
+        self._carry: GraphRegistration | None = None  # …and so are the registrations carrying the model onto them
+        self._refit: GraphRegistration | None = None  # and fitting it from there
 
     def deform(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
         g = self.graph
@@ -202,7 +203,7 @@ class FrameFitter:
         gn = large_motion_settings(self.settings.gn, self.settings.coarse_iterations)
         return self._run(self._registration(gn, t), target, mask, R0, T0, "retry")
 
-    def features(self, target: TargetFrame, mask: np.ndarray, R0, T0, start: np.ndarray) -> FrameFit | None:
+    def features(self, t: int, target: TargetFrame, mask: np.ndarray, R0, T0, start: np.ndarray) -> FrameFit | None:
         """The fit from feature matches (module docstring), or None where too few matches survive."""
         g, s = self.graph, self.settings
         fs = s.feature_settings
@@ -219,7 +220,12 @@ class FrameFitter:
         R1, T1, _ = self._carry.register(replace(target, matches=found), R1, T1)
         # the full fit keeps the frame's other matches (image flow) too: a shape without features of its own (a
         # ball) matches in any rotation, and the flow, which follows its texture, outweighs those matches
-        fit = self._run(self.main, replace(target, matches=_joined(target.matches, found)), mask, R1, T1, "features")
+        # on a registration of its own, reseeded per frame: a fit that is not kept leaves the main one's random
+        # state, and so every later frame, as it was
+        if self._refit is None:
+            self._refit = self._registration(s.gn, t)
+        self._refit.rng = np.random.default_rng(s.seed + t)
+        fit = self._run(self._refit, replace(target, matches=_joined(target.matches, found)), mask, R1, T1, "features")
         return replace(fit, matches=int(vid.size))
 
     def wants_features(self, tried: list[FrameFit], target: TargetFrame) -> bool:
@@ -273,7 +279,7 @@ class FrameFitter:
         elif self.wants_retry(tried[0], previous_quick):
             tried.append(self.retry(t, target, mask, R0, T0))
         if self.wants_features(tried, target):
-            fit = self.features(target, mask, R0, T0, self.deform(R0, T0) if start is None else start)
+            fit = self.features(t, target, mask, R0, T0, self.deform(R0, T0) if start is None else start)
             tried += [fit] if fit is not None else []
         if len(tried) > 1:
             log.info("frame %d: quick IoU %s", t, ", ".join(f"{f.strategy} {f.quick_iou:.3f}" for f in tried))
