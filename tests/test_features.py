@@ -4,6 +4,8 @@ turn and a 10 cm limb swing that nearest-point association from the previous pos
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import trimesh
@@ -116,6 +118,17 @@ def test_feature_matches_follow_a_30_degree_turn_that_nearest_points_miss(source
     assert vid.size >= 40
     assert np.mean(error < 2 * FEATURES.voxel_m) > 0.8, np.median(error)  # 83% measured
     assert np.median(nearest_error) > 2 * np.median(error), (np.median(nearest_error), np.median(error))
+
+
+def test_too_few_consistent_matches_give_none(source, turned):
+    """A cluster of a dozen consistent matches can be chance on a smooth body (a synthetic turn's fits from 12–14
+    were kept and turned the body onto its unseen side), so the frame gets none below ``min_matches``."""
+    assert FeatureSettings().min_matches >= 30
+    mesh, _ = source
+    model, frame = describe(mesh.vertices, mesh.normals, FEATURES), describe(turned.points, turned.normals, FEATURES)
+    found, _ = feature_matches(model, frame, FEATURES)
+    fewer, points = feature_matches(model, frame, replace(FEATURES, min_matches=found.size + 1))
+    assert found.size >= FEATURES.min_matches and fewer.size == 0 and points.shape == (0, 3)
 
 
 def test_feature_matches_follow_a_limb_swing_that_nearest_points_miss(source, swung):

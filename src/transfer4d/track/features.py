@@ -80,7 +80,10 @@ class FeatureSettings:
     tolerance_rel    : …plus this share of the distance; and matches closer than ``local_voxels`` × voxel keep the
                        angles between their normals (``spectral_inliers``)
     min_support      : a match is kept only if at least this many candidates within ``local_voxels`` agree with it
-    min_matches      : fewer kept matches than this: no feature matches for the frame
+    min_matches      : fewer kept matches than this: no feature matches for the frame. A consistent cluster of a
+                       dozen can be chance on a smooth body: on the synthetic child and beetle turns, fits from
+                       12–14 kept matches turned the body 18–88° onto its unseen side and were kept (track error
+                       0.045 → 0.079, 0.018 → 0.040); every fit kept on the real suite started from 75 or more
     arap_iterations  : iterations of the matches-and-ARAP fit that carries the model onto the matches before the
                        full fit
     scale_m          : the Geman–McClure scale τ of the matches in that fit (starting from 8 τ)
@@ -97,7 +100,7 @@ class FeatureSettings:
     tolerance_rel: float = 0.1
     local_voxels: float = 10.0
     min_support: int = 3
-    min_matches: int = 12
+    min_matches: int = 30
     arap_iterations: int = 20
     scale_m: float = 0.1
     seed: int = 0
