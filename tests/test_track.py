@@ -139,7 +139,7 @@ def test_poor_frames_are_flagged_and_retried(walk, caplog):
     assert 3 in flowed["flow_used_frames"] and flowed["flow_matches_kept_per_frame"][3] > 0
     # so do the shape matches (FPFH) alone: a frame the local fit leaves poor is fitted from them too
     _, shaped = track(cap, settings=TrackSettings(gn=gn, retry_poor=False, distant_iou=0.0, flow=False))
-    assert 3 in shaped["feature_frames"] and shaped["feature_matches_per_frame"][3] >= 12
+    assert 3 in shaped["feature_frames"] and shaped["feature_matches_per_frame"][3] >= 30
     assert shaped["strategy_per_frame"][3] == "features"
     assert shaped["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2), shaped["iou_per_frame"]
     # a shape-match fit that is not kept (margin 1) leaves the track as it was without it, bit for bit
@@ -148,6 +148,12 @@ def test_poor_frames_are_flagged_and_retried(walk, caplog):
     without = track(cap, settings=replace(plain, features=False))
     assert 3 in tried_only[1]["feature_frames"] and "features" not in tried_only[1]["strategy_per_frame"]
     np.testing.assert_array_equal(tried_only[0].trajectory, without[0].trajectory)
+    # the lost frames after the jump are poor one after another, and none is mended (margin 1): the shape
+    # matches are tried on ``feature_patience`` of them in a row, then no more
+    lost = [t for t in without[1]["poor_frames"] if t >= 3]
+    for patience in (0, 1, 2):
+        _, patient = track(cap, settings=replace(plain, feature_margin=1.0, feature_patience=patience))
+        assert len(lost) >= 2 and patient["feature_frames"] == lost[:patience], (lost, patient["feature_frames"])
     # by default the jump is seen before fitting (the silhouettes barely overlap): registered at once as a
     # distant frame (frame 4 too: the constant-velocity prediction repeats the jump), no retry, as well
     _, distant = track(cap, settings=TrackSettings(gn=gn, flow=False, features=False))

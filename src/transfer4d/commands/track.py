@@ -61,6 +61,8 @@ EXPERT_OPTIONS = (
      "…and a frame left poor whose fit lies on the depth less than this (new surface, not a lost pose, above)."),
     ("--feature-margin", "feature_margin", FRACTION, 0.03,
      "The shape-match fit is kept only if its quick IoU beats the others' by more than this."),
+    ("--feature-patience", "feature_patience", NON_NEGATIVE_INT, 2,
+     "After this many poor frames in a row not mended by shape matches, poor frames are not tried again."),
     ("--fusion/--no-fusion", "fusion", None, False,
      "Grow the model with the surface later frames see (the far side after a turn, a far leg)."),
 )  # fmt: skip

@@ -144,6 +144,7 @@ class FrameFitter:
         self._described: DescribedCloud | None = None  # built on the first frame fitted from features
         self._carry: GraphRegistration | None = None  # …and so are the registrations carrying the model onto them
         self._refit: GraphRegistration | None = None  # and fitting it from there
+        self._futile_tries = 0  # shape-match fits of poor frames in a row that were not kept (``feature_patience``)
 
     def deform(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
         g = self.graph
@@ -240,7 +241,7 @@ class FrameFitter:
         if len(tried) > 1:
             return True
         best = max(tried, key=lambda f: f.quick_iou)
-        if best.quick_iou >= s.poor_iou:
+        if best.quick_iou >= s.poor_iou or self._futile_tries >= s.feature_patience:
             return False
         return depth_agreement(best.moved, target, s.max_edge_m) < s.feature_agreement
 
@@ -278,7 +279,9 @@ class FrameFitter:
             tried += self.distant(t, target, mask, R0, T0)
         elif self.wants_retry(tried[0], previous_quick):
             tried.append(self.retry(t, target, mask, R0, T0))
-        if self.wants_features(tried, target):
+        wants = self.wants_features(tried, target)
+        poor_try = wants and len(tried) == 1  # tried only because the frame is poor (``_count_futile``)
+        if wants:
             fit = self.features(t, target, mask, R0, T0, self.deform(R0, T0) if start is None else start)
             tried += [fit] if fit is not None else []
         if len(tried) > 1:
@@ -288,4 +291,15 @@ class FrameFitter:
             margin = self.settings.feature_margin if f.strategy == "features" else 0.0
             if f.quick_iou > best.quick_iou + margin:
                 best = f
+        self._count_futile(best, poor_try)
         return best, tried
+
+    def _count_futile(self, best: FrameFit, poor_try: bool) -> None:
+        """After ``feature_patience`` poor frames in a row whose shape-match fit was not kept, poor frames are
+        not fitted from shape matches again until a frame is fitted well or from them: a turn that shows surface
+        the model lacks declines slowly, frame after frame, and no match mends it (the synthetic horse turn: 8
+        fits tried, none kept, twice the time per frame)."""
+        if best.strategy == "features" or best.quick_iou >= self.settings.poor_iou:
+            self._futile_tries = 0
+        elif poor_try:
+            self._futile_tries += 1

@@ -85,6 +85,9 @@ class TrackSettings:
                         more than this (the check cannot see a limb in front of the body, and a wrong fit can
                         cover the silhouette a little better: the gallop from the front with every second frame
                         dropped, 0.769 against 0.743, lost a leg)
+    feature_patience  : (gn) … but after this many poor frames in a row whose shape-match fit was not kept, poor
+                        frames are not fitted from them until a frame is fitted well (distant and retried frames
+                        still are): a turn declines slowly and no match mends it
     feature_settings  : options of those matches
     fusion            : (gn) grow the model with the surface later frames see (``track.fusion``): the track's
                         vertices are then the source mesh's followed by the added ones (``Track.first_seen``)
@@ -124,6 +127,7 @@ class TrackSettings:
     features: bool = True
     feature_agreement: float = 0.85
     feature_margin: float = 0.03
+    feature_patience: int = 2
     feature_settings: FeatureSettings = field(default_factory=FeatureSettings)
     fusion: bool = False
     fusion_settings: FusionSettings = field(default_factory=FusionSettings)
