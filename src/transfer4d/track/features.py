@@ -24,9 +24,10 @@ non-rigid motion. So a frame the tracker cannot reach from its predicted pose is
    node was tried first and threw the vertices between matches 0.4 m off (rotations from a few noisy points,
    carried over a lever arm).
 
-``FrameFitter`` runs this only on frames that need it (a distant frame, or a sudden drop of the quick silhouette
-check): the matches enter the same Gauss–Newton energy as the flow matches (``GNSettings.match_weight``, IRLS
-Geman–McClure weights), from the initialised pose, and the fit competes with the others on the quick check.
+``FrameFitter`` runs this only on frames that need it (a distant or retried frame, or a poor one whose fit lies
+off the depth; ``FrameFitter.wants_features``): the matches enter the same Gauss–Newton energy as the flow
+matches (``GNSettings.match_weight``, IRLS Geman–McClure weights), from the initialised pose, and the fit competes
+with the others on the quick check.
 
 Open3D's FPFH (``open3d.pipelines.registration.compute_fpfh_feature``) computes the same descriptor, but the
 package is 0.4–0.9 GB (``shared/design/dependencies.md``) for about fifty lines of vectorised numpy here.

@@ -234,7 +234,8 @@ class FrameFitter:
         ``poor_iou`` with the best of them off the depth (``depth_agreement`` below ``feature_agreement``): a
         frame the tracker cannot reach from its start, however slowly it got there. A low overlap with the fit on
         the depth is surface the model does not have (a real chicken's lowered head: agreement 0.90–1.0 on the
-        real suite's tracked sequences, 0.71–0.79 on the lost key-pose wolf), which no other fit mends."""
+        real suite's tracked sequences, 0.71–0.79 on the lost key-pose wolf), which no other fit mends. Poor frames
+        are not tried after ``feature_patience`` futile tries in a row (``_count_futile``)."""
         s = self.settings
         if s.solver != "gn" or not s.features or s.large_motion:
             return False
