@@ -56,6 +56,7 @@ def _choose(fitter, monkeypatch, fits, target, *, overlap=0.3, features=None):
     monkeypatch.setattr(fitter, "distant", lambda *a, **k: list(far))
     monkeypatch.setattr(fitter, "wants_retry", lambda *a, **k: False)
     monkeypatch.setattr(fitter, "features", lambda *a, **k: features)
+    monkeypatch.setattr(fitter, "_futile_tries", 0)  # each call a frame of its own: no futile tries before it
     start = fitter.mesh.vertices
     best, tried = fitter.fit(1, target, target.mask, None, None, 1.0, start)
     return best.strategy, [f.strategy for f in tried]
