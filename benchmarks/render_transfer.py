@@ -1,6 +1,6 @@
 """Render frames of a run's animated target, shaded by edge stretch, to look at the result (not just numbers).
 
-    .venv/bin/python benchmarks/render_transfer.py OUT --target MESH -o PNG [--frames 0,12,24] [--up +y|any]
+    .venv/bin/python benchmarks/render_transfer.py OUT --target MESH -o PNG [--frames 0,12,24] [--up +y|any] [--joints]
 
 Re-runs the transfer of ``OUT/skeleton.npz`` onto MESH in-process (the same ``transfer`` call as ``t4d
 transfer``) and draws, per chosen frame (default: first, worst-stretch, last), the animated target seen from the
@@ -56,7 +56,22 @@ def _panel(V, F, vertex_stretch, K, H, W) -> np.ndarray:
     return (255 * img).astype(np.uint8)
 
 
-def render(out: Path, target: Path, png: Path, *, frames=None, retarget: str = "delta", up: str | None = None) -> dict:
+def _draw_joints(draw, motion, shift: np.ndarray, frames: list[int], K: np.ndarray, W: int) -> None:
+    """Bones as lines and joints named (without the ``joint_`` prefix) on each top-row panel."""
+    for k, t in enumerate(frames):
+        P = motion.joint_positions[t] + shift
+        uv = (P @ K.T)[:, :2] / P[:, 2:3] + np.array([k * W, 0.0])
+        for j, p in enumerate(motion.joint_parents):
+            if p >= 0:
+                draw.line([tuple(uv[p]), tuple(uv[j])], fill=(0, 60, 200), width=1)
+        for j, name in enumerate(motion.joint_names):
+            draw.text((uv[j, 0] + 2, uv[j, 1] - 5), name.replace("joint_", ""), fill=(0, 0, 120))
+
+
+def render(
+    out: Path, target: Path, png: Path, *, frames=None, retarget: str = "delta", up: str | None = None,
+    joints: bool = False,
+) -> dict:
     from PIL import Image, ImageDraw
 
     from transfer4d.io.mesh_io import read_mesh
@@ -89,6 +104,8 @@ def render(out: Path, target: Path, png: Path, *, frames=None, retarget: str = "
         columns.append(np.vstack([top, bottom]))
     canvas = Image.fromarray(np.hstack(columns))
     draw = ImageDraw.Draw(canvas)
+    if joints:  # the target's own skeleton over the top row (where each source joint ended up)
+        _draw_joints(draw, r.motion, shift, frames, K_front, W)
     for k, t in enumerate(frames):
         draw.text((k * W + 6, 6), f"frame {t}: stretch p99 {stretch.p99_per_frame[t]:.2f}x", fill=(0, 0, 0))
     draw.text(
@@ -108,12 +125,16 @@ def main() -> None:
     parser.add_argument("--target", type=Path, required=True)
     parser.add_argument("-o", "--png", type=Path, required=True)
     parser.add_argument("--frames", default=None, help="comma-separated frame numbers")
+    parser.add_argument("--joints", action="store_true", help="draw the target's skeleton on the top row")
     parser.add_argument("--retarget", choices=["delta", "absolute"], default="delta")
     # the same default as `t4d transfer --up`: a render must show what the run made (a free search can differ)
     parser.add_argument("--up", default="+y", help="the target file's up axis, as for t4d transfer --up; 'any'")
     args = parser.parse_args()
     frames = [int(x) for x in args.frames.split(",")] if args.frames else None
-    print(render(args.out, args.target, args.png, frames=frames, retarget=args.retarget, up=args.up))
+    result = render(
+        args.out, args.target, args.png, frames=frames, retarget=args.retarget, up=args.up, joints=args.joints
+    )
+    print(result)
 
 
 if __name__ == "__main__":

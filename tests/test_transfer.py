@@ -207,6 +207,28 @@ def test_the_end_of_a_chain_that_crumples_the_target_is_folded_even_where_it_has
     assert "stretching_chain_folded" not in calm.report()["embedding"]
 
 
+def test_two_chains_that_crumple_the_target_are_both_folded(capture):
+    """Two leaf chains flailing at once (two legs laid in one chest) tear the target together: folding the worst
+    alone leaves the other, so the fold is repeated on its result, and stops at ``fold_rounds``."""
+    from dataclasses import replace
+
+    gt, src = capture
+    wild, tail = _flailing_tail(src, 2.5)
+    local = np.array(wild.local_rotations, copy=True)
+    leg = [src.joint_names.index(n) for n in ("hind_left_knee", "hind_left_ankle")]
+    for t in range(1, local.shape[0], 2):
+        local[t, leg] = axis_angle_to_matrix(np.array([0.0, 0.0, 2.5]))
+    wild = replace(wild, local_rotations=local)
+    once = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(fold_rounds=1))
+    again = transfer(wild, gt.vertices[0], gt.faces)
+    folded_once = once.report()["embedding"]["stretching_chain_folded"]
+    folded = again.report()["embedding"]["stretching_chain_folded"]
+    assert len(folded) > len(folded_once) and folded[: len(folded_once)] == folded_once
+    assert any(n.startswith("tail") for n in folded) and any(n.startswith("hind_left") for n in folded)
+    assert again.plausibility().stretch_p99_worst < once.plausibility().stretch_p99_worst / 1.15
+    assert np.allclose(again.vertices[0], again.rest_vertices)  # the rest frame is still the bind pose
+
+
 def test_a_quiet_limb_without_a_part_keeps_its_joints(capture, monkeypatch):
     gt, src = capture
     _, tail = _flailing_tail(src, 0.0)

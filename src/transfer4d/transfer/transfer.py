@@ -54,6 +54,8 @@ class TransferSettings:
                      applied to it) or "absolute" (the source's bone directions are copied)
     merge_unembedded : fold joints that could not be embedded into their nearest embedded ancestor (the
                      exported skeleton then has only embedded joints); False keeps them where they ended
+    fold_rounds    : with ``merge_unembedded``, at most this many stretching leaf chains are folded one after
+                     the other while the target stays stretched (each must cut the stretch by ``FOLD_GAIN``)
     max_correction_deg : "absolute" only: rest-pose differences per bone up to this are corrected (bone
                      directions follow the source); larger ones count as anatomy (None: always correct)
     """
@@ -70,6 +72,7 @@ class TransferSettings:
     rigid_weight: float = 0.25
     retarget: str = "delta"
     merge_unembedded: bool = True
+    fold_rounds: int = 3
     max_correction_deg: float | None = 50.0
 
 
@@ -317,25 +320,32 @@ def _fold_if_better(source, aligned, embedding, skinned, chain, settings, second
     return (folded, after) if after.p99_worst < before.p99_worst / FOLD_GAIN else (skinned, before)
 
 
-def _worst_leaf_chain(source, skinned: _Skinned, stretch) -> list[int]:
+def _worst_leaf_chain(source, skinned: _Skinned, stretch, skip: frozenset = frozenset()) -> list[int]:
     """The source joints from the one that dominates most spiked vertices of the worst frame (``stretch``: the
-    ``EdgeStretch`` of ``skinned``) down to its leaf, if that is an unbranched chain of at most
-    ``FOLD_CHAIN_MAX`` hosted joints below the root ([] otherwise)."""
+    ``EdgeStretch`` of ``skinned``) down to its leaf, for the most dominant joint where that is an unbranched
+    chain of at most ``FOLD_CHAIN_MAX`` hosted joints below the root, not starting at a joint in ``skip``
+    ([] if none is)."""
     from transfer4d.metrics.transfer import SPIKE_FACTOR
 
     spiked = stretch.vertex_stretch > SPIKE_FACTOR
     if not spiked.any():
         return []
     dominant = skinned.kept[dominant_joints(skinned.skin_joints, skinned.skin_weights)]
-    worst = int(np.argmax(np.bincount(dominant[spiked], minlength=len(source.joint_names))))
+    counts = np.bincount(dominant[spiked], minlength=len(source.joint_names))
     children = [np.flatnonzero(source.joint_parents == j) for j in range(len(source.joint_names))]
-    chain, j = [worst], worst
-    while len(children[j]) == 1:
-        j = int(children[j][0])
-        chain.append(j)
-    if worst == 0 or len(children[j]) > 1 or len(chain) > FOLD_CHAIN_MAX or not skinned.hosted[chain].all():
-        return []
-    return chain
+    for worst in np.argsort(-counts, kind="stable"):
+        worst = int(worst)
+        if counts[worst] == 0:
+            break
+        if worst == 0 or worst in skip:
+            continue  # a joint folded earlier passes its vertices on to the one it was folded into
+        chain, j = [worst], worst
+        while len(children[j]) == 1:
+            j = int(children[j][0])
+            chain.append(j)
+        if len(children[j]) <= 1 and len(chain) <= FOLD_CHAIN_MAX and skinned.hosted[chain].all():
+            return chain
+    return []
 
 
 def _fold_limbs_without_a_part(source, aligned, embedding, skinned: _Skinned, settings, seconds):
@@ -362,12 +372,19 @@ def _fold_limbs_without_a_part(source, aligned, embedding, skinned: _Skinned, se
         kept = skinned
         skinned, before = _fold_if_better(source, aligned, embedding, skinned, chain, settings, seconds, before)
         embedding.report["limbs_without_a_part_folded"] = skinned is not kept
-    chain = _worst_leaf_chain(source, skinned, before) if before.p99_worst > STRETCH_WARN else []
-    if chain:
+    folded: list[str] = []
+    tried: set[int] = set()
+    for _ in range(settings.fold_rounds):  # two legs laid in one chest crumple it together: fold each in turn
+        chain = _worst_leaf_chain(source, skinned, before, frozenset(tried)) if before.p99_worst > STRETCH_WARN else []
+        if not chain:
+            break
+        tried.add(chain[0])
         kept = skinned
         skinned, before = _fold_if_better(source, aligned, embedding, skinned, chain, settings, seconds, before)
         if skinned is not kept:
-            embedding.report["stretching_chain_folded"] = [source.joint_names[j] for j in chain]
+            folded += [source.joint_names[j] for j in chain]
+    if folded:
+        embedding.report["stretching_chain_folded"] = folded
     return skinned, before
 
 
