@@ -177,3 +177,31 @@ def test_medial_graph_is_built_once_for_the_rigid_copies_of_a_target():
     fresh = medial_graph(V @ R.T, F, samples.points @ R.T)
     differ = (abs(fresh - first) > 1e-9).nnz
     assert differ <= 0.01 * first.nnz  # edges whose midpoints lie on the surface, to rounding (8 of 4266)
+
+
+def test_helper_joints_move_into_the_target_with_their_joint():
+    """A branching joint left just outside the target (a partial view's back, on a slimmer body) has helper joints
+    at its own point, the pivots of its other child bones. Repaired, it takes them along to the medial axis:
+    moved alone, it would leave their bones poking out, and they would not count as embedded."""
+    from transfer4d.transfer.medial import inside
+    from transfer_fixtures import tube_mesh
+
+    V, F = tube_mesh(length=2.0, radius=0.2)
+    parents = np.array([-1, 0, 1, 2, 2, 2, 5, 3, 4])
+    along = np.array([-0.6, -0.3, 0, 0, 0, 0.4, 0.8, 0.3, 0.3])
+    sideways = np.array([0, 0, 0, 0, 0, 0, 0, 0.1, -0.1])
+    first = np.stack([sideways, np.zeros(9), along], axis=1)
+    aligned = align_target_candidates(prepare_target(V, F), first, parents, rotate=np.eye(3), top_k=1)[0]
+    centre = (aligned.vertices.max(0) + aligned.vertices.min(0)) / 2
+    top = float(aligned.vertices[:, 1].max())
+    wanted = centre + first  # inside, along the tube's axis in the aligned frame
+    wanted[2:5, 1] = top + 0.03  # the branching joint and its helpers 3 cm outside the top
+    assert not inside(aligned.vertices, aligned.faces, wanted[2:5]).any()
+    assert inside(aligned.vertices, aligned.faces, wanted[[0, 1, 5, 6, 7, 8]]).all()
+    root, s = aligned.root_position, aligned.size_ratio
+    P = (wanted - root) / s + root  # the source skeleton that embed_skeleton scales onto ``wanted``
+    # one repair round: each round moves a joint's descendants only after it, so helpers left behind needed a round
+    # of their own, and on a real skeleton (a chain of bad joints above) the three rounds ran out before them
+    e = embed_skeleton(aligned, P, parents, refine=False, snap=False, repair_rounds=1)
+    assert e.embedded[2:5].all(), e.embedded
+    assert np.allclose(e.rest_joint_positions[3:5], e.rest_joint_positions[2])  # still one point

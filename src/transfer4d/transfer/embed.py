@@ -288,7 +288,7 @@ def embed_skeleton(
     inside_threshold: float = 0.75,
     anchor_weight: float = 2.0,
     articulation_weight: float = 0.1,
-    repair_rounds: int = 3,
+    repair_rounds: int = 6,
     snap: bool = True,
 ) -> Embedding:
     """Embed the source skeleton into the aligned target.
@@ -388,6 +388,11 @@ def embed_skeleton(
     frac = _fraction_by_owner(ins, owner, J)
     children_of = [np.nonzero(parents == j)[0] for j in range(J)]
     touching = [np.concatenate([[j] if j > 0 else [], children_of[j]]).astype(np.int64) for j in range(J)]
+    together = [
+        np.concatenate([[j], [c for c in children_of[j] if np.linalg.norm(joints[c] - joints[j]) < step]])
+        .astype(np.int64)
+        for j in range(J)
+    ]  # fmt: skip
     for _ in range(repair_rounds):  # a repair can expose the next one down the chain
         outside_now = ~ins[:J]  # bone_samples lists the joints first
         bad = [j for j in range(J) if outside_now[j] or (touching[j].size and frac[touching[j]].min() < 0.9)]
@@ -397,13 +402,12 @@ def embed_skeleton(
         nearest = M[tree_m.query(joints[bad])[1]]
         trials = []
         for j, q in zip(bad, nearest, strict=True):
-            options = [(j, q - joints[j], False)]
             # pulling the joint in along its bone (subtree following) was tried as well: it did not repair a
-            # cow's tail root and broke biped shoulders; not used
-            for jj, delta, carry in options:
-                trial = joints.copy()
-                trial[desc[jj] if carry else [jj]] += delta
-                trials.append((jj, trial))
+            # cow's tail root and broke biped shoulders; not used. Its helper joints (children at the same
+            # point: the pivots of a branching joint's other bones) go with it, or their bones stay outside.
+            trial = joints.copy()
+            trial[together[j]] += q - joints[j]
+            trials.append((j, trial))
         best: dict[int, tuple[float, np.ndarray]] = {}
         tested = _test_trials([t for _, t in trials], parents, V, F, step)
         for (j, trial), (joint_in, tf) in zip(trials, tested, strict=True):
