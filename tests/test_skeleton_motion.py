@@ -146,3 +146,53 @@ def test_a_twist_the_data_cannot_see_is_not_invented():
         twist[prior] = np.degrees(_angle(sm.skeleton.local_rotations[1, sm.bone_joint[end_bone]]))
     assert twist[0.0] > 90.0  # without the prior the invisible twist is copied from SSDR
     assert twist[0.02] < 45.0
+
+
+def test_a_bone_too_light_to_fix_a_rotation_follows_its_parent_and_is_folded():
+    """A bone with a handful of vertices (a half-seen toe or trunk tip) gets whatever rotation its noisy SSDR
+    transform has: 65–155° from one frame to the next on real captures, which a target then copies. Below
+    ``min_bone_weight`` its joint follows its parent, and folding it away is then exact."""
+    from transfer4d.kinematics import skinning_matrices
+    from transfer4d.skeleton.simplify import fold_unsupported
+    from transfer4d.skeleton.ssdr import reconstruct
+
+    dirs = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
+    T = 6
+    rng = np.random.default_rng(1)
+    R = np.stack([axis_angle_to_matrix(np.linspace(0, 0.5, T)[:, None] * d) for d in dirs], axis=1)
+    R[1:, 2] = [axis_angle_to_matrix(rng.normal(size=3) * 1.5) for _ in range(T - 1)]  # the light bone jitters
+    counts = [300, 200, 6]
+    X = np.concatenate([np.linspace(0.05, 1.0, n)[:, None] * d for n, d in zip(counts, dirs, strict=True)])
+    labels = np.repeat(np.arange(3), counts)
+    traj = np.einsum("tvab,vb->tva", R[:, labels], X)
+    M = np.zeros((T, 3, 4, 4))
+    M[..., :3, :3] = R
+    M[..., 3, 3] = 1.0
+    tree = JointTree(
+        joint_node=np.arange(4), joint_positions=np.concatenate([np.zeros((1, 3)), dirs]),
+        joint_parents=np.array([-1, 0, 0, 0]), bone_joints=np.array([[0, 1], [0, 2], [0, 3]]),
+        bone_nodes=(np.array([1]), np.array([2]), np.array([3])), vertex_bone=labels,
+    )  # fmt: skip
+    W = np.eye(3)[labels]
+    free = skeletal_motion(tree, W, M, X, traj, source_frame=0)
+    sm = skeletal_motion(tree, W, M, X, traj, source_frame=0, min_bone_weight=20.0)
+    light = sm.bone_joint[2]
+    assert np.flatnonzero(sm.unsupported).tolist() == [light]
+    assert _angle(free.skeleton.local_rotations[:, light]).max() > np.radians(60)  # the jitter, copied
+    assert np.allclose(sm.skeleton.local_rotations[:, light], np.eye(3))  # now: no rotation of its own
+    others, others_free = sm.bone_joint[:2], free.bone_joint[:2]
+    assert np.allclose(sm.skeleton.local_rotations[:, others], free.skeleton.local_rotations[:, others_free])
+
+    def skinned(motion):
+        ms = motion.skeleton
+        world = forward_kinematics(
+            ms.joint_parents, ms.rest_joint_positions, ms.local_rotations, ms.root_translations
+        )
+        return reconstruct(X, motion.joint_skin_weights, skinning_matrices(world, ms.rest_joint_positions))
+
+    folded, report = fold_unsupported(sm, 20.0)
+    assert report["joints_unsupported_folded"] == [sm.skeleton.joint_names[light]]
+    assert len(folded.skeleton.joint_names) == len(sm.skeleton.joint_names) - 1
+    assert "joint_03" in folded.skeleton.joint_names  # the light bone's end joint stays, hanging from the root
+    assert np.allclose(skinned(folded), skinned(sm))  # exact: the folded joint had only followed its parent
+    assert not folded.unsupported.any()

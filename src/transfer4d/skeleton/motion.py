@@ -55,6 +55,8 @@ class SkeletalMotion:
     tree_joint          : (J,) int64 — joint-tree joint of each motion-skeleton joint (helpers: their branch)
     is_helper           : (J,) bool — helper joints added for the extra child bones of branching joints
     joint_skin_weights  : (V, J) float64 — skin weights over motion-skeleton joints
+    unsupported         : (J,) bool — joints carrying a bone too light to fix a rotation (``min_bone_weight``):
+                          they follow their parent (local rotation identity at every frame)
     """
 
     skeleton: MotionSkeleton
@@ -62,6 +64,7 @@ class SkeletalMotion:
     tree_joint: np.ndarray
     is_helper: np.ndarray
     joint_skin_weights: np.ndarray
+    unsupported: np.ndarray | None = None
 
 
 def _procrustes_about_pivot(X: np.ndarray, Y: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -151,6 +154,7 @@ def skeletal_motion(
     refine_joints: bool = True,
     anchor_weight: float = 5.0,
     rest_prior: float = 0.02,
+    min_bone_weight: float = 0.0,
 ) -> SkeletalMotion:
     """Motion skeleton consistent with the tree (see module docstring).
 
@@ -163,6 +167,9 @@ def skeletal_motion(
     refine_joints   : move joint rest positions to the bones' relative rotation centres (module docstring)
     anchor_weight   : weight of a bone's end-joint anchor in its pivot fit, relative to all its vertices
     rest_prior      : weight of the no-own-twist points in that fit, relative to all its vertices
+    min_bone_weight : a bone whose vertices carry less skin weight than this in all has no rotation of its own
+                      (its joint follows its parent, ``unsupported`` in the result): a few dozen vertices do not
+                      fix a rotation, and such bones turned 65–155° from one frame to the next on real captures
     """
     W = np.asarray(weights, dtype=np.float64)
     M = np.asarray(bone_transforms, dtype=np.float64)
@@ -256,7 +263,7 @@ def skeletal_motion(
         else:
             pos[:, j] = pos[:, p] + np.einsum("tab,b->ta", G[:, p], rest[j] - rest[p])
         b = carried[j]
-        if b < 0:
+        if b < 0 or (j > 0 and mass[b] < min_bone_weight):
             G[:, j] = G[:, p] if p >= 0 else G[:, j]
             continue
         vs = np.flatnonzero(W[:, b] >= min_weight)
@@ -293,10 +300,13 @@ def skeletal_motion(
     Wj = np.zeros((W.shape[0], J))
     Wj[:, bone_joint] = W
     log.info("motion skeleton: %d joints (%d helpers), %d bones", J, int(np.sum(helper)), B)
+    unsupported = (carried >= 0) & (mass[np.maximum(carried, 0)] < min_bone_weight)
+    unsupported[0] = False  # the root keeps its bone's rotation: it has no parent to follow
     return SkeletalMotion(
         skeleton=skeleton,
         bone_joint=bone_joint,
         tree_joint=np.asarray(tree_joint, dtype=np.int64),
         is_helper=np.asarray(helper, dtype=bool),
         joint_skin_weights=Wj,
+        unsupported=unsupported,
     )

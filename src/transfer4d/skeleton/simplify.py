@@ -156,3 +156,33 @@ def simplify_skeleton(
     log.info("skeleton simplified: %d → %d joints (sample RMS %.4f → %.4f m, budget %.4f m)",
              J, kept.size, rms0, rms_lo, budget)  # fmt: skip
     return Simplified(skeleton=merged, kept=kept, owner=owner, skin_weights=folded, report=report)
+
+
+def fold_unsupported(motion, min_bone_weight: float) -> tuple:
+    """(``SkeletalMotion`` without its ``unsupported`` joints, report). Those follow their parent exactly (local
+    rotation identity at every frame), so folding them into it changes no vertex's skinned position beyond their
+    own few (which then move with the parent, as they already turned with it): the skeleton loses joints that
+    only added noise for a target to copy.
+
+    motion : ``motion.SkeletalMotion`` from ``skeletal_motion`` (``unsupported`` set)
+    """
+    from transfer4d.skeleton.motion import SkeletalMotion
+
+    report = {"joints_unsupported_folded": [], "min_bone_weight": float(min_bone_weight)}
+    if motion.unsupported is None or not motion.unsupported.any():
+        return motion, report
+    keep = ~motion.unsupported
+    keep[0] = True
+    merged, kept, owner, weights = _fold(motion.skeleton, motion.joint_skin_weights, keep)
+    report["joints_unsupported_folded"] = [motion.skeleton.joint_names[j] for j in np.flatnonzero(~keep)]
+    report["why"] = "their bones carry too little skin weight to fix a rotation; they followed their parents"
+    log.info("skeleton: %d joints with too light a bone folded into their parents", int((~keep).sum()))
+    folded = SkeletalMotion(
+        skeleton=merged,
+        bone_joint=owner[motion.bone_joint],
+        tree_joint=motion.tree_joint[kept],
+        is_helper=motion.is_helper[kept],
+        joint_skin_weights=weights,
+        unsupported=np.zeros(kept.size, dtype=bool),
+    )
+    return folded, report

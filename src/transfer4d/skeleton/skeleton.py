@@ -35,6 +35,7 @@ from transfer4d.skeleton.curve_skeleton import CurveSkeleton, curve_skeleton
 from transfer4d.skeleton.joints import place_joints
 from transfer4d.skeleton.motion import SkeletalMotion, skeletal_motion
 from transfer4d.skeleton.pose_fit import refine_motion
+from transfer4d.skeleton.simplify import fold_unsupported
 from transfer4d.skeleton.split import functional_curves, node_moments, regroup_moments, split_curve
 from transfer4d.skeleton.ssdr import SSDRResult, motion_cluster_labels, ssdr
 from transfer4d.skeleton.tree import JointTree, build_joint_tree
@@ -68,6 +69,7 @@ class SkeletonSettings:
     max_influences: int = 4
     ssdr_smoothness: float = 1e-4
     ssdr_sample_vertices: int = 5000  # bone transforms are fitted on a stratified sample of this many
+    min_bone_weight_fraction: float = 0.002  # a bone carrying less skin weight than this × vertices has no rotation
     pose_fit_rounds: int = 0  # whole-tree pose fit + weight refit rounds after the top-down fit (0: off; see README)
     pose_fit_max_move: float = 0.5  # …in which a joint moves at most this × its shortest bone from where it was placed
     baseline: bool = True  # also run plain SSDR (no skeleton) with the same number of bones
@@ -91,6 +93,7 @@ class SkeletonResult:
     reproducible: bool = False  # the curve skeleton ran seeded on one thread (``serial_pygel``)
     simplify_report: dict = field(default_factory=dict)  # joints folded and why (``simplify.py``)
     spur_report: dict = field(default_factory=dict)  # leaf branches pruned as spurs (``cleanup.prune_spurs``)
+    unsupported_report: dict = field(default_factory=dict)  # joints whose bone was too light (``fold_unsupported``)
 
     @property
     def skeleton(self) -> MotionSkeleton:
@@ -186,12 +189,16 @@ def skeletonize(
     )  # fmt: skip
     seconds["ssdr"] = time.perf_counter() - t
     t = time.perf_counter()
-    motion = skeletal_motion(tree, fit.weights, fit.transforms, X, Y, source_frame=src)
+    motion = skeletal_motion(
+        tree, fit.weights, fit.transforms, X, Y, source_frame=src,
+        min_bone_weight=s.min_bone_weight_fraction * X.shape[0],
+    )  # fmt: skip
     if s.pose_fit_rounds > 0:
         motion = refine_motion(
             motion, tree, fit.transforms, X, Y, track.faces, source_frame=src,
             rounds=s.pose_fit_rounds, seed=s.seed, max_move_factor=s.pose_fit_max_move,
         )  # fmt: skip
+    motion, unsupported_report = fold_unsupported(motion, s.min_bone_weight_fraction * X.shape[0])
     seconds["motion"] = time.perf_counter() - t
     simplify_report: dict = {}
     if s.simplify:
@@ -219,7 +226,7 @@ def skeletonize(
     return SkeletonResult(
         motion=motion, tree=tree, curve=curve, raw_node_positions=cleaned.node_positions,
         ssdr=fit, baseline=baseline, seconds=seconds, reproducible=raw.reproducible,
-        simplify_report=simplify_report, spur_report=spur_report,
+        simplify_report=simplify_report, spur_report=spur_report, unsupported_report=unsupported_report,
     )  # fmt: skip
 
 
@@ -357,6 +364,7 @@ def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
         out["simplify"] = result.simplify_report
         out["joints_folded"] = len(result.simplify_report["joints_folded"])
     out["spurs_removed"] = int(result.spur_report.get("spurs_removed", 0))
+    out["joints_unsupported_folded"] = list(result.unsupported_report.get("joints_unsupported_folded", []))
     out["bones"] = result.tree.num_bones
     out["vertices"] = int(X.shape[0])
     out["frames"] = int(Y.shape[0])
