@@ -96,6 +96,14 @@ def _gt_for(out: Path, source_frame: int):
     "0.1% of the diagonal). Fewer joints and less stretch on a target, but fewer of them embedded: "
     "off by default until that is solved.",
 )
+@click.option(
+    "--min-bone-weight",
+    type=click.FloatRange(0.0, 1.0),
+    default=0.002,
+    show_default=True,
+    help="A bone whose vertices carry less skin weight than this fraction of the vertices has no rotation of "
+    "its own: its joint follows its parent and is folded into it (0: keep every bone's rotation).",
+)
 def command(
     out: Path,
     from_gt: Path | None,
@@ -107,6 +115,7 @@ def command(
     pose_fit_rounds: int,
     pose_fit_max_move: float,
     simplify: bool,
+    min_bone_weight: float,
 ) -> None:
     """Motion skeleton, skinning and skeletal motion from OUT/track.npz."""
     from transfer4d.io.bvh import write_bvh
@@ -153,6 +162,7 @@ def command(
         pose_fit_rounds=pose_fit_rounds,
         pose_fit_max_move=pose_fit_max_move,
         simplify=simplify,
+        min_bone_weight_fraction=min_bone_weight,
     )
     with progress_bar("skeleton") as bar:
         result = skeletonize(track, settings=settings, progress=bar)
