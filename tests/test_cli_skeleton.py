@@ -61,6 +61,7 @@ def test_skeleton_from_gt_on_a_short_capture(tmp_path, capsys):
         "peak_rss_mb",
         "limbs_visible",
         "limbs_missing",
+        "joints_unsupported_folded",
     ):
         assert key in metrics, key
     assert metrics["diagonal_from"] == "ground_truth"
@@ -80,4 +81,5 @@ def test_missing_track_is_one_line_exit_2(tmp_path, capsys):
 def test_bad_options_exit_2(tmp_path, capsys):
     assert main(["skeleton", str(tmp_path), "--iterations", "0"]) == 2
     assert main(["skeleton", str(tmp_path), "--eps-split", "1.5"]) == 2
+    assert main(["skeleton", str(tmp_path), "--min-bone-weight", "2"]) == 2
     assert main(["skeleton", str(tmp_path / "o"), "--from-gt", str(tmp_path)]) == 2
