@@ -198,6 +198,7 @@ def skeletonize(
             motion, tree, fit.transforms, X, Y, track.faces, source_frame=src,
             rounds=s.pose_fit_rounds, seed=s.seed, max_move_factor=s.pose_fit_max_move,
         )  # fmt: skip
+    # (with the pose fit on, every bone-carrying joint is refitted, light ones too, and none is folded)
     motion, unsupported_report = fold_unsupported(motion, s.min_bone_weight_fraction * X.shape[0])
     seconds["motion"] = time.perf_counter() - t
     simplify_report: dict = {}

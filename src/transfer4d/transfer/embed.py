@@ -388,12 +388,12 @@ def embed_skeleton(
     frac = _fraction_by_owner(ins, owner, J)
     children_of = [np.nonzero(parents == j)[0] for j in range(J)]
     touching = [np.concatenate([[j] if j > 0 else [], children_of[j]]).astype(np.int64) for j in range(J)]
-    together = [
-        np.concatenate([[j], [c for c in children_of[j] if np.linalg.norm(joints[c] - joints[j]) < step]])
-        .astype(np.int64)
-        for j in range(J)
-    ]  # fmt: skip
     for _ in range(repair_rounds):  # a repair can expose the next one down the chain
+        together = [  # each joint with its helpers, the children at its point (where they are now)
+            np.concatenate([[j], [c for c in children_of[j] if np.linalg.norm(joints[c] - joints[j]) < step]])
+            .astype(np.int64)
+            for j in range(J)
+        ]  # fmt: skip
         outside_now = ~ins[:J]  # bone_samples lists the joints first
         bad = [j for j in range(J) if outside_now[j] or (touching[j].size and frac[touching[j]].min() < 0.9)]
         if not bad:

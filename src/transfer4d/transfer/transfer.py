@@ -338,7 +338,7 @@ def _worst_leaf_chain(source, skinned: _Skinned, stretch, skip: frozenset = froz
         if counts[worst] == 0:
             break
         if worst == 0 or worst in skip:
-            continue  # a joint folded earlier passes its vertices on to the one it was folded into
+            continue  # the root is never folded; a chain tried before is not tried again
         chain, j = [worst], worst
         while len(children[j]) == 1:
             j = int(children[j][0])
