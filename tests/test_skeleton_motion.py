@@ -89,19 +89,15 @@ def test_skeletal_motion_of_a_bending_tube(tube_case):
     assert np.allclose(sm.joint_skin_weights[:, sm.bone_joint], fit.weights)
 
 
-def test_star_tree_helper_joints_and_exact_motion():
-    # Root at the origin with three straight arms; each arm rotates rigidly about the root.
-    dirs = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
-    T = 5
-    ang = np.linspace(0, 0.6, T)
-    axes = np.array([[0, 0, 1.0], [1.0, 0, 0], [0, 1.0, 0]])
-    R = np.stack([axis_angle_to_matrix(ang[:, None] * ax) for ax in axes], axis=1)  # (T, 3, 3, 3)
-    counts = [300, 200, 100]
+def _star(dirs: np.ndarray, R: np.ndarray, counts: list[int], noise: float = 0.0):
+    """Three straight arms from the origin along ``dirs`` (3, 3), arm k with ``counts[k]`` vertices turning
+    rigidly by ``R[:, k]`` (T, 3, 3, 3) about the root: rest vertices, trajectory, exact bone transforms, the
+    joint tree and one-hot weights."""
     X = np.concatenate([np.linspace(0.05, 1.0, n)[:, None] * d for n, d in zip(counts, dirs, strict=True)])
-    X = X + 0.01 * np.random.default_rng(0).normal(size=X.shape)
+    X = X + noise * np.random.default_rng(0).normal(size=X.shape)
     labels = np.repeat(np.arange(3), counts)
     traj = np.einsum("tvab,vb->tva", R[:, labels], X)
-    M = np.zeros((T, 3, 4, 4))
+    M = np.zeros((R.shape[0], 3, 4, 4))
     M[..., :3, :3] = R
     M[..., 3, 3] = 1.0
     tree = JointTree(
@@ -109,7 +105,17 @@ def test_star_tree_helper_joints_and_exact_motion():
         joint_parents=np.array([-1, 0, 0, 0]), bone_joints=np.array([[0, 1], [0, 2], [0, 3]]),
         bone_nodes=(np.array([1]), np.array([2]), np.array([3])), vertex_bone=labels,
     )  # fmt: skip
-    W = np.eye(3)[labels]
+    return X, traj, M, tree, np.eye(3)[labels]
+
+
+def test_star_tree_helper_joints_and_exact_motion():
+    # Root at the origin with three straight arms; each arm rotates rigidly about the root.
+    dirs = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
+    T = 5
+    ang = np.linspace(0, 0.6, T)
+    axes = np.array([[0, 0, 1.0], [1.0, 0, 0], [0, 1.0, 0]])
+    R = np.stack([axis_angle_to_matrix(ang[:, None] * ax) for ax in axes], axis=1)  # (T, 3, 3, 3)
+    X, traj, M, tree, W = _star(dirs, R, [300, 200, 100], noise=0.01)
     sm = skeletal_motion(tree, W, M, X, traj, source_frame=0)
     ms = sm.skeleton
     assert len(ms.joint_names) == 6 and sm.is_helper.sum() == 2
@@ -161,19 +167,7 @@ def test_a_bone_too_light_to_fix_a_rotation_follows_its_parent_and_is_folded():
     rng = np.random.default_rng(1)
     R = np.stack([axis_angle_to_matrix(np.linspace(0, 0.5, T)[:, None] * d) for d in dirs], axis=1)
     R[1:, 2] = [axis_angle_to_matrix(rng.normal(size=3) * 1.5) for _ in range(T - 1)]  # the light bone jitters
-    counts = [300, 200, 6]
-    X = np.concatenate([np.linspace(0.05, 1.0, n)[:, None] * d for n, d in zip(counts, dirs, strict=True)])
-    labels = np.repeat(np.arange(3), counts)
-    traj = np.einsum("tvab,vb->tva", R[:, labels], X)
-    M = np.zeros((T, 3, 4, 4))
-    M[..., :3, :3] = R
-    M[..., 3, 3] = 1.0
-    tree = JointTree(
-        joint_node=np.arange(4), joint_positions=np.concatenate([np.zeros((1, 3)), dirs]),
-        joint_parents=np.array([-1, 0, 0, 0]), bone_joints=np.array([[0, 1], [0, 2], [0, 3]]),
-        bone_nodes=(np.array([1]), np.array([2]), np.array([3])), vertex_bone=labels,
-    )  # fmt: skip
-    W = np.eye(3)[labels]
+    X, traj, M, tree, W = _star(dirs, R, [300, 200, 6])
     free = skeletal_motion(tree, W, M, X, traj, source_frame=0)
     sm = skeletal_motion(tree, W, M, X, traj, source_frame=0, min_bone_weight=20.0)
     light = sm.bone_joint[2]
