@@ -49,6 +49,26 @@ def test_self_transfer_reproduces_the_ground_truth(capture):
     assert report["embedding"]["not_embedded_names"] == [] and report["weights"]["fallback_vertices"] == 0
 
 
+def test_a_self_transfer_keeps_the_target_where_it_is_even_with_the_skeleton_partly_outside(capture):
+    """The capture's own mesh is in the source frame, in metres (``--target gt``): a partial view's skeleton lies
+    partly outside it, which sent the alignment searching (a real gallop's skeleton was scaled 1.58× and turned
+    into another orientation, and its self-transfer measured that). In place, nothing moves or scales."""
+    from dataclasses import replace
+
+    gt, src = capture
+    rest = np.array(src.rest_joint_positions, copy=True)
+    outward = rest - rest.mean(0)
+    rest[1::2] += 0.6 * outward[1::2]  # every other joint pushed out of the body
+    shifted = replace(src, rest_joint_positions=rest)
+    result = transfer(shifted, gt.vertices[0], gt.faces, settings=TransferSettings(in_place=True))
+    report = result.report()["alignment"]
+    assert report["orientation"].startswith("identity") and report["size_ratio"] == 1.0
+    at_rest, kept = result.vertices_in_file_order()
+    assert np.allclose(at_rest[0], gt.vertices[0][kept])  # not moved, not scaled
+    searched = transfer(shifted, gt.vertices[0], gt.faces)  # without it, the skeleton sent the search elsewhere
+    assert not searched.report()["alignment"]["orientation"].startswith("identity")
+
+
 def test_cross_creature_turned_target(capture):
     """Bear motion onto a cow mesh given in its own frame (+y up) and turned 90° about the vertical."""
     from transfer4d.synth.target import target_ground_truth

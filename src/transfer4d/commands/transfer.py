@@ -232,6 +232,7 @@ def command(
         unit_scale=unit_scale,
         retarget=retarget,
         merge_unembedded=merge_unembedded,
+        in_place=target == "gt",  # the capture's own mesh is in the source frame already, in metres
     )
     prepare_out(out)
     skeleton, frame, capture, capture_gt, stored_fps = _source_skeleton(out, from_gt, source_frame)

@@ -412,10 +412,13 @@ def align_target_candidates(
     name: str = "target",
     seed: int = 0,
     top_k: int = 4,
+    in_place_known: bool = False,
 ) -> list[AlignedTarget]:
     """The ``top_k`` best alignments (best first) — the caller may pick among them after embedding, since a
     rigid fit cannot tell orientations apart well when the target is posed differently. One result when the
-    skeleton already sits inside the target unmoved, or when ``rotate`` is given."""
+    skeleton already sits inside the target unmoved, when ``rotate`` is given, or with ``in_place_known`` (the target is
+    known to be in the source frame at the source's scale: the capture's own mesh, so identity is the answer
+    even where a partial view's skeleton lies partly outside it)."""
     V, F = prepared.vertices, prepared.faces
     joints = np.asarray(rest_joint_positions, dtype=np.float64)
     parents = np.asarray(joint_parents, dtype=np.int64)
@@ -476,7 +479,10 @@ def align_target_candidates(
     in_place = inside(V, F, S)
     choices = []  # (cost, s, R_final, trans, outside, label)
     keeps_up = u is None or float(u @ SOURCE_UP) > UP_TOLERANCE
-    if rotate is None and keeps_up and in_place.mean() >= 0.85 and inside(V, F, joints).mean() >= 0.85:
+    if in_place_known:
+        label = "identity (target in the source frame)"
+        choices.append((0.0, 1.0, np.eye(3), np.zeros(3), 1.0 - in_place.mean(), label))
+    elif rotate is None and keeps_up and in_place.mean() >= 0.85 and inside(V, F, joints).mean() >= 0.85:
         choices.append(
             (0.0, 1.0, np.eye(3), np.zeros(3), 1.0 - in_place.mean(), "identity (skeleton already inside)")
         )

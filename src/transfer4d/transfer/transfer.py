@@ -54,6 +54,8 @@ class TransferSettings:
                      applied to it) or "absolute" (the source's bone directions are copied)
     merge_unembedded : fold joints that could not be embedded into their nearest embedded ancestor (the
                      exported skeleton then has only embedded joints); False keeps them where they ended
+    in_place       : the target is already in the source frame, in metres (the capture's own mesh, ``--target
+                     gt``): no orientation search, no scaling; the embedding only repairs joints left outside
     fold_rounds    : with ``merge_unembedded``, at most this many stretching leaf chains are folded one after
                      the other while the target stays stretched (each must cut the stretch by ``FOLD_GAIN``)
     max_correction_deg : "absolute" only: rest-pose differences per bone up to this are corrected (bone
@@ -72,6 +74,7 @@ class TransferSettings:
     rigid_weight: float = 0.25
     retarget: str = "delta"
     merge_unembedded: bool = True
+    in_place: bool = False
     fold_rounds: int = 3
     max_correction_deg: float | None = 50.0
 
@@ -188,7 +191,7 @@ def transfer(
         name=name,
         keep_largest=settings.keep_largest,
         fill_holes=settings.fill_holes,
-        unit_scale=settings.unit_scale,
+        unit_scale=1.0 if settings.in_place else settings.unit_scale,
         source_size_m=source_size if source_size > 0 else None,
     )
     candidates = align_target_candidates(
@@ -199,6 +202,7 @@ def transfer(
         up=settings.up,
         name=name,
         top_k=settings.orientation_candidates,
+        in_place_known=settings.in_place,
     )
     tick("prepare", t0)
 
