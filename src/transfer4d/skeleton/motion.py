@@ -234,6 +234,8 @@ def skeletal_motion(
     parents = np.asarray(parents, dtype=np.int64)
     rest = np.asarray(rest, dtype=np.float64)
     carried = np.asarray(carried, dtype=np.int64)
+    unsupported = (carried >= 0) & (mass[np.maximum(carried, 0)] < min_bone_weight)
+    unsupported[0] = False  # the root keeps its bone's rotation: it has no parent to follow
     # Root position per frame: SSDR prediction of the rest root by the bones touching the root.
     root_rest = joint_rest[0]
     touching = [b for b in range(B) if tree.bone_joints[b, 0] == 0 or tree.bone_joints[b, 1] == 0]
@@ -263,7 +265,7 @@ def skeletal_motion(
         else:
             pos[:, j] = pos[:, p] + np.einsum("tab,b->ta", G[:, p], rest[j] - rest[p])
         b = carried[j]
-        if b < 0 or (j > 0 and mass[b] < min_bone_weight):
+        if b < 0 or unsupported[j]:
             G[:, j] = G[:, p] if p >= 0 else G[:, j]
             continue
         vs = np.flatnonzero(W[:, b] >= min_weight)
@@ -300,8 +302,6 @@ def skeletal_motion(
     Wj = np.zeros((W.shape[0], J))
     Wj[:, bone_joint] = W
     log.info("motion skeleton: %d joints (%d helpers), %d bones", J, int(np.sum(helper)), B)
-    unsupported = (carried >= 0) & (mass[np.maximum(carried, 0)] < min_bone_weight)
-    unsupported[0] = False  # the root keeps its bone's rotation: it has no parent to follow
     return SkeletalMotion(
         skeleton=skeleton,
         bone_joint=bone_joint,

@@ -166,8 +166,6 @@ def fold_unsupported(motion, min_bone_weight: float) -> tuple:
 
     motion : ``motion.SkeletalMotion`` from ``skeletal_motion`` (``unsupported`` set)
     """
-    from transfer4d.skeleton.motion import SkeletalMotion
-
     report = {"joints_unsupported_folded": [], "min_bone_weight": float(min_bone_weight)}
     if motion.unsupported is None or not motion.unsupported.any():
         return motion, report
@@ -177,12 +175,19 @@ def fold_unsupported(motion, min_bone_weight: float) -> tuple:
     report["joints_unsupported_folded"] = [motion.skeleton.joint_names[j] for j in np.flatnonzero(~keep)]
     report["why"] = "their bones carry too little skin weight to fix a rotation; they followed their parents"
     log.info("skeleton: %d joints with too light a bone folded into their parents", int((~keep).sum()))
-    folded = SkeletalMotion(
-        skeleton=merged,
+    return folded_motion(motion, merged, kept, owner, weights), report
+
+
+def folded_motion(motion, skeleton: MotionSkeleton, kept: np.ndarray, owner: np.ndarray, skin_weights: np.ndarray):
+    """``motion`` (a ``motion.SkeletalMotion``) after a fold: ``skeleton`` over the ``kept`` joints, ``owner``
+    (J,) the new index each old joint went to, ``skin_weights`` (V, J_kept); the bookkeeping follows."""
+    from transfer4d.skeleton.motion import SkeletalMotion
+
+    return SkeletalMotion(
+        skeleton=skeleton,
         bone_joint=owner[motion.bone_joint],
         tree_joint=motion.tree_joint[kept],
         is_helper=motion.is_helper[kept],
-        joint_skin_weights=weights,
-        unsupported=np.zeros(kept.size, dtype=bool),
+        joint_skin_weights=skin_weights,
+        unsupported=None if motion.unsupported is None else motion.unsupported[kept],
     )
-    return folded, report

@@ -233,20 +233,13 @@ def skeletonize(
 
 def _simplified(motion: SkeletalMotion, X: np.ndarray, Y: np.ndarray, s: SkeletonSettings):
     """The motion skeleton with the joints it does not need folded into their parents, and the report."""
-    from transfer4d.skeleton.simplify import simplify_skeleton
+    from transfer4d.skeleton.simplify import folded_motion, simplify_skeleton
 
     out = simplify_skeleton(
         motion.skeleton, motion.joint_skin_weights, X, Y, relative_budget=s.simplify_relative_budget,
         diagonal_budget=s.simplify_diagonal_budget, seed=s.seed,
     )  # fmt: skip
-    folded = SkeletalMotion(
-        skeleton=out.skeleton,
-        bone_joint=out.owner[motion.bone_joint],
-        tree_joint=motion.tree_joint[out.kept],
-        is_helper=motion.is_helper[out.kept],
-        joint_skin_weights=out.skin_weights,
-    )
-    return folded, out.report
+    return folded_motion(motion, out.skeleton, out.kept, out.owner, out.skin_weights), out.report
 
 
 # ------------------------------------------------------------------------------------------------ artefacts
