@@ -49,11 +49,12 @@ def test_cli_track_writes_artefacts(capture_dir, tmp_path, capsys):
     assert data["trajectory"].shape == (4, V, 3) and data["trajectory"].dtype == np.float32
     assert data["vertex_pixel"].dtype == np.int32 and data["vertex_pixel"].shape == (V, 2)
     assert data["node_rotations"].shape == (4, N, 3, 3) and data["node_translations"].shape == (4, N, 3)
-    assert data["faces"].dtype == np.int64 and int(data["source_frame"]) == 0
+    assert data["faces"].dtype == np.int64
     assert data["vertex_nodes"].shape == (V, 4)
     np.testing.assert_allclose(data["vertex_weights"].sum(axis=1), 1.0, atol=1e-6)
     metrics = json.loads((out / "track_metrics.json").read_text())
     assert metrics["frames"] == 4 and metrics["solver"] == "gn" and 0.8 < metrics["iou_mean"] <= 1.0
+    assert int(data["source_frame"]) == metrics["source_frame"] and metrics["source_frame_auto"]
     assert metrics["track_err_rel"] < 0.02 and metrics["dic_units"] == "1/m^2"
     assert recorded_capture_path(out) == capture_dir.resolve()
 

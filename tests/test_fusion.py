@@ -270,8 +270,9 @@ def turn_tracks():
     from transfer4d.track.track import TrackSettings, run_track
 
     capture, gt = make_synthetic_capture(motion="turn", frames=20, vertices=4000, image_size=(288, 320), masks=True)
-    plain = run_track(capture, settings=TrackSettings(), gt=gt)
-    fused = run_track(capture, settings=TrackSettings(fusion=True), gt=gt)
+    # from the start of the turn: the medoid source frame (the default) would see its middle, and less is new
+    plain = run_track(capture, settings=TrackSettings(source_frame=0), gt=gt)
+    fused = run_track(capture, settings=TrackSettings(source_frame=0, fusion=True), gt=gt)
     return capture, gt, plain, fused
 
 

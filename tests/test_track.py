@@ -47,8 +47,10 @@ def test_track_follows_synthetic_walk(walk):
     tr, metrics = track(capture, settings=TrackSettings(), gt=gt)
     T, V = capture.num_frames, tr.vertices.shape[0]
     assert tr.trajectory.shape == (T, V, 3) and tr.node_rotations.shape[:2] == (T, tr.node_positions.shape[0])
-    np.testing.assert_array_equal(tr.trajectory[0], tr.vertices)
-    np.testing.assert_allclose(tr.node_rotations[0], np.tile(np.eye(3), (tr.node_positions.shape[0], 1, 1)))
+    s = tr.source_frame  # the default, "auto": the medoid of the silhouettes
+    assert metrics["source_frame_auto"] and 0 <= s < T
+    np.testing.assert_array_equal(tr.trajectory[s], tr.vertices)
+    np.testing.assert_allclose(tr.node_rotations[s], np.tile(np.eye(3), (tr.node_positions.shape[0], 1, 1)))
     R = tr.node_rotations
     np.testing.assert_allclose(R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
     for key in (
@@ -121,29 +123,32 @@ def test_poor_frames_are_flagged_and_retried(walk, caplog):
     depth = capture.depth_m.copy()
     depth[3:] = np.roll(depth[3:], 25, axis=2)  # the object jumps 25 px sideways at frame 3
     cap = Capture(depth_m=depth, K=capture.K, frame_names=capture.frame_names)
-    gn = GNSettings(iterations=3)
+    gn = GNSettings(iterations=3)  # source frame 0: the jump is three frames after it
     with caplog.at_level("WARNING"):
         # without the flow matches and the shape matches (which follow the jump: below) nothing recovers it
         _, metrics = track(
-            cap, settings=TrackSettings(gn=gn, retry_poor=False, distant_iou=0.0, flow=False, features=False)
+            cap,
+            settings=TrackSettings(
+                source_frame=0, gn=gn, retry_poor=False, distant_iou=0.0, flow=False, features=False
+            ),
         )
     assert 3 in metrics["poor_frames"] and metrics["retried_frames"] == []
     assert any("fit poorly" in r.message for r in caplog.records)
     # the large-motion retry recovers (most of) the jump
-    _, retried = track(cap, settings=TrackSettings(gn=gn, distant_iou=0.0, flow=False, features=False))
+    _, retried = track(cap, settings=TrackSettings(source_frame=0, gn=gn, distant_iou=0.0, flow=False, features=False))
     assert 3 in retried["retried_frames"]
     assert retried["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2)
     # the flow matches alone, without retry or distant-frame handling, follow it too
-    _, flowed = track(cap, settings=TrackSettings(gn=gn, retry_poor=False, distant_iou=0.0))
+    _, flowed = track(cap, settings=TrackSettings(source_frame=0, gn=gn, retry_poor=False, distant_iou=0.0))
     assert flowed["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2), flowed["iou_per_frame"]
     assert 3 in flowed["flow_used_frames"] and flowed["flow_matches_kept_per_frame"][3] > 0
     # so do the shape matches (FPFH) alone: a frame the local fit leaves poor is fitted from them too
-    _, shaped = track(cap, settings=TrackSettings(gn=gn, retry_poor=False, distant_iou=0.0, flow=False))
+    _, shaped = track(cap, settings=TrackSettings(source_frame=0, gn=gn, retry_poor=False, distant_iou=0.0, flow=False))
     assert 3 in shaped["feature_frames"] and shaped["feature_matches_per_frame"][3] >= 30
     assert shaped["strategy_per_frame"][3] == "features"
     assert shaped["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2), shaped["iou_per_frame"]
     # a shape-match fit that is not kept (margin 1) leaves the track as it was without it, bit for bit
-    plain = TrackSettings(gn=gn, retry_poor=False, distant_iou=0.0, flow=False)
+    plain = TrackSettings(source_frame=0, gn=gn, retry_poor=False, distant_iou=0.0, flow=False)
     tried_only = track(cap, settings=replace(plain, feature_margin=1.0))
     without = track(cap, settings=replace(plain, features=False))
     assert 3 in tried_only[1]["feature_frames"] and "features" not in tried_only[1]["strategy_per_frame"]
@@ -156,7 +161,7 @@ def test_poor_frames_are_flagged_and_retried(walk, caplog):
         assert len(lost) >= 2 and patient["feature_frames"] == lost[:patience], (lost, patient["feature_frames"])
     # by default the jump is seen before fitting (the silhouettes barely overlap): registered at once as a
     # distant frame (frame 4 too: the constant-velocity prediction repeats the jump), no retry, as well
-    _, distant = track(cap, settings=TrackSettings(gn=gn, flow=False, features=False))
+    _, distant = track(cap, settings=TrackSettings(source_frame=0, gn=gn, flow=False, features=False))
     assert 3 in distant["distant_frames"] and 3 not in distant["retried_frames"]
     # the kept strategy of every frame is in the metrics
     assert retried["strategy_per_frame"][0] == "source" and retried["strategy_per_frame"][1] == "local"

@@ -12,7 +12,7 @@ from transfer4d.cli import main
 from transfer4d.records import Capture, FrameSubset, GroundTruth
 from transfer4d.track.evaluate import silhouette_summary
 from transfer4d.track.ground_truth import ground_truth_track
-from transfer4d.track.source import resolve_source_frame, segment_source
+from transfer4d.track.source import resolve_source_frame, segment_source, silhouette_medoid_scores
 from transfer4d.track.track import TrackSettings, run_track
 
 SIZE = (144, 160)
@@ -53,7 +53,7 @@ def rigid():
 
 def test_oracle_equals_the_ground_truth_track_and_bounds_the_tracker(rigid):
     capture, gt = rigid
-    out = run_track(capture, settings=TrackSettings(), gt=gt)
+    out = run_track(capture, settings=TrackSettings(source_frame=0), gt=gt)
     m = out.metrics
     assert len(m["iou_oracle_per_frame"]) == capture.num_frames
     # the oracle IS the IoU of the ground-truth track of the same source mesh, on the same masks
@@ -69,11 +69,11 @@ def test_oracle_equals_the_ground_truth_track_and_bounds_the_tracker(rigid):
     # only the source frame's pixel correspondence is used
     s = FrameSubset(gt.pixel_face[:1], [0], capture.num_frames)
     b = FrameSubset(gt.pixel_bary[:1], [0], capture.num_frames)
-    m1 = run_track(capture, settings=TrackSettings(), gt=replace(gt, pixel_face=s, pixel_bary=b)).metrics
+    m1 = run_track(capture, settings=TrackSettings(source_frame=0), gt=replace(gt, pixel_face=s, pixel_bary=b)).metrics
     assert m1["iou_oracle_per_frame"] == m["iou_oracle_per_frame"]
     assert m1["track_err_per_frame_m"] == m["track_err_per_frame_m"]
     # no silhouette metrics → no oracle either; the error metrics stay
-    m2 = run_track(capture, settings=TrackSettings(metrics=False), gt=gt).metrics
+    m2 = run_track(capture, settings=TrackSettings(source_frame=0, metrics=False), gt=gt).metrics
     assert "iou_oracle_mean" not in m2 and "iou_vs_oracle" not in m2 and "track_err_rel" in m2
 
 
@@ -93,25 +93,48 @@ def test_oracle_is_below_one_when_the_source_frame_hides_surface():
     assert m["iou_oracle_per_frame"][0] > 0.95 and m["iou_oracle_per_frame"][1] < 0.95
 
 
-def test_auto_source_frame_is_the_largest_silhouette():
-    # the creature comes closer, then goes back: frame 2 is nearest, so largest
-    capture, _ = _rigid_capture([0.0] * 5, [(0, 0, 0), (0, 0, -0.2), (0, 0, -0.4), (0, 0, -0.3), (0, 0, 0)])
-    sizes = [int(segment_source(capture, TrackSettings(source_frame=t)).mask.sum()) for t in range(5)]
-    assert int(np.argmax(sizes)) == 2 and sorted(sizes)[-2] < sizes[2]
-    assert resolve_source_frame(capture, TrackSettings(source_frame="auto")) == 2
-    assert resolve_source_frame(capture, TrackSettings(source_frame=3)) == 3
-    out = run_track(capture, settings=TrackSettings(source_frame="auto", metrics=False))
-    assert out.track.source_frame == 2 and out.metrics["source_frame"] == 2 and out.metrics["source_frame_auto"]
+def test_auto_source_frame_is_the_medoid_of_the_silhouettes_not_an_odd_first_frame():
+    """Frame 0 in an odd pose (turned 90° in the image plane), the others alike and moving across the image:
+    the medoid is one of the alike frames, not an end of their turn; translation does not count."""
+    angles = [90.0, 0.0, 5.0, 10.0, 15.0, 20.0]
+    shifts = [(0, 0, 0), (-0.06, 0, 0), (-0.03, 0, 0), (0.0, 0, 0), (0.03, 0, 0), (0.06, 0, 0)]
+    capture, _ = _rigid_capture(angles, shifts)
+    masks = [segment_source(capture, TrackSettings(source_frame=t)).mask for t in range(6)]
+    scores = silhouette_medoid_scores(masks, masks)
+    best = int(np.argmax(scores))
+    assert best in (2, 3, 4) and scores[0] < scores[1:].min()
+    assert resolve_source_frame(capture, TrackSettings(source_frame="auto")) == best
+    assert resolve_source_frame(capture, TrackSettings()) == best  # "auto" is the default
+    assert resolve_source_frame(capture, TrackSettings(source_frame=1)) == 1
+    # a picked pixel was read off frame 0: with --pick, "auto" is frame 0
+    assert resolve_source_frame(capture, TrackSettings(pick=(70, 80))) == 0
+    out = run_track(capture, settings=TrackSettings(metrics=False))
+    assert out.track.source_frame == best and out.metrics["source_frame"] == best and out.metrics["source_frame_auto"]
+
+
+def test_medoid_scores_ignore_translation_and_leave_empty_frames_out():
+    H, W = 60, 80
+    rows, cols = np.mgrid[:H, :W]
+    square = lambda r, c, half: (np.abs(rows - r) <= half) & (np.abs(cols - c) <= half)  # noqa: E731
+    masks = [square(30, 40, 10), square(12, 15, 10), square(45, 60, 10), np.zeros((H, W), bool)]
+    scores = silhouette_medoid_scores(masks, masks)
+    # the three squares are one shape wherever they lie: each overlaps the other two fully, the empty one not
+    np.testing.assert_allclose(scores[:3], 2 / 3)
+    assert scores[3] == -1.0
+    # a candidate that is not one of the references is compared with all of them
+    np.testing.assert_allclose(silhouette_medoid_scores([square(20, 20, 10)], masks[:3]), 1.0)
 
 
 def test_auto_source_frame_on_a_long_capture_uses_a_grid_and_refines():
-    """More frames than the grid: a growing-then-shrinking disc, largest at frame 47 (not a grid frame)."""
+    """More frames than the grid: an ellipse that stretches and relaxes; the grid's medoid, refined, is as good
+    (mean IoU with every frame) as the best of all frames within a small margin, from few segmentations."""
     import transfer4d.track.source as tt
 
     H, W, T = 48, 64, 100
     rows, cols = np.mgrid[:H, :W]
-    radius = 20.0 - 0.3 * np.abs(np.arange(T) - 47)
-    depth = np.where(np.hypot(rows - H / 2, cols - W / 2)[None] < radius[:, None, None], 1.0, 3.0)
+    stretch = 1.0 + 0.8 * np.sin(np.linspace(0.0, 1.3 * np.pi, T)) ** 2
+    inside = ((cols - W / 2) / (9.0 * stretch[:, None, None])) ** 2 + ((rows - H / 2) / 9.0) ** 2 < 1
+    depth = np.where(inside, 1.0, 3.0)
     K = np.array([[60.0, 0, W / 2], [0, 60.0, H / 2], [0, 0, 1]])
     capture = Capture(depth_m=depth.astype(np.float32), K=K, frame_names=tuple(f"f{t}" for t in range(T)))
     calls = []
@@ -126,7 +149,9 @@ def test_auto_source_frame_on_a_long_capture_uses_a_grid_and_refines():
         best = resolve_source_frame(capture, TrackSettings(source_frame="auto", near_m=0.5, far_m=2.0))
     finally:
         tt.segment_source = real
-    assert best == 47 and 47 % -(-T // tt.AUTO_SOURCE_GRID) != 0
+    masks = [real(capture, TrackSettings(source_frame=t, near_m=0.5, far_m=2.0)).mask for t in range(T)]
+    every = silhouette_medoid_scores(masks, masks)
+    assert every[best] > every.max() - 0.01 and best % -(-T // tt.AUTO_SOURCE_GRID) != 0
     assert len(set(calls)) <= tt.AUTO_SOURCE_GRID + 2 * 2
 
 
@@ -150,7 +175,8 @@ def test_cli_track_reports_errors_and_oracle_with_auto_source(capture_dir, tmp_p
     assert main(["track", str(capture_dir), "-o", str(out), "--source-frame", "auto", "--iterations", "4"]) == 0
     assert "track error" in capsys.readouterr().out
     m = json.loads((out / "track_metrics.json").read_text())
-    assert m["source_frame"] == 1 and m["source_frame_auto"] is True and m["source_frame_select_s"] >= 0
+    # frame 1 is nearest the camera (largest), frame 0 farthest: the medoid is the one between, frame 2
+    assert m["source_frame"] == 2 and m["source_frame_auto"] is True and m["source_frame_select_s"] >= 0
     for key in ("track_err_mean_m", "track_err_rel", "iou_oracle_mean", "iou_oracle_min", "iou_vs_oracle"):
         assert np.isfinite(m[key]), key
     assert m["track_err_rel"] < 0.05 and m["iou_oracle_mean"] > 0.9
@@ -178,6 +204,6 @@ def test_run_passes_auto_through(tmp_path, capsys):
     assert settings["source_frame"] == "auto"
     args = settings_to_args(STAGES["track"], settings)
     assert args[args.index("--source-frame") + 1] == "auto"
-    assert resolve_settings(STAGES["track"], {})["source_frame"] == 0
+    assert resolve_settings(STAGES["track"], {})["source_frame"] == "auto"  # the default
     assert main(["run", str(tmp_path), "--target", "gt", "-o", str(tmp_path / "o"), "--source-frame", "x"]) == 2
     assert capsys.readouterr().err.startswith("t4d: error: --source-frame")

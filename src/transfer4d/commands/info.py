@@ -90,7 +90,7 @@ def summarise_scene(scene, choice, frame: int) -> list[str]:
     help="Write the object mask of every frame, as the tracker would find it, to this folder (PNG, 0/255, "
     "named as the depth frames): check them, correct them, and copy them to CAPTURE/mask/ to use them.",
 )
-@click.option("--source-frame", type=SOURCE_FRAME, default=0, show_default=True, help="As for `t4d track`.")
+@click.option("--source-frame", type=SOURCE_FRAME, default="auto", show_default=True, help="As for `t4d track`.")
 @click.option("--remove-planes/--keep-planes", default=True, show_default=True, help="As for `t4d track`.")
 @click.option("--background", type=click.Path(path_type=Path), default=None, help="As for `t4d track`.")
 @click.option("--pick", type=PIXEL, default=None, help="As for `t4d track`.")

@@ -90,9 +90,10 @@ def expert_options(func):
 @click.option(
     "--source-frame",
     type=SOURCE_FRAME,
-    default=0,
+    default="auto",
     show_default=True,
-    help="Frame that becomes the source mesh, or 'auto': the frame with the largest segmented silhouette.",
+    help="Frame that becomes the source mesh, or 'auto': the frame whose silhouette is most like the other "
+    "frames' (the medoid).",
 )
 @click.option(
     "--near", "near_m", type=POSITIVE, default=None, help="Near depth limit (m) where there is no mask."
@@ -131,8 +132,8 @@ def expert_options(func):
     "--pick",
     type=PIXEL,
     default=None,
-    help="ROW,COL of a pixel on the animal in the source frame (default: the component that moves most; "
-    "see `t4d info --segment`).",
+    help="ROW,COL of a pixel on the animal in the source frame, frame 0 unless --source-frame names another "
+    "(default: the component that moves most; see `t4d info --segment`).",
 )
 @click.option(
     "--erode", "erode_px", type=NON_NEGATIVE_INT, default=1, show_default=True, help="Mask border erosion (px)."

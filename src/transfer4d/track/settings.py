@@ -29,8 +29,9 @@ AUTO_SOURCE_GRID = 30
 class TrackSettings:
     """Options of the track stage (metres, pixels).
 
-    source_frame      : index of the frame whose depth becomes the source mesh, or "auto": the frame whose
-                        segmented object silhouette is largest (see ``resolve_source_frame``)
+    source_frame      : index of the frame whose depth becomes the source mesh, or "auto" (the default): the
+                        frame whose object silhouette is most like those of the other frames, the medoid (see
+                        ``resolve_source_frame``)
     near_m, far_m     : depth range for frames without a mask (None: auto from the source frame)
     remove_planes     : frames without a mask: the floor and the walls are found (RANSAC on the background
                         depth) and are not object (``track.scene``)
@@ -96,7 +97,7 @@ class TrackSettings:
     seed              : random seed of point sampling
     """
 
-    source_frame: int | str = 0
+    source_frame: int | str = "auto"
     near_m: float | None = None
     far_m: float | None = None
     remove_planes: bool = True

@@ -26,7 +26,14 @@ from transfer4d.track.settings import AUTO_SOURCE_GRID, TrackSettings
 
 log = logging.getLogger(__name__)
 
-__all__ = ["resolve_source_frame", "scene_of", "segment_sequence", "segment_source", "segment_tracked"]
+__all__ = [
+    "resolve_source_frame",
+    "scene_of",
+    "segment_sequence",
+    "segment_source",
+    "segment_tracked",
+    "silhouette_medoid_scores",
+]
 
 
 def scene_of(capture: Capture, settings: TrackSettings) -> SceneModel | None:
@@ -115,16 +122,24 @@ def segment_sequence(
 
 
 def resolve_source_frame(capture: Capture, settings: TrackSettings, scene: SceneModel | None = None) -> int:
-    """The source frame of ``settings``: its index, or for ``"auto"`` the frame whose object silhouette is largest.
+    """The source frame of ``settings``: its index, or for ``"auto"`` the medoid of the object's silhouettes.
 
-    A frame's silhouette is ``segment_source`` with that frame as the source (its mask where the capture has
-    one, else the object found in the scene; ~55 ms a frame at 640×576, after the scene's 0.6 s), counted in
-    pixels. With more than ``AUTO_SOURCE_GRID`` frames only a regular grid of at most that many frames is
-    segmented, then the best
-    grid frame is refined by bisection (the frames half a grid step either side of the best so far, then a
-    quarter, … down to 1): exact for ≤ ``AUTO_SOURCE_GRID`` frames, otherwise the largest silhouette near the
-    grid's best (≤ 30 + 2·log2(T / 30) frames segmented). Ties go to the earliest frame; a frame that cannot be
-    segmented (no depth) counts as empty.
+    The medoid is the frame whose silhouette, moved so that its centroid is at the image centre, overlaps those
+    of the other frames most (mean IoU, ``silhouette_medoid_scores``): the pose nearest to every other pose, so
+    that each frame's fit starts from a shape like its own. A first frame in an odd pose (a head turned aside
+    before eleven frames facing the camera, a walk into view) would otherwise be the model every frame is
+    fitted from: on the real suite the medoid took the median tracking error from 0.0107 to 0.0047 at the
+    file's rate and from 0.0240 to 0.0081 with every second frame dropped, and did better on all 24 rows
+    than the largest silhouette (0.0087 / 0.0136; docs/benchmarks.md). Silhouettes are not rescaled: a frame
+    where the object is small (far) is also a poorer source.
+
+    Silhouettes are ``segment_source`` with that frame as the source (its mask where the capture has one, else
+    the object found in the scene; ~55 ms a frame at 640×576, after the scene's 0.6 s). With more than
+    ``AUTO_SOURCE_GRID`` frames only a regular grid of at most that many is segmented and compared, then the
+    frames half a grid step either side of the best are tried against the grid's silhouettes, then a quarter,
+    … down to 1 (≤ 30 + 2·log2(T / 30) frames segmented). Ties go to the earliest frame; a frame that cannot be
+    segmented (no depth) counts as empty and is never chosen over one that can. With ``settings.pick`` the
+    source frame is 0: the pixel was read off that frame, and under it in another frame may lie something else.
 
     returns : int in [0, T)
     """
@@ -133,43 +148,86 @@ def resolve_source_frame(capture: Capture, settings: TrackSettings, scene: Scene
         if not 0 <= settings.source_frame < T:
             raise InputError(f"--source-frame {settings.source_frame} is out of range: the capture has {T} frames")
         return int(settings.source_frame)
+    if settings.pick is not None:
+        # a picked pixel was read off one frame, the first: another frame may have other things under it
+        log.info("source frame auto: frame 0, where --pick names a pixel (--source-frame N to pick in another)")
+        return 0
     t0 = time.perf_counter()
-    sizes: dict[int, int] = {}
     scene = scene if scene is not None else scene_of(capture, settings)
+    silhouettes: dict[int, np.ndarray] = {}
 
-    def size(t: int) -> int:
-        if t not in sizes:
+    def silhouette(t: int) -> np.ndarray:
+        if t not in silhouettes:
             try:
-                choice = segment_source(capture, replace(settings, source_frame=t), scene)
-                sizes[t] = int(np.count_nonzero(choice.mask))
+                silhouettes[t] = segment_source(capture, replace(settings, source_frame=t), scene).mask
             except InputError:
-                sizes[t] = 0
-        return sizes[t]
+                silhouettes[t] = np.zeros(capture.image_size, dtype=bool)
+        return silhouettes[t]
 
     step = -(-T // AUTO_SOURCE_GRID)  # ceil
-    for t in range(0, T, step):
-        size(t)
+    grid = list(range(0, T, step))
+    reference = [silhouette(t) for t in grid]
+    scores = dict(zip(grid, silhouette_medoid_scores(reference, reference), strict=True))
 
     def best_of(frames) -> int:
-        return max(frames, key=lambda t: (sizes[t], -t))
+        return max(frames, key=lambda t: (scores[t], -t))
 
-    best = best_of(sizes)
+    best = best_of(grid)
     half = step
     while half > 1:
         half = (half + 1) // 2
-        around = [t for t in (best - half, best, best + half) if 0 <= t < T]
-        for t in around:
-            size(t)
-        best = best_of(around)
+        around = [t for t in (best - half, best + half) if 0 <= t < T and t not in scores]
+        if around:
+            found = silhouette_medoid_scores([silhouette(t) for t in around], reference)
+            scores.update(zip(around, found, strict=True))
+        best = best_of([t for t in (best - half, best, best + half) if t in scores])
     log.info(
-        "source frame auto: frame %d (%d object pixels; %d of %d frames segmented in %.2f s)",
+        "source frame auto: frame %d (mean silhouette IoU with the other frames %.3f; %d of %d frames segmented "
+        "in %.2f s)",
         best,
-        sizes[best],
-        len(sizes),
+        scores[best],
+        len(silhouettes),
         T,
         time.perf_counter() - t0,
     )
     return best
+
+
+def silhouette_medoid_scores(candidates: list[np.ndarray], reference: list[np.ndarray]) -> np.ndarray:
+    """(C,) mean IoU of each candidate silhouette with the reference silhouettes, both centred (translation
+    does not count); a candidate's own entry among the references is left out. An empty silhouette scores −1.
+
+    candidates, reference : lists of (H, W) bool masks of one image size
+    """
+    A, own_a = _centred(candidates)
+    B, own_b = _centred(reference)
+    inter = A @ B.T
+    union = A.sum(axis=1)[:, None] + B.sum(axis=1)[None, :] - inter
+    iou = np.where(union > 0, inter / np.maximum(union, 1.0), 0.0)
+    same = np.array([[a is b for b in reference] for a in candidates], dtype=bool)
+    counted = (~same).sum(axis=1)
+    scores = np.where(same, 0.0, iou).sum(axis=1) / np.maximum(counted, 1)
+    return np.where(own_a, scores, -1.0)
+
+
+def _centred(masks: list[np.ndarray], max_pixels: int = 1 << 17) -> tuple[np.ndarray, np.ndarray]:
+    """Masks moved so their centroid is at the image centre (nothing wraps round), subsampled to at most
+    ``max_pixels`` each, as rows of a float32 matrix; and which masks are not empty."""
+    H, W = masks[0].shape
+    stride = max(int(np.ceil(np.sqrt(H * W / max_pixels))), 1)
+    h, w = -(-H // stride), -(-W // stride)
+    out = np.zeros((len(masks), h, w), dtype=np.float32)
+    nonempty = np.zeros(len(masks), dtype=bool)
+    for k, mask in enumerate(masks):
+        rows, cols = np.nonzero(mask[::stride, ::stride])
+        if rows.size == 0:
+            continue
+        nonempty[k] = True
+        r = rows + int(round(h / 2 - rows.mean()))
+        c = cols + int(round(w / 2 - cols.mean()))
+        keep = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+        out[k, r[keep], c[keep]] = 1.0
+    return out.reshape(len(masks), -1), nonempty
 
 
 def segment_tracked(
