@@ -112,6 +112,21 @@ def test_auto_source_frame_is_the_medoid_of_the_silhouettes_not_an_odd_first_fra
     assert out.track.source_frame == best and out.metrics["source_frame"] == best and out.metrics["source_frame_auto"]
 
 
+def test_auto_source_frame_keeps_frame_0_when_the_medoid_is_barely_better(monkeypatch):
+    """Frames all but alike (turned by 0.2° a frame): the medoid is a frame in the middle, but frame 0 scores
+    within ``AUTO_SOURCE_MARGIN`` of it and stays the source; with the margin at 0 the medoid is taken."""
+    import transfer4d.track.source as tt
+
+    capture, _ = _rigid_capture([0.0, 0.2, 0.4, 0.6, 0.8], [(0, 0, 0)] * 5)
+    masks = [segment_source(capture, TrackSettings(source_frame=t)).mask for t in range(5)]
+    scores = silhouette_medoid_scores(masks, masks)
+    best = int(np.argmax(scores))
+    assert best != 0 and scores[0] >= scores[best] - tt.AUTO_SOURCE_MARGIN
+    assert resolve_source_frame(capture, TrackSettings()) == 0
+    monkeypatch.setattr(tt, "AUTO_SOURCE_MARGIN", 0.0)
+    assert resolve_source_frame(capture, TrackSettings()) == best
+
+
 def test_medoid_scores_ignore_translation_and_leave_empty_frames_out():
     H, W = 60, 80
     rows, cols = np.mgrid[:H, :W]

@@ -107,7 +107,8 @@ def execute_run(
     "--source-frame",
     type=SOURCE_FRAME,
     default=None,
-    help="Frame that becomes the source mesh, or 'auto' (the default: the medoid of the silhouettes).",
+    help="Frame that becomes the source mesh, or 'auto' (the default: the medoid of the silhouettes, or frame 0 "
+    "if about as good).",
 )
 @click.option("--near", type=POSITIVE, default=None, help="Near depth limit (m) for segmentation.")
 @click.option("--far", type=POSITIVE, default=None, help="Far depth limit (m) for segmentation.")

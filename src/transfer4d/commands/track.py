@@ -93,7 +93,7 @@ def expert_options(func):
     default="auto",
     show_default=True,
     help="Frame that becomes the source mesh, or 'auto': the frame whose silhouette is most like the other "
-    "frames' (the medoid).",
+    "frames' (the medoid), or frame 0 where it is within 0.01 mean IoU of that.",
 )
 @click.option(
     "--near", "near_m", type=POSITIVE, default=None, help="Near depth limit (m) where there is no mask."

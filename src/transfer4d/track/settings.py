@@ -15,6 +15,7 @@ from transfer4d.track.solver import GNSettings
 
 __all__ = [
     "AUTO_SOURCE_GRID",
+    "AUTO_SOURCE_MARGIN",
     "TrackSettings",
     "distant_frame_settings",
     "large_motion_settings",
@@ -23,6 +24,8 @@ __all__ = [
 
 # ``source_frame="auto"``: at most this many frames are segmented on a regular grid (then refined)
 AUTO_SOURCE_GRID = 30
+# ``source_frame="auto"``: frame 0 stays the source unless the medoid's mean silhouette IoU beats its by this much
+AUTO_SOURCE_MARGIN = 0.01
 
 
 @dataclass(frozen=True)
@@ -30,8 +33,8 @@ class TrackSettings:
     """Options of the track stage (metres, pixels).
 
     source_frame      : index of the frame whose depth becomes the source mesh, or "auto" (the default): the
-                        frame whose object silhouette is most like those of the other frames, the medoid (see
-                        ``resolve_source_frame``)
+                        frame whose object silhouette is most like those of the other frames, the medoid, or
+                        frame 0 where it is about as good (see ``resolve_source_frame``)
     near_m, far_m     : depth range for frames without a mask (None: auto from the source frame)
     remove_planes     : frames without a mask: the floor and the walls are found (RANSAC on the background
                         depth) and are not object (``track.scene``)

@@ -22,7 +22,7 @@ from transfer4d.track.segment import (
     segment_frame,
     select_object,
 )
-from transfer4d.track.settings import AUTO_SOURCE_GRID, TrackSettings
+from transfer4d.track.settings import AUTO_SOURCE_GRID, AUTO_SOURCE_MARGIN, TrackSettings
 
 log = logging.getLogger(__name__)
 
@@ -122,24 +122,32 @@ def segment_sequence(
 
 
 def resolve_source_frame(capture: Capture, settings: TrackSettings, scene: SceneModel | None = None) -> int:
-    """The source frame of ``settings``: its index, or for ``"auto"`` the medoid of the object's silhouettes.
+    """The source frame of ``settings``: its index, or for ``"auto"`` the medoid of the object's silhouettes,
+    unless frame 0 is about as good.
 
     The medoid is the frame whose silhouette, moved so that its centroid is at the image centre, overlaps those
     of the other frames most (mean IoU, ``silhouette_medoid_scores``): the pose nearest to every other pose, so
     that each frame's fit starts from a shape like its own. A first frame in an odd pose (a head turned aside
     before eleven frames facing the camera, a walk into view) would otherwise be the model every frame is
-    fitted from: on the real suite the medoid took the median tracking error from 0.0107 to 0.0047 at the
-    file's rate and from 0.0240 to 0.0081 with every second frame dropped, and did better on all 24 rows
-    than the largest silhouette (0.0087 / 0.0136; docs/benchmarks.md). Silhouettes are not rescaled: a frame
-    where the object is small (far) is also a poorer source.
+    fitted from: on the real suite with colour the medoid took the median tracking error from 0.0107 to 0.0062
+    at the file's rate and from 0.0240 to 0.0082 with every second frame dropped (the largest silhouette, tried
+    first, did worse; docs/benchmarks.md). Silhouettes are not rescaled: a frame where the object is small (far)
+    is also a poorer source.
+
+    Frame 0 is kept unless the medoid's score beats frame 0's by ``AUTO_SOURCE_MARGIN`` (0.01 mean IoU; the
+    real suite's medoids beat frame 0 by 0.025–0.38). In a steady walk or nod every frame scores within 0.01 and
+    the medoid is a matter of noise, and it may be a poorer model than the first (the 120-frame synthetic bear
+    walk from its medoid, frame 55: track_err_rel 0.0146 against 0.0041 from frame 0, the error in the legs).
+    Frame 0 is also the pose a user starts in, which the transfer maps onto the target's own.
 
     Silhouettes are ``segment_source`` with that frame as the source (its mask where the capture has one, else
     the object found in the scene; ~55 ms a frame at 640×576, after the scene's 0.6 s). With more than
-    ``AUTO_SOURCE_GRID`` frames only a regular grid of at most that many is segmented and compared, then the
-    frames half a grid step either side of the best are tried against the grid's silhouettes, then a quarter,
-    … down to 1 (≤ 30 + 2·log2(T / 30) frames segmented). Ties go to the earliest frame; a frame that cannot be
-    segmented (no depth) counts as empty and is never chosen over one that can. With ``settings.pick`` the
-    source frame is 0: the pixel was read off that frame, and under it in another frame may lie something else.
+    ``AUTO_SOURCE_GRID`` frames only a regular grid of at most that many (frame 0 among them) is segmented and
+    compared, then the frames half a grid step either side of the best are tried against the grid's
+    silhouettes, then a quarter, … down to 1 (≤ 30 + 2·log2(T / 30) frames segmented). Ties go to the earliest
+    frame; a frame that cannot be segmented (no depth) counts as empty and is never chosen over one that can.
+    With ``settings.pick`` the source frame is 0: the pixel was read off that frame, and under it in another
+    frame may lie something else.
 
     returns : int in [0, T)
     """
@@ -181,11 +189,16 @@ def resolve_source_frame(capture: Capture, settings: TrackSettings, scene: Scene
             found = silhouette_medoid_scores([silhouette(t) for t in around], reference)
             scores.update(zip(around, found, strict=True))
         best = best_of([t for t in (best - half, best, best + half) if t in scores])
+    medoid = best
+    if scores[0] >= scores[medoid] - AUTO_SOURCE_MARGIN:
+        best = 0  # all but alike: the first frame, not a noisy pick among near-equals
     log.info(
-        "source frame auto: frame %d (mean silhouette IoU with the other frames %.3f; %d of %d frames segmented "
-        "in %.2f s)",
+        "source frame auto: frame %d (mean silhouette IoU with the other frames %.3f; medoid frame %d at %.3f; "
+        "%d of %d frames segmented in %.2f s)",
         best,
         scores[best],
+        medoid,
+        scores[medoid],
         len(silhouettes),
         T,
         time.perf_counter() - t0,
