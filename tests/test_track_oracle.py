@@ -203,6 +203,17 @@ def test_cli_track_reports_errors_and_oracle_with_auto_source(capture_dir, tmp_p
     assert m2["frames"] == 2 and m2["source_frame_auto"] is False and len(m2["track_err_per_frame_m"]) == 2
 
 
+def test_cli_track_builds_the_scene_once(capture_dir, tmp_path, monkeypatch):
+    """A capture without masks: choosing the source frame and tracking share one scene model (0.7 s at 640×576)."""
+    import transfer4d.track.source as tt
+
+    calls = []
+    real = tt.build_scene
+    monkeypatch.setattr(tt, "build_scene", lambda *a, **k: calls.append(1) or real(*a, **k))
+    assert main(["track", str(capture_dir), "-o", str(tmp_path / "out"), "--iterations", "2"]) == 0
+    assert len(calls) == 1
+
+
 @pytest.mark.parametrize(
     ("value", "message"), [("foo", "'auto'"), ("-1", "≥ 0"), ("7", "out of range"), ("2.5", "'auto'")]
 )

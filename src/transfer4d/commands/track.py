@@ -215,6 +215,7 @@ def command(
     from transfer4d.io.capture import read_capture, states_frame_rate
     from transfer4d.io.ground_truth import find_ground_truth
     from transfer4d.track.flow import FlowSettings
+    from transfer4d.track.source import scene_of
     from transfer4d.track.track import TrackSettings, resolve_source_frame, run_track, save_track
 
     auto_source = source_frame == "auto"
@@ -245,7 +246,8 @@ def command(
     if overrides:
         settings = replace(settings, **{solver: replace(getattr(settings, solver), **overrides)})
     select_s = time.perf_counter()
-    settings = replace(settings, source_frame=resolve_source_frame(capture, settings))  # checks the range
+    scene = scene_of(capture, settings)  # built once: the source frame's choice and the tracking share it
+    settings = replace(settings, source_frame=resolve_source_frame(capture, settings, scene))  # checks the range
     select_s = time.perf_counter() - select_s
     # the error metrics need the per-pixel truth of the source frame only (read just that frame of it), and with
     # fusion that of the frames the model grows in, which are not known yet: all of it
@@ -257,7 +259,7 @@ def command(
     if gt is not None and max_frames is not None:
         gt = _first_gt_frames(gt, capture.num_frames)
     with progress_bar("track") as progress:
-        result = run_track(capture, settings=settings, progress=progress, gt=gt)
+        result = run_track(capture, settings=settings, progress=progress, gt=gt, scene=scene)
     if auto_source:  # resolved above (the ground truth is read for that frame only)
         result.metrics.update(source_frame_auto=True, source_frame_select_s=float(select_s))
     save_track(out / "track.npz", result.track, graph=result.graph)

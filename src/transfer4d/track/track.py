@@ -34,6 +34,7 @@ from transfer4d.track.evaluate import (
 from transfer4d.track.flow import FlowSettings, confirmed_matches, flow_matches, frame_image, model_image, vertex_grey
 from transfer4d.track.frame_fit import FrameFitter, predict_constant_velocity
 from transfer4d.track.fusion import Model, extend_motion, grow_model
+from transfer4d.track.scene import SceneModel
 from transfer4d.track.settings import TrackSettings
 from transfer4d.track.source import resolve_source_frame, scene_of, segment_source, segment_tracked
 from transfer4d.track.target import TargetFrame
@@ -91,6 +92,7 @@ def run_track(
     settings: TrackSettings = TrackSettings(),
     progress: Callable[[int, int], None] | None = None,
     gt: GroundTruth | None = None,
+    scene: SceneModel | None | str = "build",
 ) -> TrackOutput:
     """Track the source mesh through the capture (see the module docstring).
 
@@ -98,12 +100,14 @@ def run_track(
     settings : TrackSettings
     progress : (done, total) callback, once per frame
     gt       : ground truth of a synthetic capture (adds track_err_* to the metrics)
+    scene    : ``scene_of(capture, settings)`` where the caller has built it already (0.7 s at 640×576: `t4d
+               track` needs the source frame before this, to read that frame's truth alone); "build": built here
     returns  : TrackOutput
     """
     T = capture.num_frames
     auto_source = settings.source_frame == "auto"
     t_select = time.perf_counter()
-    scene = scene_of(capture, settings)
+    scene = scene_of(capture, settings) if isinstance(scene, str) else scene
     settings = replace(settings, source_frame=resolve_source_frame(capture, settings, scene))  # checks the range
     select_seconds = time.perf_counter() - t_select
     s = settings.source_frame
