@@ -213,7 +213,7 @@ def silhouette_medoid_scores(candidates: list[np.ndarray], reference: list[np.nd
     candidates, reference : lists of (H, W) bool masks of one image size
     """
     A, own_a = _centred(candidates)
-    B, own_b = _centred(reference)
+    B, _ = _centred(reference)
     inter = A @ B.T
     union = A.sum(axis=1)[:, None] + B.sum(axis=1)[None, :] - inter
     iou = np.where(union > 0, inter / np.maximum(union, 1.0), 0.0)
