@@ -147,3 +147,22 @@ def test_bad_output_suffix_and_broken_mesh(capture_dir, capsys):
     )
     err = capsys.readouterr().err
     assert rc == 2 and "sheet.obj" in err and "no inside" in err
+
+
+def test_rest_frame_option(capture_dir, capsys):
+    """--rest-frame N re-bases the motion at N: the self target is the capture's mesh at N, reproduced there;
+    --source-frame N is its old spelling; a frame outside the motion is a one-line error."""
+    base = ["transfer", str(capture_dir / "out_rest"), "--from-gt", str(capture_dir / "cap"), "--target", "gt",
+            "-o", str(capture_dir / "rest.glb"), "--no-bvh"]  # fmt: skip
+    for extra, frame in ((["--rest-frame", "3"], 3), (["--source-frame", "2"], 2), ([], None)):
+        assert main([*base, *extra]) == 0
+        m = json.loads((capture_dir / "out_rest" / "transfer_metrics.json").read_text())
+        assert m["source_frame"] == 0 and m["lpe_rel"] < 0.01 and m["target"] == "gt (rest frame)"
+        assert m["rest_frame"] == (0 if frame is None else frame)  # auto with --from-gt: the truth's rest pose
+    capsys.readouterr()
+    for extra, message in ((["--rest-frame", "6"], "--rest-frame 6 outside 0..5"),
+                           (["--rest-frame", "first"], "auto, source or a frame number"),
+                           (["--rest-frame", "1", "--source-frame", "2"], "old name of --rest-frame")):  # fmt: skip
+        assert main([*base, *extra]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1

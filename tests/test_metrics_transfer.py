@@ -106,7 +106,8 @@ def test_transfer_metrics_record_round_trips_and_names_the_file_when_malformed(t
         joints_embedded_pct=75.0, seconds={"embed": 1.5, "weights": 0.5},
         plausibility=stretch_metrics(d, np.argmax(W, axis=1), ("root", "mid", "tip")),
         ground_truth=GroundTruthComparison.of(gt + 0.01, gt, None), peak_rss_mb=200.0, target="bar",
-        result="out/result.glb", fps=30.0, source_frame=0, joints=3, frames=2, retarget="delta", report={"a": 1},
+        result="out/result.glb", fps=30.0, source_frame=4, rest_frame=0, joints=3, frames=2, retarget="delta",
+        report={"a": 1},
     )  # fmt: skip
     data = record.to_json()
     # the file's flat layout: stretch and ground-truth keys at the top, as the bench, batch and viewer read them
@@ -117,6 +118,9 @@ def test_transfer_metrics_record_round_trips_and_names_the_file_when_malformed(t
     without_truth = TransferMetrics(**{**record.__dict__, "ground_truth": None})
     assert "re_rel" not in without_truth.to_json()
     assert TransferMetrics.from_json(without_truth.to_json()).ground_truth is None
+    # a file written before --rest-frame: the rest was the source frame
+    older = {k: v for k, v in data.items() if k != "rest_frame"}
+    assert TransferMetrics.from_json(older).rest_frame == 4
     for broken, message in (({**data, "fps": "fast"}, "'fps' is 'fast', not float"),
                             ({k: v for k, v in data.items() if k != "joints"}, "no 'joints'"),
                             ([1, 2], "not a JSON object")):  # fmt: skip

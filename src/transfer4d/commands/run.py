@@ -27,6 +27,7 @@ SHORTCUTS = {
     "rotate": "transfer",
     "up": "transfer",
     "keep_largest": "transfer",
+    "rest_frame": "transfer",
 }
 
 
@@ -143,6 +144,12 @@ def execute_run(
     "keep_largest",
     default=None,
     help="Keep only the target's largest connected piece, or all of them (default).",
+)
+@click.option(
+    "--rest-frame",
+    default=None,
+    help="Frame of the motion that the target's bind pose stands for: auto (the default: the pose nearest on "
+    "average to every other), source (the track's source frame) or a frame number.",
 )
 @click.option("--no-viewer", is_flag=True, help="Do not write OUT/index.html.")
 def command(capture, target, out, config_file, from_stage, no_viewer, **shortcuts) -> None:

@@ -1,8 +1,9 @@
 """``t4d transfer OUT --target MESH -o RESULT.glb``: the captured motion on any mesh.
 
 Source: ``OUT/skeleton.npz`` (from ``t4d skeleton``), or with ``--from-gt CAPTURE`` the synthetic capture's
-ground-truth skeleton and motion (re-based to ``--source-frame``). Target: a mesh file (OBJ, PLY, OFF, STL,
-GLB/GLTF), or ``gt`` = the capture's own complete ground-truth mesh at the source frame (self-transfer).
+ground-truth skeleton and motion. Either is re-based to ``--rest-frame`` (default ``auto``: the pose medoid,
+``transfer.rest_frame``), the frame the target's bind pose stands for. Target: a mesh file (OBJ, PLY, OFF, STL,
+GLB/GLTF), or ``gt`` = the capture's own complete ground-truth mesh at the rest frame (self-transfer).
 A ``gt.npz`` beside a target mesh file (``t4d synth --target-of``) is its ground-truth animation: metrics
 compare against it. Writes RESULT.glb, RESULT.bvh (unless ``--no-bvh``), ``--mesh-sequence DIR`` (one mesh per
 frame) and ``OUT/transfer_metrics.json``.
@@ -36,9 +37,10 @@ def _target_up(up: str | None, target: str, rotate: str | None):
     return None if target == "gt" or rotate else axis
 
 
-def _source_skeleton(out: Path, from_gt: Path | None, source_frame: int | None):
-    """(MotionSkeleton, source frame index, capture path or None, GroundTruth of the capture or None, frames per
-    second: the ground truth's, else the track's (``track.npz`` since 0.3.0), else 30)."""
+def _source_skeleton(out: Path, from_gt: Path | None):
+    """(MotionSkeleton, its own rest frame (the track's source frame; 0 for the ground truth), capture path or
+    None, GroundTruth of the capture or None, frames per second: the ground truth's, else the track's
+    (``track.npz`` since 0.3.0), else 30)."""
     from transfer4d.io.ground_truth import find_ground_truth, motion_skeleton_from_gt
 
     # transfer uses the GT meshes and skeleton, never the per-pixel truth: skip reading it (pixel_frames=[])
@@ -48,33 +50,44 @@ def _source_skeleton(out: Path, from_gt: Path | None, source_frame: int | None):
             raise InputError(
                 f"{from_gt}: no gt.npz beside the capture; --from-gt needs a `t4d synth` capture"
             )
-        frame = 0 if source_frame is None else source_frame
-        if not 0 <= frame < gt.num_frames:
-            raise InputError(f"--source-frame {frame} outside 0..{gt.num_frames - 1}")
         fps = float(gt.metadata.get("fps", 30.0))
-        return motion_skeleton_from_gt(gt, rest_frame=frame), frame, Path(from_gt), gt, fps
+        return motion_skeleton_from_gt(gt, rest_frame=0), 0, Path(from_gt), gt, fps
     path = out / "skeleton.npz"
     if not path.is_file():
         raise InputError(f"{path}: not found; run `t4d skeleton` first or pass --from-gt CAPTURE")
     from transfer4d.skeleton.skeleton import load_motion_skeleton
 
     skeleton = load_motion_skeleton(path)
-    frame, fps = source_frame, 30.0
+    frame, fps = 0, 30.0
     if (out / "track.npz").is_file():
         from transfer4d.track.track import read_track_timing
 
-        stored_frame, fps = read_track_timing(out / "track.npz")
-        frame = stored_frame if frame is None else frame
-    frame = 0 if frame is None else frame
+        frame, fps = read_track_timing(out / "track.npz")
     try:
         capture = recorded_capture_path(out)
     except ArtefactError:
         capture = None
     gt = find_ground_truth(capture, pixel_frames=[]) if capture is not None and capture.exists() else None
-    return skeleton, frame, capture, gt, fps
+    return skeleton, int(frame), capture, gt, fps
 
 
-def _target(spec: str, capture_gt, source_frame: int):
+def _rest_frame(skeleton, own_rest_frame: int, rest_frame: str | None, source_frame: int | None, from_gt: bool):
+    """(the skeleton re-based to the transfer's rest frame, that frame); ``--source-frame N`` is the old spelling
+    of ``--rest-frame N``. ``auto`` with ``--from-gt`` is the ground truth's own rest pose (frame 0 of a `t4d
+    synth` capture, whose motions start from rest): the pose medoid is a guess at it, not needed there."""
+    from transfer4d.transfer.rest_frame import rebased, resolve_rest_frame
+
+    if source_frame is not None:
+        if rest_frame not in (None, "auto", str(source_frame)):
+            raise InputError("--source-frame is the old name of --rest-frame: give one of them")
+        rest_frame = str(source_frame)
+    if from_gt and rest_frame in (None, "auto"):
+        rest_frame = "source"
+    frame = resolve_rest_frame(rest_frame, skeleton, own_rest_frame)
+    return (skeleton if frame == own_rest_frame else rebased(skeleton, frame)), frame
+
+
+def _target(spec: str, capture_gt, rest_frame: int):
     """(vertices, faces, name, ground-truth vertices (T, V, 3) in file order or None, protocol)."""
     from transfer4d.io.ground_truth import load_ground_truth
     from transfer4d.io.mesh_io import read_mesh
@@ -86,9 +99,9 @@ def _target(spec: str, capture_gt, source_frame: int):
                 "folder made from a `t4d synth` capture)"
             )
         return (
-            capture_gt.vertices[source_frame],
+            capture_gt.vertices[rest_frame],
             capture_gt.faces,
-            "gt (source frame)",
+            "gt (rest frame)",
             capture_gt.vertices,
             "self",
         )
@@ -134,11 +147,14 @@ def _target(spec: str, capture_gt, source_frame: int):
     help="Use this synthetic capture's ground-truth skeleton and motion instead of OUT/skeleton.npz.",
 )
 @click.option(
-    "--source-frame",
-    type=int,
-    default=None,
-    help="Frame that is the rest pose (default: the track's source frame, or 0 with --from-gt).",
+    "--rest-frame",
+    default="auto",
+    show_default=True,
+    help="Frame of the motion that the target's bind pose stands for: auto (the pose nearest on average to "
+    "every other, e.g. a gait's mid-stance; with --from-gt the ground truth's rest pose), source (the track's "
+    "source frame), or a frame number.",
 )
+@click.option("--source-frame", type=int, default=None, hidden=True, help="Old name of --rest-frame N.")
 @click.option("--bvh/--no-bvh", default=True, show_default=True, help="Also write RESULT.bvh.")
 @click.option(
     "--mesh-sequence",
@@ -193,6 +209,7 @@ def command(
     target: str,
     output: Path,
     from_gt: Path | None,
+    rest_frame: str,
     source_frame: int | None,
     bvh: bool,
     mesh_sequence: Path | None,
@@ -235,7 +252,8 @@ def command(
         in_place=target == "gt",  # the capture's own mesh is in the source frame already, in metres
     )
     prepare_out(out)
-    skeleton, frame, capture, capture_gt, stored_fps = _source_skeleton(out, from_gt, source_frame)
+    skeleton, own_rest, capture, capture_gt, stored_fps = _source_skeleton(out, from_gt)
+    skeleton, frame = _rest_frame(skeleton, own_rest, rest_frame, source_frame, from_gt is not None)
     if from_gt is not None and not (out / "capture.json").is_file():
         record_capture_path(out, from_gt)
     vertices, faces, name, gt_vertices, protocol = _target(target, capture_gt, frame)
@@ -277,7 +295,8 @@ def command(
         target=name,
         result=str(output),
         fps=float(fps),
-        source_frame=int(frame),
+        source_frame=int(own_rest),
+        rest_frame=int(frame),
         joints=len(skeleton.joint_names),
         frames=int(result.vertices.shape[0]),
         retarget=retarget,

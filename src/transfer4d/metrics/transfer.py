@@ -240,8 +240,9 @@ class TransferMetrics:
     ground_truth : ``GroundTruthComparison``, or None without ground truth
     peak_rss_mb  : the process's peak memory
     target, result : the target's name and the written file
-    fps, source_frame, joints, frames, retarget : the animation written (frames per second, the source's rest
-                   frame, the motion skeleton's joints, frames, the retargeting mode)
+    fps, source_frame, rest_frame, joints, frames, retarget : the animation written (frames per second, the
+                   skeleton's own rest frame (the track's source frame), the frame the target's bind pose stands
+                   for (``--rest-frame``), the motion skeleton's joints, frames, the retargeting mode)
     report       : the steps' own reports (target preparation, alignment, embedding, weights)
     """
 
@@ -254,6 +255,7 @@ class TransferMetrics:
     result: str
     fps: float
     source_frame: int
+    rest_frame: int
     joints: int
     frames: int
     retarget: str
@@ -276,6 +278,8 @@ class TransferMetrics:
         a missing or mistyped key is an ``ArtefactError`` naming ``source``."""
         if not isinstance(data, dict):
             raise ArtefactError(f"{source}: not a JSON object")
+        if "rest_frame" not in data and "source_frame" in data:  # written before 0.4: the rest was the source frame
+            data = {**data, "rest_frame": data["source_frame"]}
 
         def pick(kinds: dict) -> dict:
             values = {}
@@ -308,7 +312,8 @@ _GT_KINDS = {
 }  # fmt: skip
 _TOP_KINDS = {
     "joints_embedded_pct": float, "seconds": dict, "peak_rss_mb": float, "target": str, "result": str,
-    "fps": float, "source_frame": int, "joints": int, "frames": int, "retarget": str, "report": dict,
+    "fps": float, "source_frame": int, "rest_frame": int, "joints": int, "frames": int, "retarget": str,
+    "report": dict,
 }  # fmt: skip
 
 
