@@ -1,6 +1,7 @@
 """Render frames of a run's animated target, shaded by edge stretch, to look at the result (not just numbers).
 
     .venv/bin/python benchmarks/render_transfer.py OUT --target MESH -o PNG [--frames 0,12,24] [--up +y|any] [--joints]
+        [--rest-frame auto|source|N]
 
 Re-runs the transfer of ``OUT/skeleton.npz`` onto MESH in-process (the same ``transfer`` call as ``t4d
 transfer``) and draws, per chosen frame (default: first, worst-stretch, last), the animated target seen from the
@@ -68,19 +69,30 @@ def _draw_joints(draw, motion, shift: np.ndarray, frames: list[int], K: np.ndarr
             draw.text((uv[j, 0] + 2, uv[j, 1] - 5), name.replace("joint_", ""), fill=(0, 0, 120))
 
 
+def _skeleton_at_rest_frame(out: Path, rest_frame: str):
+    """OUT's skeleton re-based to ``rest_frame`` as ``t4d transfer --rest-frame`` does, and that frame."""
+    from transfer4d.skeleton.skeleton import load_motion_skeleton
+    from transfer4d.track.track import read_track_timing
+    from transfer4d.transfer.rest_frame import rebased, resolve_rest_frame
+
+    skeleton = load_motion_skeleton(out / "skeleton.npz")
+    own = read_track_timing(out / "track.npz")[0] if (out / "track.npz").is_file() else 0
+    frame = resolve_rest_frame(rest_frame, skeleton, own)
+    return (skeleton if frame == own else rebased(skeleton, frame)), frame
+
+
 def render(
     out: Path, target: Path, png: Path, *, frames=None, retarget: str = "delta", up: str | None = None,
-    joints: bool = False,
+    joints: bool = False, rest_frame: str = "auto",
 ) -> dict:
     from PIL import Image, ImageDraw
 
     from transfer4d.io.mesh_io import read_mesh
     from transfer4d.metrics.transfer import edge_stretch
-    from transfer4d.skeleton.skeleton import load_motion_skeleton
     from transfer4d.transfer.prepare import parse_axis
     from transfer4d.transfer.transfer import TransferSettings, transfer
 
-    skeleton = load_motion_skeleton(out / "skeleton.npz")
+    skeleton, rest_index = _skeleton_at_rest_frame(out, rest_frame)
     V0, F0 = read_mesh(target)
     settings = TransferSettings(retarget=retarget, up=parse_axis(up) if up and up != "any" else None)
     r = transfer(skeleton, V0, F0, settings=settings, name=str(target))
@@ -111,12 +123,16 @@ def render(
     draw.text(
         (6, 2 * H - 16),
         f"{target.name} driven by {out.name}/skeleton.npz ({len(skeleton.joint_names)} joints, "
-        f"{r.embedding.joints_embedded_pct:.0f}% embedded, {retarget}); bottom: turned 90 deg",
+        f"{r.embedding.joints_embedded_pct:.0f}% embedded, {retarget}, rest frame {rest_index}); "
+        "bottom: turned 90 deg",
         fill=(0, 0, 0),
     )
     png.parent.mkdir(parents=True, exist_ok=True)
     canvas.save(png)
-    return {"frames": frames, "stretch_p99_worst": stretch.p99_worst, "png": str(png)}
+    return {
+        "frames": frames, "rest_frame": rest_index, "stretch_p99_worst": stretch.p99_worst,
+        "stretch_p99_rest": round(float(stretch.p99_per_frame[rest_index]), 6), "png": str(png),
+    }  # fmt: skip
 
 
 def main() -> None:
@@ -129,10 +145,12 @@ def main() -> None:
     parser.add_argument("--retarget", choices=["delta", "absolute"], default="delta")
     # the same default as `t4d transfer --up`: a render must show what the run made (a free search can differ)
     parser.add_argument("--up", default="+y", help="the target file's up axis, as for t4d transfer --up; 'any'")
+    parser.add_argument("--rest-frame", default="auto", help="as for t4d transfer --rest-frame")
     args = parser.parse_args()
     frames = [int(x) for x in args.frames.split(",")] if args.frames else None
     result = render(
-        args.out, args.target, args.png, frames=frames, retarget=args.retarget, up=args.up, joints=args.joints
+        args.out, args.target, args.png, frames=frames, retarget=args.retarget, up=args.up, joints=args.joints,
+        rest_frame=args.rest_frame,
     )
     print(result)
 

@@ -48,3 +48,30 @@ def test_pinocchio_benchmark_skips_without_the_peer(tmp_path):
         timeout=120, check=False, env=env,
     )  # fmt: skip
     assert proc.returncode == 0 and "skipped: the Pinocchio peer needs" in proc.stderr, proc.stderr[-2000:]
+
+
+def test_render_transfer_draws_a_rest_frame_it_names(tmp_path):
+    """benchmarks/render_transfer.py re-runs the transfer as `t4d transfer` does, rest frame included."""
+    import numpy as np
+    import trimesh
+
+    from transfer4d.artefacts import save_npz
+    from transfer4d.io.ground_truth import motion_skeleton_from_gt
+    from transfer4d.skeleton.skeleton import SKELETON_KEYS
+    from transfer4d.synth.capture import make_synthetic_capture
+
+    _, gt = make_synthetic_capture(family="quadruped", motion="walk", frames=4, vertices=2500, image_size=(72, 80))
+    skeleton = motion_skeleton_from_gt(gt, rest_frame=2)  # as if tracked from frame 2 (no track.npz: own rest 0)
+    save_npz(tmp_path / "skeleton.npz", {**{k: getattr(skeleton, k) for k in SKELETON_KEYS},
+                                          "joint_names": np.asarray(skeleton.joint_names)})  # fmt: skip
+    trimesh.Trimesh(gt.vertices[2], gt.faces, process=False).export(tmp_path / "target.obj")
+    png = tmp_path / "r.png"
+    proc = subprocess.run(
+        [sys.executable, str(BENCHMARKS / "render_transfer.py"), str(tmp_path), "--target",
+         str(tmp_path / "target.obj"), "-o", str(png), "--frames", "0,3", "--rest-frame", "2"],
+        capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert png.stat().st_size > 1000 and "'frames': [0, 3]" in proc.stdout and "'rest_frame': 2" in proc.stdout
+    # the target is the mesh at frame 2, so at its rest frame the animated target is its bind pose
+    assert "'stretch_p99_rest': 1.0" in proc.stdout
