@@ -24,7 +24,8 @@ from pathlib import Path
 
 from transfer4d.bench.suites import shared_data_dir
 
-PEER_TIMEOUT_S = 600
+PEER_TIMEOUT_S = 600  # building it
+PEER_RUN_TIMEOUT_S = 120  # one mesh: ≤ 13 s on the real targets
 
 
 def build_peer() -> Path | None:
@@ -49,10 +50,13 @@ def run_peer(binary: Path, mesh: Path) -> dict:
     """Wall time and joints of ``AttachWeights MESH -skel quad -fit`` (in a scratch folder)."""
     with tempfile.TemporaryDirectory() as work:
         t = time.perf_counter()
-        proc = subprocess.run(
-            [str(binary), str(mesh.resolve()), "-skel", "quad", "-fit"], cwd=work, capture_output=True, text=True,
-            timeout=PEER_TIMEOUT_S,
-        )  # fmt: skip
+        try:
+            proc = subprocess.run(
+                [str(binary), str(mesh.resolve()), "-skel", "quad", "-fit"], cwd=work, capture_output=True,
+                text=True, timeout=PEER_RUN_TIMEOUT_S,
+            )  # fmt: skip
+        except subprocess.TimeoutExpired:  # it hangs now and then on the wolf, which it cannot read
+            return {"peer_s": time.perf_counter() - t, "peer_ok": False, "peer_joints": 0}
         seconds = time.perf_counter() - t
         skeleton = Path(work) / "skeleton.out"
         ok = proc.returncode == 0 and skeleton.is_file() and (Path(work) / "attachment.out").is_file()
@@ -63,11 +67,11 @@ def run_peer(binary: Path, mesh: Path) -> dict:
 def run_ours(run_dir: Path, mesh: Path) -> dict:
     """Prepare + embed + weights seconds of our transfer of ``RUN_DIR/skeleton.npz`` onto ``mesh``."""
     from transfer4d.io.mesh_io import read_mesh
-    from transfer4d.skeleton import load_motion_skeleton
     from transfer4d.transfer.prepare import parse_axis
+    from transfer4d.transfer.rest_frame import load_skeleton_at_rest_frame
     from transfer4d.transfer.transfer import TransferSettings, transfer
 
-    skeleton = load_motion_skeleton(run_dir / "skeleton.npz")
+    skeleton, _ = load_skeleton_at_rest_frame(run_dir)  # at the rest frame `t4d transfer` takes by default
     vertices, faces = read_mesh(mesh)
     t = time.perf_counter()
     result = transfer(skeleton, vertices, faces, settings=TransferSettings(up=parse_axis("+y")))  # as `t4d transfer`

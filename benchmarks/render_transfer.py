@@ -69,18 +69,6 @@ def _draw_joints(draw, motion, shift: np.ndarray, frames: list[int], K: np.ndarr
             draw.text((uv[j, 0] + 2, uv[j, 1] - 5), name.replace("joint_", ""), fill=(0, 0, 120))
 
 
-def _skeleton_at_rest_frame(out: Path, rest_frame: str):
-    """OUT's skeleton re-based to ``rest_frame`` as ``t4d transfer --rest-frame`` does, and that frame."""
-    from transfer4d.skeleton.skeleton import load_motion_skeleton
-    from transfer4d.track.track import read_track_timing
-    from transfer4d.transfer.rest_frame import rebased, resolve_rest_frame
-
-    skeleton = load_motion_skeleton(out / "skeleton.npz")
-    own = read_track_timing(out / "track.npz")[0] if (out / "track.npz").is_file() else 0
-    frame = resolve_rest_frame(rest_frame, skeleton, own)
-    return (skeleton if frame == own else rebased(skeleton, frame)), frame
-
-
 def render(
     out: Path, target: Path, png: Path, *, frames=None, retarget: str = "delta", up: str | None = None,
     joints: bool = False, rest_frame: str = "auto",
@@ -90,9 +78,10 @@ def render(
     from transfer4d.io.mesh_io import read_mesh
     from transfer4d.metrics.transfer import edge_stretch
     from transfer4d.transfer.prepare import parse_axis
+    from transfer4d.transfer.rest_frame import load_skeleton_at_rest_frame
     from transfer4d.transfer.transfer import TransferSettings, transfer
 
-    skeleton, rest_index = _skeleton_at_rest_frame(out, rest_frame)
+    skeleton, rest_index = load_skeleton_at_rest_frame(out, rest_frame)
     V0, F0 = read_mesh(target)
     settings = TransferSettings(retarget=retarget, up=parse_axis(up) if up and up != "any" else None)
     r = transfer(skeleton, V0, F0, settings=settings, name=str(target))

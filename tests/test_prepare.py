@@ -181,3 +181,48 @@ def test_the_command_reads_the_target_up_as_plus_y_unless_told():
     assert _target_up(None, "gt", None) is None and _target_up(None, "wolf.obj", "x90") is None
     with pytest.raises(InputError, match="--up"):
         _target_up("sideways", "gt", None)
+
+
+def _bone_samples_by_loop(P, parents, step):
+    """The bone-by-bone definition ``bone_samples`` vectorises (its former body)."""
+    pts, owner, frac = [P], [np.arange(P.shape[0])], [np.ones(P.shape[0])]
+    for c in range(1, P.shape[0]):
+        p = parents[c]
+        k = max(int(np.ceil(np.linalg.norm(P[c] - P[p]) / step)), 1)
+        f = (np.arange(1, k) / k) if k > 1 else np.zeros(0)
+        pts.append(P[p] + f[:, None] * (P[c] - P[p]))
+        owner.append(np.full(f.shape[0], c))
+        frac.append(f)
+    return np.vstack(pts), np.concatenate(owner), np.concatenate(frac)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_bone_samples_match_the_bone_by_bone_definition(seed):
+    from transfer4d.transfer.prepare import bone_samples
+
+    rng = np.random.default_rng(seed)
+    J = int(rng.integers(1, 60))
+    parents = np.array([-1] + [int(rng.integers(0, j)) for j in range(1, J)])
+    P = rng.normal(size=(J, 3))
+    if J > 2:
+        P[2] = P[parents[2]]  # a zero-length bone gets no samples
+    step = float(rng.uniform(0.01, 0.6))
+    for got, want in zip(bone_samples(P, parents, step=step), _bone_samples_by_loop(P, parents, step), strict=True):
+        assert np.array_equal(got, want)
+
+
+def test_inside_caches_the_hierarchy_per_mesh_content():
+    """The winding-number hierarchy is reused for the same mesh, never for another one with the same shapes."""
+    from transfer4d.transfer import medial
+
+    V, F = tube_mesh(length=1.0, radius=0.1, max_edge=0.1)
+    q = np.array([[0.0, 0.0, 0.5], [0.0, 0.3, 0.5]])
+    medial._WINDING_CACHE.clear()
+    first = inside(V, F, q)
+    assert first.tolist() == [True, False] and len(medial._WINDING_CACHE) == 1
+    assert inside(V.copy(), F, q).tolist() == first.tolist() and len(medial._WINDING_CACHE) == 1
+    moved = V + [0.0, 0.3, 0.0]  # same shapes, other content: its own hierarchy
+    assert inside(moved, F, q).tolist() == [False, True] and len(medial._WINDING_CACHE) == 2
+    for shift in range(medial._WINDING_CACHE_SIZE + 2):
+        inside(V + shift, F, q)
+    assert len(medial._WINDING_CACHE) == medial._WINDING_CACHE_SIZE

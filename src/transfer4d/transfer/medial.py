@@ -5,12 +5,44 @@ Everything here works on a cleaned, outward-oriented mesh (see ``prepare.py``).
 
 from __future__ import annotations
 
+import functools
 import logging
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
 
 log = logging.getLogger(__name__)
+
+
+# Winding-number hierarchies of the last few meshes, by content: the embedding tests points against the same
+# target (one per orientation candidate) ~50 times, and building the hierarchy is most of a small query's cost
+# (15 of 16 ms for 300 points on a 7k-vertex cat).
+_WINDING_CACHE: OrderedDict = OrderedDict()
+_WINDING_CACHE_SIZE = 8
+
+
+def _winding_hierarchy(V: np.ndarray, F: np.ndarray):
+    """libigl's fast-winding-number hierarchy of (V, F), built once per mesh content (None: this libigl has
+    no cached hierarchy; ``inside`` then calls the one-shot function)."""
+    import hashlib
+
+    import igl
+
+    if not hasattr(igl, "FastWindingNumberBVH"):
+        return None
+    key = (V.shape, F.shape, hashlib.blake2b(V.tobytes(), digest_size=16).digest(),
+           hashlib.blake2b(F.tobytes(), digest_size=16).digest())  # fmt: skip
+    bvh = _WINDING_CACHE.get(key)
+    if bvh is None:
+        bvh = igl.FastWindingNumberBVH()
+        bvh.init(V, F, 2)  # expansion order 2: what fast_winding_number(V, F, Q) uses
+        _WINDING_CACHE[key] = bvh
+        while len(_WINDING_CACHE) > _WINDING_CACHE_SIZE:
+            _WINDING_CACHE.popitem(last=False)
+    else:
+        _WINDING_CACHE.move_to_end(key)
+    return bvh
 
 
 def inside(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -24,9 +56,10 @@ def inside(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.nd
     P = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     if P.shape[0] == 0:
         return np.zeros(0, dtype=bool)
-    w = igl.fast_winding_number(
-        np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64), P
-    )
+    V = np.ascontiguousarray(vertices, dtype=np.float64)
+    F = np.ascontiguousarray(faces, dtype=np.int64)
+    bvh = _winding_hierarchy(V, F)
+    w = igl.fast_winding_number(V, F, P) if bvh is None else bvh.winding_number(P, 2.0)  # accuracy β = 2 as there
     return np.asarray(w) > 0.5
 
 
@@ -175,11 +208,10 @@ def extremities(
     return medial.points[idx], pers
 
 
-def _persistent_maxima(
-    f: np.ndarray, indptr: np.ndarray, indices: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """0-dim persistence of the superlevel sets of f on a graph (CSR adjacency): maxima (n,),
-    persistence (n,)."""
+@functools.cache
+def _persistence_kernel():
+    """The union-find sweep of ``_persistent_maxima``, compiled (or loaded from numba's cache) once per process:
+    defined inside the function it was loaded again on every call, 60 ms each (6 calls per transfer)."""
     from numba import njit
 
     @njit(cache=True)
@@ -217,6 +249,15 @@ def _persistent_maxima(
                 parent[young] = old
         return death
 
+    return run
+
+
+def _persistent_maxima(
+    f: np.ndarray, indptr: np.ndarray, indices: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """0-dim persistence of the superlevel sets of f on a graph (CSR adjacency): maxima (n,),
+    persistence (n,)."""
+    run = _persistence_kernel()
     death = run(f, indptr.astype(np.int64), indices.astype(np.int64))
     births = np.nonzero(np.isfinite(death))[0]
     top = int(np.argmax(f))

@@ -309,16 +309,22 @@ def bone_samples(rest_joint_positions: np.ndarray, joint_parents: np.ndarray, *,
     """
     P = np.asarray(rest_joint_positions, dtype=np.float64)
     parents = np.asarray(joint_parents, dtype=np.int64)
-    pts, owner, frac = [P], [np.arange(P.shape[0])], [np.ones(P.shape[0])]
-    for c in range(1, P.shape[0]):
-        p = parents[c]
-        length = np.linalg.norm(P[c] - P[p])
-        k = max(int(np.ceil(length / step)), 1)
-        f = (np.arange(1, k) / k) if k > 1 else np.zeros(0)
-        pts.append(P[p] + f[:, None] * (P[c] - P[p]))
-        owner.append(np.full(f.shape[0], c))
-        frac.append(f)
-    return np.vstack(pts), np.concatenate(owner), np.concatenate(frac)
+    J = P.shape[0]
+    # vectorised over bones (the embedding calls this ~1,700 times per target): bone c gets the points
+    # P[p] + (i / k) (P[c] − P[p]), i = 1 … k − 1, k = ⌈length / step⌉, bones in joint order
+    children = np.arange(1, J)
+    k = np.maximum(np.ceil(np.linalg.norm(P[children] - P[parents[children]], axis=1) / step), 1).astype(np.int64)
+    owner = np.repeat(children, k - 1)
+    starts = np.cumsum(k - 1) - (k - 1)
+    i = np.arange(owner.size) - np.repeat(starts, k - 1) + 1
+    frac = i / np.repeat(k, k - 1)
+    base = P[parents[owner]]
+    pts = base + frac[:, None] * (P[owner] - base)
+    return (
+        np.vstack([P, pts]),
+        np.concatenate([np.arange(J), owner]),
+        np.concatenate([np.ones(J), frac]),
+    )
 
 
 def _umeyama(

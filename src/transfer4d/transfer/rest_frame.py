@@ -94,3 +94,18 @@ def resolve_rest_frame(spec: str | int | None, motion: MotionSkeleton, own_rest_
     if not 0 <= frame < T:
         raise InputError(f"--rest-frame {frame} outside 0..{T - 1}")
     return frame
+
+
+def load_skeleton_at_rest_frame(out, spec: str | int | None = "auto") -> tuple[MotionSkeleton, int]:
+    """``OUT/skeleton.npz`` re-based to the rest frame ``spec`` names, as ``t4d transfer --rest-frame`` does (the
+    skeleton's own rest frame is ``OUT/track.npz``'s source frame, else 0), and that frame."""
+    from pathlib import Path
+
+    from transfer4d.skeleton.skeleton import load_motion_skeleton
+    from transfer4d.track.track import read_track_timing
+
+    out = Path(out)
+    skeleton = load_motion_skeleton(out / "skeleton.npz")
+    own = read_track_timing(out / "track.npz")[0] if (out / "track.npz").is_file() else 0
+    frame = resolve_rest_frame(spec, skeleton, own)
+    return (skeleton if frame == own else rebased(skeleton, frame)), frame
