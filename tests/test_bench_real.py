@@ -103,3 +103,69 @@ def test_real_motion_table_does_not_count_an_iou_above_its_ceiling_as_a_win():
     assert "≥ 0.980 | no (distorted rows, below) |" in stretched
     assert "a failure whatever the IoU says: 1 (b)." in stretched
     assert "Frames flagged poor (IoU < 0.8) over all real-motion rows: 2." in stretched
+
+
+def test_real_transfer_suite_drives_the_real_targets_from_every_viewpoint(tmp_path, monkeypatch):
+    shared = _fake_shared(tmp_path / "shared", names=("elephant-gallop", "chickenCrossing", "wolf"))
+    monkeypatch.setenv("T4D_SHARED_DATA", str(shared))
+    with pytest.raises(SuiteUnavailable, match="real_motion/targets"):
+        suite("real-transfer")
+    targets = shared / "real_motion" / "targets"
+    targets.mkdir()
+    for name in ("wolf", "cat", "elephant", "cheburashka"):
+        (targets / f"{name}.obj").write_text("")
+    seqs = {s.name: s for s in suite("real-transfer")}
+    assert sorted(seqs) == sorted(f"xfer-{f}-y{y:.0f}-s1-rgb" for f in ("elephant-gallop", "chickenCrossing")
+                                  for y in REAL_YAWS)  # fmt: skip
+    gallop, chicken = seqs["xfer-elephant-gallop-y0-s1-rgb"], seqs["xfer-chickenCrossing-y90-s1-rgb"]
+    assert all(s.skeleton_stage and s.color and s.step == 1 for s in seqs.values())
+    assert [(p.split("/")[-1], m) for p, m in gallop.transfer_targets] == [
+        ("wolf.obj", False), ("cat.obj", False), ("elephant.obj", False)]  # fmt: skip
+    assert [(p.split("/")[-1], m) for p, m in chicken.transfer_targets] == [
+        ("cheburashka.obj", False), ("wolf.obj", True)]  # fmt: skip
+    tiny = suite("real-transfer-tiny")
+    assert [s.name for s in tiny] == ["xfer-elephant-gallop-y45-s1-rgb"] and tiny[0].frames == 4
+    assert [p.split("/")[-1] for p, _ in tiny[0].transfer_targets] == ["cat.obj"]
+
+
+def test_real_transfer_table_counts_the_targets_and_leaves_the_mismatch_out():
+    from transfer4d.bench.report import summary_markdown
+
+    def row(name, joints, skeletal, self_lpe, **pairs):
+        out = {"name": name, "kind": "anime", "status": "ok", "joints": joints, "skeletal_vs_ssdr": skeletal,
+               "self_pje": 80.0, "self_lpe_rel": self_lpe, "per_frame": {}}  # fmt: skip
+        for target, (pje, stretch, mismatch) in pairs.items():
+            out.update({f"xfer_{target}_pje": pje, f"xfer_{target}_stretch_p99": stretch,
+                        f"xfer_{target}_mismatch": mismatch})  # fmt: skip
+        return out
+
+    rows = [row("g", 24, 1.5, 0.03, wolf=(96.0, 1.4, False), cat=(90.0, 2.0, False)),
+            row("c", 53, 3.5, 0.01, cheburashka=(97.0, 1.3, False), wolf=(10.0, 9.0, True))]  # fmt: skip
+    text = summary_markdown(rows, {}, [])
+    assert "## Real shapes: the estimated skeleton transferred onto real targets" in text
+    assert "| g | 24 | 1.5 | wolf 96.0 / 1.40; cat 90.0 / 2.00 | 80.0 / 0.0300 |" in text
+    assert "cheburashka 97.0 / 1.30; wolf × 10.0 / 9.00" in text
+    assert "| PJE % (≥ 95) | 96.0 | 2 of 3 |" in text  # the mismatch (10%) is left out
+    assert "| worst-frame stretch p99 (≤ 1.5×) | 1.40 | 2 of 3 |" in text
+    assert "| self lpe_rel (≤ 0.02) | 0.0200 | 1 of 2 |" in text
+    assert "| joints (≤ 40) | 38 | 1 of 2 |" in text and "(≤ 2) | 2.5 | 1 of 2 |" in text
+    assert "Real shapes" not in summary_markdown([row("n", 24, 1.5, 0.03)], {}, [])
+
+
+@pytest.mark.skipif(
+    not (SHARED_DATA / "real_motion" / "targets" / "cat.obj").is_file(),
+    reason=f"{SHARED_DATA / 'real_motion'} not present (shared data beside the checkout)",
+)
+def test_real_transfer_tiny_suite_on_the_real_gallop_and_cat(tmp_path, monkeypatch):
+    from transfer4d.cli import main
+
+    monkeypatch.delenv("T4D_SHARED_DATA", raising=False)
+    bench = tmp_path / "bench"
+    assert main(["bench", "--suite", "real-transfer-tiny", "--jobs", "1", "-o", str(bench)]) == 0
+    with open(bench / "results.csv", newline="") as fh:
+        row = next(csv.DictReader(fh))
+    assert row["status"] == "ok", row["error"]
+    assert 0 < float(row["xfer_cat_pje"]) <= 100 and float(row["xfer_cat_stretch_p99"]) >= 1.0
+    assert row["xfer_cat_mismatch"] == "False" and float(row["self_lpe_rel"]) > 0 and int(row["joints"]) >= 2
+    assert (bench / "seq" / row["name"] / "run" / "transfer_cat_metrics.json").is_file()
+    assert "| xfer-elephant-gallop-y45-s1-rgb |" in (bench / "summary.md").read_text()

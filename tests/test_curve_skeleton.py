@@ -150,3 +150,24 @@ def test_short_branch_that_moves_on_its_own_is_kept():
     still, _, _ = _body_limb_spur(frames=6, spur_turn_rad=0.0)
     moments = node_moments(V, Y * 0 + V, skel.vertex_node, skel.num_nodes)
     assert prune_spurs(still, V, moments=moments, min_misfit_m=0.005)[2]["spurs_removed"] == 1
+
+
+def test_a_branch_moving_far_from_a_bending_body_is_kept(monkeypatch):
+    """ε compares a branch's misfit with its junction region's own residual; a body that bends inflates that,
+    so a branch moving well beyond the spur threshold is kept on its misfit alone (``STRONG_MOTION_FACTOR``)."""
+    from transfer4d.skeleton import cleanup
+    from transfer4d.skeleton.split import node_moments
+
+    skel, V, Y = _body_limb_spur(frames=6, spur_turn_rad=0.05)
+    on_body = skel.vertex_node < 11
+    for t in range(6):  # the body folds about its middle: each half turns the other way about z
+        for sign in (-1.0, 1.0):
+            half = on_body & (np.sign(V[:, 0]) == sign)
+            a = 0.2 * t * sign  # misfit 44 mm against the junction region, ε 0.12
+            R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+            Y[t, half] = V[half] @ R.T
+    moments = node_moments(V, Y, skel.vertex_node, skel.num_nodes)
+    _, kept, report = cleanup.prune_spurs(skel, V, moments=moments, min_misfit_m=0.005)
+    assert report["spurs_removed"] == 0 and 22 in kept
+    monkeypatch.setattr(cleanup, "STRONG_MOTION_FACTOR", np.inf)  # ε alone: the bending body hides the spur
+    assert cleanup.prune_spurs(skel, V, moments=moments, min_misfit_m=0.005)[2]["spurs_removed"] == 1

@@ -234,6 +234,68 @@ def _real_motion_lines(ok: list[dict]) -> list[str]:
     return lines
 
 
+# issue 13's targets for the estimated pipeline on real shapes
+XFER_PJE_MIN, XFER_STRETCH_MAX, XFER_SELF_LPE_MAX, XFER_JOINTS_MAX, XFER_SKELETAL_MAX = 95.0, 1.5, 0.02, 40, 2.0
+
+
+def _xfer_targets(row: dict) -> list[str]:
+    """The real targets a row was transferred onto (``xfer_<target>_pje`` columns), in column order."""
+    return [k[len("xfer_") : -len("_pje")] for k in row if k.startswith("xfer_") and k.endswith("_pje")]
+
+
+def _is_true(value) -> bool:
+    return value is True or str(value).lower() in ("true", "1")
+
+
+def _real_transfer_lines(ok: list[dict]) -> list[str]:
+    """Per capture and over its pairs, the estimated pipeline onto real shapes against issue 13's targets; [] if
+    no row was transferred onto a real target."""
+    rows = [r for r in ok if _xfer_targets(r)]
+    if not rows:
+        return []
+    lines = [
+        "",
+        "## Real shapes: the estimated skeleton transferred onto real targets",
+        "",
+        "Cells: PJE % / worst-frame stretch p99 (× = the deliberate mismatch). Self: onto the capture's own "
+        "ground-truth mesh, PJE % / lpe_rel.",
+        "",
+        "| capture | joints | skeletal ÷ SSDR-only | targets | self |",
+        "|---|---|---|---|---|",
+    ]
+    pairs = []  # (PJE, stretch) of the pairs that are not the mismatch
+    for r in rows:
+        cells = []
+        for t in _xfer_targets(r):
+            pje, stretch = _num(r.get(f"xfer_{t}_pje")), _num(r.get(f"xfer_{t}_stretch_p99"))
+            mismatch = _is_true(r.get(f"xfer_{t}_mismatch"))
+            cells.append(f"{t}{' ×' if mismatch else ''} {_fmt(pje, '.1f')} / {_fmt(stretch, '.2f')}")
+            if not mismatch and pje is not None and stretch is not None:
+                pairs.append((pje, stretch))
+        self_cell = f"{_fmt(_num(r.get('self_pje')), '.1f')} / {_fmt(_num(r.get('self_lpe_rel')), '.4f')}"
+        lines.append(
+            f"| {r['name']} | {_fmt(_num(r.get('joints')), 'd')} | {_fmt(_num(r.get('skeletal_vs_ssdr')), '.1f')} | "
+            f"{'; '.join(cells)} | {self_cell} |"
+        )
+
+    joints, skeletal = _values(rows, "joints"), _values(rows, "skeletal_vs_ssdr")
+    checks = (  # label, values, format, meets the target
+        (f"PJE % (≥ {XFER_PJE_MIN:.0f})", [p for p, _ in pairs], ".1f", lambda v: v >= XFER_PJE_MIN),
+        (f"worst-frame stretch p99 (≤ {XFER_STRETCH_MAX}×)", [st for _, st in pairs], ".2f",
+         lambda v: v <= XFER_STRETCH_MAX),
+        (f"self lpe_rel (≤ {XFER_SELF_LPE_MAX})", _values(rows, "self_lpe_rel"), ".4f",
+         lambda v: v <= XFER_SELF_LPE_MAX),
+        (f"joints (≤ {XFER_JOINTS_MAX})", joints, ".0f", lambda v: v <= XFER_JOINTS_MAX),
+        (f"re_rel_skeletal ÷ re_rel_ssdr_only (≤ {XFER_SKELETAL_MAX:.0f})", skeletal, ".1f",
+         lambda v: v <= XFER_SKELETAL_MAX),
+    )  # fmt: skip
+    lines += ["", "| over the captures' pairs (mismatch left out) | median | meets the target |", "|---|---|---|"]
+    for label, values, spec, meets in checks:
+        median = statistics.median(values) if values else None
+        lines.append(f"| {label} | {_fmt(median, spec)} | {sum(1 for v in values if meets(v))} of {len(values)} |")
+    return lines
+
+
 def summary_markdown(rows: list[dict], meta: dict, published: list[dict]) -> str:
     """The ``summary.md`` text: header, aggregated tables with a published column, per-sequence table."""
     pub_csv = {p["key"]: p for p in published if p["key"]}
@@ -303,6 +365,7 @@ def summary_markdown(rows: list[dict], meta: dict, published: list[dict]) -> str
         else:
             lines.append(f"| {label} | — | — | — | — | 0 | {pub} |")
     lines += _real_motion_lines(ok)
+    lines += _real_transfer_lines(ok)
     # --- stage times ---------------------------------------------------------------------------------------
     bear = [r for r in ok if str(r.get("bear_scale")) in ("True", "true", "1")]
     bear_name = bear[0]["name"] if bear else None

@@ -112,6 +112,25 @@ def _transfer_fields(prefix: str, m) -> dict:
     }
 
 
+def _real_transfers(spec: SequenceSpec, run_out: Path, row: dict, errors: list[str]) -> None:
+    """The estimated skeleton onto each of ``spec.transfer_targets`` and onto the capture's own GT mesh (self):
+    columns ``xfer_<target>_{pje,stretch_p99,stretch_max,s}``, ``xfer_<target>_mismatch`` and ``self_*``; each
+    transfer's metrics kept as ``run/transfer_<target>_metrics.json``."""
+    for path, mismatch in (*spec.transfer_targets, ("gt", False)):
+        name = "self" if path == "gt" else f"xfer_{Path(path).stem}"
+        label = "self" if path == "gt" else Path(path).stem
+        try:
+            _stage("transfer", [str(run_out), "--target", path, "--output", str(run_out / f"{label}.glb"), "--no-bvh"])
+            kept = run_out / f"transfer_{label}_metrics.json"
+            shutil.copyfile(run_out / "transfer_metrics.json", kept)
+            fields = _transfer_fields(name, load_transfer_metrics(kept))
+            row.update(fields if path == "gt" else {k: v for k, v in fields.items() if v is not None})
+            if path != "gt":
+                row[f"{name}_mismatch"] = bool(mismatch)
+        except Exception as exc:  # noqa: BLE001 — recorded, the other targets go on
+            errors.append(f"transfer onto {label}: {type(exc).__name__}: {exc}")
+
+
 def _spec_fields(spec: SequenceSpec) -> dict:
     return {
         "name": spec.name,
@@ -227,12 +246,14 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
         bones=_f(skel, "bones"),
         re_rel=_f(skel, "re_rel"),
         re_rel_ssdr_only=_f(skel, "re_rel_ssdr_only"),
+        re_rel_skeletal=_f(skel, "re_rel_skeletal"),
         p2p_rel=_f(skel, "p2p_rel"),
         joint_err_rel=_f(skel, "joint_err_rel"),
         skeleton_s=_f(skel, "seconds"),
         skeleton_peak_mb=_f(skel, "peak_rss_mb"),
     )
     row["skel_vs_ssdr"] = _ratio(row["re_rel"], row["re_rel_ssdr_only"])
+    row["skeletal_vs_ssdr"] = _ratio(row["re_rel_skeletal"], row["re_rel_ssdr_only"])
     per_frame["iou"] = list(track.get("iou_per_frame") or [])
     per_frame["iou_oracle"] = list(track.get("iou_oracle_per_frame") or [])
     per_frame["track_err_m"] = list(track.get("track_err_per_frame_m") or [])
@@ -270,6 +291,8 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
         except Exception as exc:  # noqa: BLE001
             errors.append(f"gt-skeleton transfer: {type(exc).__name__}: {exc}")
         row["pje_vs_gtskel"] = _ratio(row.get("cross_pje"), row.get("gtskel_cross_pje"))
+    if spec.transfer_targets and spec.skeleton_stage:
+        _real_transfers(spec, run_out, row, errors)
     # --- reference optimiser on the same capture ------------------------------------------------------------
     sgd_out = seq / "sgd"
     try:

@@ -44,7 +44,9 @@ class SequenceSpec:
     ``sgd_frames`` limits the
     reference-optimiser run to the first N frames (None: all); the comparison uses the same frames of both.
     ``track``/``skeleton``/``transfer`` are extra stage settings (pipeline config keys), as (key, value)
-    pairs.
+    pairs. ``transfer_targets`` (anime rows with the skeleton stage): mesh files the estimated skeleton is
+    transferred onto (``t4d transfer``), each with whether the pair is a deliberate mismatch (a biped onto a
+    quadruped), plus the self-transfer onto the capture's own ground-truth mesh.
     """
 
     name: str
@@ -72,6 +74,7 @@ class SequenceSpec:
     track: tuple = field(default_factory=tuple)
     skeleton: tuple = field(default_factory=tuple)
     sgd_track: tuple = field(default_factory=tuple)
+    transfer_targets: tuple = field(default_factory=tuple)  # ((mesh path, mismatch), …): real targets to drive
 
     @property
     def fixed_seed(self) -> int:
@@ -255,6 +258,39 @@ def _real(*, data: Path | None = None, tiny: bool = False) -> list[SequenceSpec]
     return seqs
 
 
+# The estimated pipeline on real shapes (issue 13): source file → the real artists' meshes it drives, each with
+# whether the pair is the deliberate mismatch. Colour captures at the file's rate, three viewpoints.
+REAL_TRANSFERS = {
+    "elephant-gallop": (("wolf", False), ("cat", False), ("elephant", False)),
+    "chickenCrossing": (("cheburashka", False), ("wolf", True)),
+}
+
+
+def _real_transfer(*, tiny: bool = False) -> list[SequenceSpec]:
+    """The gallop and the chicken (colour, the file's rate, every viewpoint) through track → skeleton → transfer
+    onto ``real_motion/targets``; ``tiny``: the gallop from 45°, 4 frames, 160×144 px, onto the cat alone."""
+    data = shared_data_dir()
+    targets = data / "real_motion" / "targets" if data is not None else None
+    if targets is None or not targets.is_dir():
+        raise SuiteUnavailable(
+            "the real-transfer suite needs ../shared/data/real_motion/targets (beside the checkout) or "
+            "$T4D_SHARED_DATA; not found"
+        )
+    out = []
+    for spec in _real_color():
+        stem = spec.motion
+        if stem not in REAL_TRANSFERS or spec.step != 1 or (tiny and (stem != "elephant-gallop" or spec.yaw != 45)):
+            continue
+        pairs = tuple((str((targets / f"{name}.obj").resolve()), mismatch) for name, mismatch in REAL_TRANSFERS[stem])
+        pairs = tuple(p for p in pairs if Path(p[0]).is_file())
+        if tiny:
+            pairs = tuple(p for p in pairs if Path(p[0]).stem == "cat")
+        small = {"frames": 4, "width": 160, "height": 144, "sgd_frames": 2, "sgd_track": (("iterations", 20),)}
+        out.append(replace(spec, name=spec.name.replace("real-", "xfer-", 1), skeleton_stage=True,
+                           transfer_targets=pairs, **(small if tiny else {})))  # fmt: skip
+    return out
+
+
 def _real_color() -> list[SequenceSpec]:
     """The real suite's rendered sequences with a registered colour stream (the flow runs on colour)."""
     return [replace(s, name=f"{s.name}-rgb", color=True) for s in _real() if s.kind == "anime"]
@@ -277,6 +313,8 @@ SUITES = {
     "real": _real,
     "real-color": _real_color,
     "real-tiny": _real_tiny,
+    "real-transfer": _real_transfer,
+    "real-transfer-tiny": lambda: _real_transfer(tiny=True),
 }
 
 SUITE_DESCRIPTIONS = {
@@ -302,6 +340,13 @@ SUITE_DESCRIPTIONS = {
         "the real suite's files at yaw 45°, the file's frame rate, 4 frames, 160×144 px, plus the moose pair: "
         "a check of the machinery"
     ),
+    "real-transfer": (
+        "the estimated pipeline on real shapes: the elephant gallop and the chicken walk (colour, the file's "
+        "frame rate, yaw 0°, 45°, 90°) tracked, skeletonised and transferred onto ../shared/data/real_motion/"
+        "targets (gallop → wolf, cat, elephant; chicken → cheburashka, and → wolf as the deliberate mismatch), "
+        "plus the self-transfer onto the capture's own ground-truth mesh"
+    ),
+    "real-transfer-tiny": "the real-transfer suite's gallop from 45°, 4 frames, 160×144 px, onto the cat: a check",
     "full": (
         "every family × every motion × 2 presets (24 sequences: quadruped bear/cow, biped human/child, "
         "hexapod "
@@ -313,7 +358,8 @@ SUITE_DESCRIPTIONS = {
 
 
 def suite(name: str) -> list[SequenceSpec]:
-    """The sequences of suite ``name`` (``tiny``, ``quick``, ``full``, ``real``, ``real-color`` or ``real-tiny``).
+    """The sequences of suite ``name`` (``tiny``, ``quick``, ``full``, ``real``, ``real-color``, ``real-tiny``,
+    ``real-transfer`` or ``real-transfer-tiny``).
 
     Raises SuiteUnavailable for a real suite where the shared data is absent."""
     if name not in SUITES:

@@ -1,5 +1,5 @@
-"""``t4d bench [--suite quick|full|tiny|real|real-color|real-tiny] [--anime-dir DIR] [--jobs N] [--engine dask]
-[--scheduler ADDRESS] -o BENCH``: the evaluation protocol.
+"""``t4d bench [--suite quick|full|tiny|real|real-color|real-tiny|real-transfer] [--anime-dir DIR] [--jobs N]
+[--engine dask] [--scheduler ADDRESS] -o BENCH``: the evaluation protocol.
 
 Runs every sequence of the suite (each in its own process, ``--jobs`` at a time, or on Dask: ``batch.executor``)
 into ``BENCH/seq/<name>/`` and
@@ -51,11 +51,14 @@ def machine_description() -> str:
 @click.option(
     "--suite",
     "suite_name",
-    type=click.Choice(["quick", "full", "tiny", "real", "real-color", "real-tiny", "none"]),
+    type=click.Choice(
+        ["quick", "full", "tiny", "real", "real-color", "real-tiny", "real-transfer", "real-transfer-tiny", "none"]
+    ),
     default="quick",
     show_default=True,
     help="Sequence list (real: ../shared/data/real_motion at three viewpoints and two frame rates, plus the "
-    "moose pair; real-color: the same renders with a registered colour stream; none: only --anime-dir).",
+    "moose pair; real-color: the same renders with a registered colour stream; real-transfer: the gallop and the "
+    "chicken tracked, skeletonised and transferred onto the real targets; none: only --anime-dir).",
 )
 @click.option(
     "--anime-dir",

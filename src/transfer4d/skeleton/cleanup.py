@@ -167,11 +167,21 @@ def _set_cost(moments: NodeMoments, owner: np.ndarray, nodes) -> tuple[float, fl
     return float(parts[0]), float(rigid_cost(*parts))
 
 
+# A branch whose own motion is this many times ``min_misfit_m`` away from the body's moves on its own whatever ε
+# says (5 × the default 0.002: 1% of the body's size, RMS): ε compares the branch's misfit with the junction
+# region's own residual, which a large, bending body inflates. The real chicken from the side had branches at
+# 6.2–10× the threshold with ε 0.02–0.11 cut one after the other, down to a single bone; at 3× a 98-vertex
+# branch of the gallop from 45° (3.8×) stayed too and stretched its transfers (wolf 1.49× → 3.14×).
+STRONG_MOTION_FACTOR = 5.0
+
+
 def _moves_on_its_own(
     moments: NodeMoments, owner: np.ndarray, path: list[int], junction: int, g: nx.Graph, eps_keep: float,
     min_misfit_m: float,
 ) -> bool:
-    """Whether the branch ``path`` moves against its junction region (junction + its other neighbours)."""
+    """Whether the branch ``path`` moves against its junction region (junction + its other neighbours): its
+    misfit is above ``min_misfit_m`` and cutting it pays as a motion split would (ε > ``eps_keep``), or its
+    misfit is above ``STRONG_MOTION_FACTOR`` × ``min_misfit_m``."""
     body = {junction, *(m for m in g.neighbors(junction) if m not in path)}
     n_branch, rc_branch = _set_cost(moments, owner, path)
     _, rc_body = _set_cost(moments, owner, body)
@@ -181,6 +191,8 @@ def _moves_on_its_own(
     # What one rigid motion of branch + body costs beyond two, per branch vertex: how far the branch's own
     # motion is from the body's. Tracking noise moves a spur by millimetres; a wagging tail by centimetres.
     misfit_m = np.sqrt(max(rc_all - rc_body - rc_branch, 0.0) / n_branch)
+    if min_misfit_m > 0 and misfit_m > STRONG_MOTION_FACTOR * min_misfit_m:
+        return True
     return misfit_m > min_misfit_m and 1.0 - (rc_branch + rc_body) / rc_all > eps_keep
 
 
