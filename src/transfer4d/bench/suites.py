@@ -205,14 +205,21 @@ class SuiteUnavailable(InputError):
     """A suite whose data is not on this machine (the caller skips it with this message)."""
 
 
-def _real(*, data: Path | None = None, tiny: bool = False) -> list[SequenceSpec]:
+def _shared_folder(relative: str, suite_name: str, data: Path | None = None) -> Path:
+    """``<shared data>/relative``, or SuiteUnavailable naming the suite that needs it."""
     data = data if data is not None else shared_data_dir()
-    anime_dir = data / "real_motion" / "anime" if data is not None else None
-    if anime_dir is None or not anime_dir.is_dir():
+    folder = data / relative if data is not None else None
+    if folder is None or not folder.is_dir():
         raise SuiteUnavailable(
-            "the real suite needs ../shared/data/real_motion/anime (beside the checkout) or $T4D_SHARED_DATA; "
+            f"the {suite_name} suite needs ../shared/data/{relative} (beside the checkout) or $T4D_SHARED_DATA; "
             "not found"
         )
+    return folder
+
+
+def _real(*, data: Path | None = None, tiny: bool = False) -> list[SequenceSpec]:
+    anime_dir = _shared_folder("real_motion/anime", "real", data)
+    data = anime_dir.parent.parent
     seqs = []
     for stem, (file_frames, most, scale) in REAL_ANIME.items():
         path = anime_dir / f"{stem}.anime"
@@ -269,13 +276,7 @@ REAL_TRANSFERS = {
 def _real_transfer(*, tiny: bool = False) -> list[SequenceSpec]:
     """The gallop and the chicken (colour, the file's rate, every viewpoint) through track → skeleton → transfer
     onto ``real_motion/targets``; ``tiny``: the gallop from 45°, 4 frames, 160×144 px, onto the cat alone."""
-    data = shared_data_dir()
-    targets = data / "real_motion" / "targets" if data is not None else None
-    if targets is None or not targets.is_dir():
-        raise SuiteUnavailable(
-            "the real-transfer suite needs ../shared/data/real_motion/targets (beside the checkout) or "
-            "$T4D_SHARED_DATA; not found"
-        )
+    targets = _shared_folder("real_motion/targets", "real-transfer")
     out = []
     for spec in _real_color():
         stem = spec.motion
