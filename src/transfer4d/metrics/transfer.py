@@ -278,7 +278,7 @@ class TransferMetrics:
         a missing or mistyped key is an ``ArtefactError`` naming ``source``."""
         if not isinstance(data, dict):
             raise ArtefactError(f"{source}: not a JSON object")
-        if "rest_frame" not in data and "source_frame" in data:  # written before 0.4: the rest was the source frame
+        if "rest_frame" not in data and "source_frame" in data:  # written before --rest-frame: the source frame
             data = {**data, "rest_frame": data["source_frame"]}
 
         def pick(kinds: dict) -> dict:
