@@ -367,7 +367,7 @@ def summary_markdown(rows: list[dict], meta: dict, published: list[dict]) -> str
     lines += _real_motion_lines(ok)
     lines += _real_transfer_lines(ok)
     # --- stage times ---------------------------------------------------------------------------------------
-    bear = [r for r in ok if str(r.get("bear_scale")) in ("True", "true", "1")]
+    bear = [r for r in ok if _is_true(r.get("bear_scale"))]
     bear_name = bear[0]["name"] if bear else None
     lines += [
         "",

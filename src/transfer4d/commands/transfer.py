@@ -75,7 +75,7 @@ def _rest_frame(skeleton, own_rest_frame: int, rest_frame: str | None, source_fr
     """(the skeleton re-based to the transfer's rest frame, that frame); ``--source-frame N`` is the old spelling
     of ``--rest-frame N``. ``auto`` with ``--from-gt`` is the ground truth's own rest pose (frame 0 of a `t4d
     synth` capture, whose motions start from rest): the pose medoid is a guess at it, not needed there."""
-    from transfer4d.transfer.rest_frame import rebased, resolve_rest_frame
+    from transfer4d.transfer.rest_frame import at_rest_frame
 
     if source_frame is not None:
         if rest_frame not in (None, "auto", str(source_frame)):
@@ -83,8 +83,7 @@ def _rest_frame(skeleton, own_rest_frame: int, rest_frame: str | None, source_fr
         rest_frame = str(source_frame)
     if from_gt and rest_frame in (None, "auto"):
         rest_frame = "source"
-    frame = resolve_rest_frame(rest_frame, skeleton, own_rest_frame)
-    return (skeleton if frame == own_rest_frame else rebased(skeleton, frame)), frame
+    return at_rest_frame(skeleton, rest_frame, own_rest_frame)
 
 
 def _target(spec: str, capture_gt, rest_frame: int):

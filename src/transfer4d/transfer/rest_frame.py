@@ -96,6 +96,13 @@ def resolve_rest_frame(spec: str | int | None, motion: MotionSkeleton, own_rest_
     return frame
 
 
+def at_rest_frame(motion: MotionSkeleton, spec: str | int | None, own_rest_frame: int) -> tuple[MotionSkeleton, int]:
+    """(``motion`` re-based to the rest frame ``spec`` names (``resolve_rest_frame``), that frame); ``motion``
+    itself where that is its own rest frame."""
+    frame = resolve_rest_frame(spec, motion, own_rest_frame)
+    return (motion if frame == own_rest_frame else rebased(motion, frame)), frame
+
+
 def load_skeleton_at_rest_frame(out, spec: str | int | None = "auto") -> tuple[MotionSkeleton, int]:
     """``OUT/skeleton.npz`` re-based to the rest frame ``spec`` names, as ``t4d transfer --rest-frame`` does (the
     skeleton's own rest frame is ``OUT/track.npz``'s source frame, else 0), and that frame."""
@@ -107,5 +114,4 @@ def load_skeleton_at_rest_frame(out, spec: str | int | None = "auto") -> tuple[M
     out = Path(out)
     skeleton = load_motion_skeleton(out / "skeleton.npz")
     own = read_track_timing(out / "track.npz")[0] if (out / "track.npz").is_file() else 0
-    frame = resolve_rest_frame(spec, skeleton, own)
-    return (skeleton if frame == own else rebased(skeleton, frame)), frame
+    return at_rest_frame(skeleton, spec, own)
