@@ -52,6 +52,21 @@ def test_mesh_edges_are_unique_and_sorted():
     assert E.tolist() == [[0, 1], [0, 2], [1, 2], [1, 3], [2, 3]]
 
 
+def test_mesh_edges_match_row_unique_and_stretch_matches_the_log_form_on_a_random_mesh():
+    rng = np.random.default_rng(3)
+    F = rng.integers(0, 500, size=(900, 3))
+    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
+    rows = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1), axis=0)
+    assert np.array_equal(mesh_edges(F), rows)
+    V = rng.normal(size=(500, 3))
+    moved = V[None] * rng.uniform(0.5, 2.0, size=(3, 500, 1))
+    s = edge_stretch(V, F, moved)
+    length = np.linalg.norm(moved[:, rows[:, 1]] - moved[:, rows[:, 0]], axis=2)
+    factor = np.exp(np.abs(np.log(length / np.linalg.norm(V[rows[:, 1]] - V[rows[:, 0]], axis=1))))
+    assert np.allclose(s.p99_per_frame, np.percentile(factor, 99, axis=1), rtol=1e-12)
+    assert np.allclose(s.max_per_frame, factor.max(axis=1), rtol=1e-12)
+
+
 def test_rigid_motion_and_rest_give_exactly_one():
     V, F, W = _bar()
     moved = deform(_motion([0.0, 0.0], root_offset=(0.3, -0.1, 2.0)), V, W)
