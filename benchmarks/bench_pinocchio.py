@@ -9,6 +9,12 @@ into ``$TMPDIR``) and runs ``AttachWeights MESH -skel quad -fit`` — its built-
 every joint placed by construction — on the same file; its wall time covers loading, embedding and bone-heat
 weights. Default targets: every ``../shared/data/real_motion/targets/*.obj``. Without the peer (or g++) it says
 so and exits 0. This is a benchmark peer, never a dependency: nothing of it goes into the product.
+
+The same motion on both rigs (``peer_stretch``): the peer's joints follow our animated target (each moved by our
+rig's transform of the bone of ours nearest to it), its bones turn onto the lines between them and skin the file's
+mesh with its own weights. Columns: worst-frame stretch p99 of each, and how much each moves the body's shape
+(``_pose_change``: mean RMS vertex distance from the rest mesh after the best rigid motion, ÷ the diagonal), so
+that a rig which moves less is not taken for one that stretches less.
 """
 
 from __future__ import annotations
@@ -21,6 +27,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from transfer4d.bench.suites import shared_data_dir
 
@@ -46,8 +54,18 @@ def build_peer() -> Path | None:
     return binary
 
 
+def _read_peer(work: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The peer's ``skeleton.out`` (joints (n, 3) in the file's coordinates, parents (n,)) and ``attachment.out``
+    (weights (V, n − 1): bone i is joint i + 1's, from its parent; rows renormalised, the file rounds to 1e-4)."""
+    rows = np.array([line.split() for line in (work / "skeleton.out").read_text().split("\n") if line.strip()], float)
+    weights = np.loadtxt(work / "attachment.out", ndmin=2)
+    weights /= np.maximum(weights.sum(1, keepdims=True), 1e-12)
+    return rows[:, 1:4], rows[:, 4].astype(np.int64), weights
+
+
 def run_peer(binary: Path, mesh: Path) -> dict:
-    """Wall time and joints of ``AttachWeights MESH -skel quad -fit`` (in a scratch folder)."""
+    """Wall time, joints and the rig (``peer_rig``: joints, parents, weights; None when it failed) of
+    ``AttachWeights MESH -skel quad -fit`` (in a scratch folder)."""
     with tempfile.TemporaryDirectory() as work:
         t = time.perf_counter()
         try:
@@ -56,16 +74,90 @@ def run_peer(binary: Path, mesh: Path) -> dict:
                 text=True, timeout=PEER_RUN_TIMEOUT_S,
             )  # fmt: skip
         except subprocess.TimeoutExpired:  # it hangs now and then on the wolf, which it cannot read
-            return {"peer_s": time.perf_counter() - t, "peer_ok": False, "peer_joints": 0}
+            return {"peer_s": time.perf_counter() - t, "peer_ok": False, "peer_joints": 0, "peer_rig": None}
         seconds = time.perf_counter() - t
-        skeleton = Path(work) / "skeleton.out"
-        ok = proc.returncode == 0 and skeleton.is_file() and (Path(work) / "attachment.out").is_file()
-        joints = len(skeleton.read_text().split("\n")) - 1 if ok else 0
-    return {"peer_s": seconds, "peer_ok": ok, "peer_joints": joints}
+        ok = proc.returncode == 0 and all((Path(work) / f).is_file() for f in ("skeleton.out", "attachment.out"))
+        rig = _read_peer(Path(work)) if ok else None
+    return {"peer_s": seconds, "peer_ok": ok, "peer_joints": 0 if rig is None else len(rig[1]), "peer_rig": rig}
+
+
+def _nearest_owner(points: np.ndarray, joints: np.ndarray, parents: np.ndarray) -> np.ndarray:
+    """(n,) for each point, the joint of ours whose transform moves the bone of ours nearest to it (our bone
+    parent → child moves with the parent)."""
+    from transfer4d.transfer.bone_heat import point_segment_distances
+
+    kids = np.arange(1, joints.shape[0])
+    dist, _ = point_segment_distances(points, joints[parents[kids]], joints[kids])
+    return parents[kids][np.argmin(dist, axis=1)]
+
+
+def _pose_change(rest: np.ndarray, animated: np.ndarray) -> float:
+    """Mean over frames of the RMS distance of the animated vertices from the rest mesh once the best rigid
+    motion is taken out (how much the body's shape moves), per metre of the rest mesh's diagonal."""
+    from transfer4d.kinematics import bbox_diagonal, kabsch
+
+    R, t = kabsch(np.broadcast_to(rest, animated.shape), animated)
+    aligned = np.einsum("tab,vb->tva", R, rest) + t[:, None]
+    return float(np.sqrt(((animated - aligned) ** 2).sum(-1).mean(-1)).mean() / bbox_diagonal(rest))
+
+
+def peer_stretch(result, rig, mesh: Path) -> dict:
+    """The peer's rig and ours under the same motion, on the file's own mesh: worst-frame stretch p99 and how much
+    each moves the body (``_pose_change``). Every peer joint follows our animation (our skinning transform of the
+    bone of ours nearest to it); each peer bone turns onto the line between its two moved joints from the
+    rotation of that same bone of ours (the twist the line cannot give); linear blend skinning with the peer's
+    weights, each bone pivoting at its moved parent joint."""
+    from transfer4d.io.mesh_io import read_mesh
+    from transfer4d.kinematics import forward_kinematics, skinning_matrices
+    from transfer4d.metrics.transfer import edge_stretch
+    from transfer4d.transfer.retarget import rotation_between
+
+    file_vertices, faces = read_mesh(mesh)
+    peer_joints, peer_parents, weights = rig
+    if weights.shape[0] != file_vertices.shape[0]:
+        print(f"{mesh.name}: the peer wrote weights for {weights.shape[0]} vertices, the file has "
+              f"{file_vertices.shape[0]}: no stretch comparison", file=sys.stderr)  # fmt: skip
+        return {}
+    A = result.aligned.source_from_file
+    rest = file_vertices @ A[:3, :3].T + A[:3, 3]  # the file's mesh where our rig put it (source frame)
+    peer_joints = peer_joints @ A[:3, :3].T + A[:3, 3]
+    motion = result.motion
+    ours_rest, parents = motion.rest_joint_positions, np.asarray(motion.joint_parents)
+    world = forward_kinematics(parents, ours_rest, motion.local_rotations, motion.root_translations)
+    S = skinning_matrices(world, ours_rest)  # (T, J, 4, 4)
+    owner = _nearest_owner(peer_joints, ours_rest, parents)
+    moved = np.einsum("tkab,kb->tka", S[:, owner][..., :3, :3], peer_joints) + S[:, owner][..., :3, 3]  # (T, n, 3)
+    T = S.shape[0]
+    animated = np.zeros((T, rest.shape[0], 3))
+    for i in range(1, peer_joints.shape[0]):
+        a = peer_parents[i]
+        middle = 0.5 * (peer_joints[a] + peer_joints[i])
+        G = S[:, _nearest_owner(middle[None], ours_rest, parents)[0], :3, :3]  # (T, 3, 3)
+        R = np.stack([rotation_between(g @ (peer_joints[i] - peer_joints[a]), moved[f, i] - moved[f, a]) @ g
+                      for f, g in enumerate(G)])  # fmt: skip
+        bone = np.einsum("tab,vb->tva", R, rest - peer_joints[a]) + moved[:, a][:, None]
+        animated += weights[:, i - 1][None, :, None] * bone
+    ours, kept = result.vertices_in_file_order()
+    faces_kept = _reindex(faces, kept, rest.shape[0])
+    return {
+        "peer_stretch_p99": edge_stretch(rest, faces, animated).p99_worst,
+        "ours_stretch_p99": edge_stretch(rest[kept], faces_kept, ours).p99_worst,
+        "peer_pose_change": _pose_change(rest, animated),
+        "ours_pose_change": _pose_change(rest[kept], ours),
+    }
+
+
+def _reindex(faces: np.ndarray, kept: np.ndarray, n: int) -> np.ndarray:
+    """Faces over the file vertices ``kept`` only (faces with a dropped vertex left out), renumbered."""
+    index = -np.ones(n, dtype=np.int64)
+    index[kept] = np.arange(kept.size)
+    F = index[faces]
+    return F[(F >= 0).all(axis=1)]
 
 
 def run_ours(run_dir: Path, mesh: Path) -> dict:
-    """Prepare + embed + weights seconds of our transfer of ``RUN_DIR/skeleton.npz`` onto ``mesh``."""
+    """Prepare + embed + weights seconds of our transfer of ``RUN_DIR/skeleton.npz`` onto ``mesh`` (and the
+    result, ``ours_result``, for the stretch comparison)."""
     from transfer4d.io.mesh_io import read_mesh
     from transfer4d.transfer.prepare import parse_axis
     from transfer4d.transfer.rest_frame import load_skeleton_at_rest_frame
@@ -82,6 +174,7 @@ def run_ours(run_dir: Path, mesh: Path) -> dict:
         "ours_total_s": wall,
         "ours_joints": len(skeleton.joint_names),
         "ours_pje": result.embedding.joints_embedded_pct,
+        "ours_result": result,
     }
 
 
@@ -96,16 +189,23 @@ def main() -> None:
         return
     targets = args.targets or sorted((shared_data_dir() / "real_motion" / "targets").glob("*.obj"))
     rows = []
-    print("| target | ours: embed + weights s | PJE % (joints) | Pinocchio s | its joints | ours ÷ peer |")
-    print("|---|---|---|---|---|---|")
+    print("| target | ours: embed + weights s | PJE % (joints) | Pinocchio s | its joints | ours ÷ peer "
+          "| stretch p99 (pose change), same motion: ours | Pinocchio's rig |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|")
     for mesh in targets:
         row = {"target": mesh.name, **run_ours(args.run_dir, mesh), **run_peer(binary, mesh)}
+        result, rig = row.pop("ours_result"), row.pop("peer_rig")
         ratio = row["ours_embed_weights_s"] / row["peer_s"] if row["peer_ok"] else float("nan")
         row["ratio"] = ratio
+        row.update(peer_stretch(result, rig, mesh) if rig else {})
         rows.append(row)
         peer = f"{row['peer_s']:.2f}" if row["peer_ok"] else f"failed ({row['peer_s']:.1f} s)"
+        stretch = "— | —"
+        if "peer_stretch_p99" in row:
+            stretch = (f"{row['ours_stretch_p99']:.2f}× ({row['ours_pose_change']:.4f}) | "
+                       f"{row['peer_stretch_p99']:.2f}× ({row['peer_pose_change']:.4f})")  # fmt: skip
         print(f"| {mesh.name} | {row['ours_embed_weights_s']:.2f} | {row['ours_pje']:.1f} ({row['ours_joints']}) "
-              f"| {peer} | {row['peer_joints']} | {ratio:.2f} |", flush=True)  # fmt: skip
+              f"| {peer} | {row['peer_joints']} | {ratio:.2f} | {stretch} |", flush=True)  # fmt: skip
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
 

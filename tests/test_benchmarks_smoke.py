@@ -75,3 +75,42 @@ def test_render_transfer_draws_a_rest_frame_it_names(tmp_path):
     assert png.stat().st_size > 1000 and "'frames': [0, 3]" in proc.stdout and "'rest_frame': 2" in proc.stdout
     # the target is the mesh at frame 2, so at its rest frame the animated target is its bind pose
     assert "'stretch_p99_rest': 1.0" in proc.stdout
+
+
+def test_pinocchio_benchmark_drives_a_rig_equal_to_ours_exactly_as_ours(tmp_path):
+    """bench_pinocchio.peer_stretch moves a peer rig by our animation: a peer rig that *is* ours (same joints,
+    our weights on the bones they move) must give our animated target, hence our stretch and pose change."""
+    import importlib.util
+    from types import SimpleNamespace
+
+    import numpy as np
+    import trimesh
+
+    from transfer4d.kinematics import forward_kinematics
+    from transfer4d.records import MotionSkeleton
+    from transfer4d.transfer.bone_heat import bone_heat_weights
+    from transfer4d.transfer.retarget import deform
+    from transfer_fixtures import bend_motion, chain_skeleton, tube_mesh
+
+    spec = importlib.util.spec_from_file_location("bench_pinocchio", BENCHMARKS / "bench_pinocchio.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    V, F = tube_mesh(max_edge=0.1)
+    P, parents = chain_skeleton(joints=4)
+    local = bend_motion(6, 4, joint=1, max_angle=0.8) @ bend_motion(6, 4, joint=2, max_angle=-0.5)
+    root = np.tile(P[0], (6, 1)) + np.linspace(0, 0.3, 6)[:, None]
+    positions = forward_kinematics(parents, P, local, root)[..., :3, 3]
+    motion = MotionSkeleton(tuple(f"j{i}" for i in range(4)), parents, P, local, root, positions)
+    W = bone_heat_weights(V, F, P, parents).weights  # (V, 4): joint j moves bone j → j + 1
+    animated = deform(motion, V, W)
+    mesh = tmp_path / "tube.obj"
+    trimesh.Trimesh(V, F, process=False).export(mesh)
+    result = SimpleNamespace(
+        aligned=SimpleNamespace(source_from_file=np.eye(4)), motion=motion,
+        vertices_in_file_order=lambda: (animated, np.arange(V.shape[0])),
+    )  # fmt: skip
+    rig = (P, parents, W[:, :3])  # peer bone i (joint i + 1's) is moved by our joint i
+    out = bench.peer_stretch(result, rig, mesh)
+    assert out["ours_stretch_p99"] > 1.05  # the bends stretch the tube: the comparison is not 1 = 1
+    assert np.isclose(out["peer_stretch_p99"], out["ours_stretch_p99"], rtol=1e-9)
+    assert np.isclose(out["peer_pose_change"], out["ours_pose_change"], rtol=1e-9)
