@@ -101,15 +101,18 @@ def _pose_change(rest: np.ndarray, animated: np.ndarray) -> float:
     return float(np.sqrt(((animated - aligned) ** 2).sum(-1).mean(-1)).mean() / bbox_diagonal(rest))
 
 
-def peer_stretch(result, rig, mesh: Path) -> dict:
-    """The peer's rig and ours under the same motion, on the file's own mesh: worst-frame stretch p99 and how much
-    each moves the body (``_pose_change``). Every peer joint follows our animation (our skinning transform of the
-    bone of ours nearest to it); each peer bone turns onto the line between its two moved joints from the
-    rotation of that same bone of ours (the twist the line cannot give); linear blend skinning with the peer's
-    weights, each bone pivoting at its moved parent joint."""
+def peer_animation(result, rig, mesh: Path) -> dict | None:
+    """The peer's rig moved by our animation, on the file's own mesh (None when the peer's weights do not match
+    the file's vertices). Every peer joint follows our animation (our skinning transform of the bone of ours
+    nearest to it); each peer bone turns onto the line between its two moved joints from the rotation of that same
+    bone of ours (the twist the line cannot give); linear blend skinning with the peer's weights, each bone
+    pivoting at its moved parent joint.
+
+    returns : rest (V, 3) and faces (F, 3) of the file's mesh in the source frame, peer (T, V, 3) animated by the
+              peer's rig, ours (T, n, 3) our animated target at the file vertices ``kept`` (n,), faces_kept over them
+    """
     from transfer4d.io.mesh_io import read_mesh
     from transfer4d.kinematics import forward_kinematics, skinning_matrices
-    from transfer4d.metrics.transfer import edge_stretch
     from transfer4d.transfer.retarget import rotation_between
 
     file_vertices, faces = read_mesh(mesh)
@@ -117,7 +120,7 @@ def peer_stretch(result, rig, mesh: Path) -> dict:
     if weights.shape[0] != file_vertices.shape[0]:
         print(f"{mesh.name}: the peer wrote weights for {weights.shape[0]} vertices, the file has "
               f"{file_vertices.shape[0]}: no stretch comparison", file=sys.stderr)  # fmt: skip
-        return {}
+        return None
     A = result.aligned.source_from_file
     rest = file_vertices @ A[:3, :3].T + A[:3, 3]  # the file's mesh where our rig put it (source frame)
     peer_joints = peer_joints @ A[:3, :3].T + A[:3, 3]
@@ -138,13 +141,59 @@ def peer_stretch(result, rig, mesh: Path) -> dict:
         bone = np.einsum("tab,vb->tva", R, rest - peer_joints[a]) + moved[:, a][:, None]
         animated += weights[:, i - 1][None, :, None] * bone
     ours, kept = result.vertices_in_file_order()
-    faces_kept = _reindex(faces, kept, rest.shape[0])
+    return {"rest": rest, "faces": faces, "peer": animated, "ours": ours, "kept": kept,
+            "faces_kept": _reindex(faces, kept, rest.shape[0])}  # fmt: skip
+
+
+def peer_stretch(result, rig, mesh: Path) -> dict:
+    """The peer's rig and ours under the same motion (``peer_animation``), on the file's own mesh: worst-frame
+    stretch p99 and how much each moves the body (``_pose_change``); {} when the peer's weights do not fit."""
+    from transfer4d.metrics.transfer import edge_stretch
+
+    a = peer_animation(result, rig, mesh)
+    if a is None:
+        return {}
+    rest_kept = a["rest"][a["kept"]]
     return {
-        "peer_stretch_p99": edge_stretch(rest, faces, animated).p99_worst,
-        "ours_stretch_p99": edge_stretch(rest[kept], faces_kept, ours).p99_worst,
-        "peer_pose_change": _pose_change(rest, animated),
-        "ours_pose_change": _pose_change(rest[kept], ours),
+        "peer_stretch_p99": edge_stretch(a["rest"], a["faces"], a["peer"]).p99_worst,
+        "ours_stretch_p99": edge_stretch(rest_kept, a["faces_kept"], a["ours"]).p99_worst,
+        "peer_pose_change": _pose_change(a["rest"], a["peer"]),
+        "ours_pose_change": _pose_change(rest_kept, a["ours"]),
     }
+
+
+def render_side_by_side(anim: dict, png: Path, title: str) -> None:
+    """Frames (first, ours' worst, the peer's worst, last) of our animated target (top row) and the peer's rig
+    under the same motion (bottom row), shaded by edge stretch as ``render_transfer.py`` does."""
+    from PIL import Image, ImageDraw
+    from render_transfer import _camera_for, _panel
+
+    from transfer4d.metrics.transfer import edge_stretch
+
+    rest, faces, kept = anim["rest"], anim["faces"], anim["kept"]
+    size = float(np.linalg.norm(np.ptp(rest, axis=0)))
+    shift = np.array([0.0, 0.0, 3.0 * size]) - rest.mean(0)  # seen from 3 sizes away, straight ahead
+    ours_full = np.repeat((rest + shift)[None], anim["ours"].shape[0], axis=0)  # vertices we dropped stay at rest
+    ours_full[:, kept] = anim["ours"] + shift
+    rows = {"ours": ours_full, "the peer's rig": anim["peer"] + shift}
+    stretch = {k: edge_stretch(rest + shift, faces, v) for k, v in rows.items()}
+    T = ours_full.shape[0]
+    frames = sorted({0, stretch["ours"].worst_frame, stretch["the peer's rig"].worst_frame, T - 1})
+    H, W = 260, 320
+    K = _camera_for(np.vstack([v[frames].reshape(-1, 3) for v in rows.values()]), H, W)
+    image = np.vstack([
+        np.hstack([_panel(v[t], faces, edge_stretch(rest + shift, faces, v[t : t + 1]).vertex_stretch, K, H, W)
+                   for t in frames])
+        for v in rows.values()
+    ])  # fmt: skip
+    canvas = Image.fromarray(image)
+    draw = ImageDraw.Draw(canvas)
+    for r, (name, st) in enumerate(stretch.items()):
+        for k, t in enumerate(frames):
+            draw.text((k * W + 6, r * H + 6), f"{name}, frame {t}: stretch p99 {st.p99_per_frame[t]:.2f}x",
+                      fill=(0, 0, 0))  # fmt: skip
+    draw.text((6, 2 * H - 16), title, fill=(0, 0, 0))
+    canvas.save(png)
 
 
 def _reindex(faces: np.ndarray, kept: np.ndarray, n: int) -> np.ndarray:
@@ -183,6 +232,8 @@ def main() -> None:
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--targets", nargs="*", type=Path)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--png", type=Path, help="also render both rigs under the same motion, one PNG per target "
+                    "(PNG's stem + _<target>.png)")  # fmt: skip
     args = ap.parse_args()
     binary = build_peer()
     if binary is None:
@@ -198,6 +249,10 @@ def main() -> None:
         ratio = row["ours_embed_weights_s"] / row["peer_s"] if row["peer_ok"] else float("nan")
         row["ratio"] = ratio
         row.update(peer_stretch(result, rig, mesh) if rig else {})
+        if args.png and "peer_stretch_p99" in row:
+            png = args.png.with_name(f"{args.png.stem}_{mesh.stem}.png")
+            render_side_by_side(peer_animation(result, rig, mesh), png,
+                                f"{mesh.name} driven by {args.run_dir.name}: ours (top), the peer's rig (bottom)")
         rows.append(row)
         peer = f"{row['peer_s']:.2f}" if row["peer_ok"] else f"failed ({row['peer_s']:.1f} s)"
         stretch = "— | —"

@@ -205,3 +205,35 @@ def test_helper_joints_move_into_the_target_with_their_joint():
     e = embed_skeleton(aligned, P, parents, refine=False, snap=False, repair_rounds=1)
     assert e.embedded[2:5].all(), e.embedded
     assert np.allclose(e.rest_joint_positions[3:5], e.rest_joint_positions[2])  # still one point
+
+
+def test_two_limbs_in_one_leg_give_the_free_leg_one_of_them():
+    """Two limbs laid down the same leg (a partial view's pair of legs, both fitted to one): the limb whose leaf
+    is farther from that foot goes down the other leg, whose foot no leaf had; the nearer limb stays."""
+    from scipy.spatial import cKDTree
+
+    from transfer4d.transfer.embed import _embedded_joints, claim_free_tips
+    from transfer4d.transfer.medial import medial_samples
+
+    V, F, feet = _body_with_two_slanted_legs()
+    tilt = axis_angle_to_matrix(np.array([0.0, 0.0, np.radians(25.0)]))
+
+    def down_leg(s):  # the axis of the z = −0.12 leg, s metres below its top
+        return tilt @ np.array([0.0, s, 0.0]) + np.array([0.3, -0.05, -0.12])
+
+    # the root in the body above the legs; two five-joint limbs from it down the z = −0.12 leg
+    joints = np.array([[0.3, -0.12, 0.0]] + [down_leg(s) for s in (0.02, 0.14, 0.26, 0.38, 0.5)]
+                      + [down_leg(s) for s in (0.0, 0.12, 0.24, 0.36, 0.45)])  # fmt: skip
+    parents = np.array([-1, 0, 1, 2, 3, 4, 0, 6, 7, 8, 9])
+    step = float(np.linalg.norm(np.ptp(V, axis=0))) / 80.0
+    tree = cKDTree(medial_samples(V, F).points)
+    assert _embedded_joints(joints, parents, V, F, step, 0.75).all()  # both limbs are inside already
+    moved, count = claim_free_tips(joints, parents, V, F, tree, step=step, threshold=0.75, tips=feet)
+    assert count == 1
+    assert np.allclose(moved[:6], joints[:6])  # the root and the limb nearer the foot stay
+    assert np.linalg.norm(moved[10] - feet[1]) < 0.08  # the other limb's leaf is at the free foot
+    assert (moved[7:, 2] > 0.08).all()  # its chain runs down that leg (z = +0.12), not the first
+    assert _embedded_joints(moved, parents, V, F, step, 0.75).all()
+    # one limb per tip already: nothing moves
+    again, none = claim_free_tips(moved, parents, V, F, tree, step=step, threshold=0.75, tips=feet)
+    assert none == 0 and np.array_equal(again, moved)

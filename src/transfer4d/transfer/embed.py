@@ -276,6 +276,69 @@ def snap_limbs(
     return out, len(best)
 
 
+INSIDE_THRESHOLD = 0.75  # a joint is embedded when it is inside and at least this share of its bone is
+CLAIM_LENGTH_RATIO = 1.6  # a limb is laid along a path at most this much longer or shorter than itself
+
+
+def claim_free_tips(
+    joints: np.ndarray,
+    parents: np.ndarray,
+    V,
+    F,
+    tree_medial: cKDTree,
+    *,
+    step: float,
+    threshold: float,
+    tips: np.ndarray,
+    shared: dict | None = None,
+) -> tuple[np.ndarray, int]:
+    """One limb per tip: a limb whose leaf ends nearest a tip that another limb's leaf is nearer to, while tips
+    no leaf is nearest to are left, is laid along the target's medial graph from its branch joint to the free tips
+    nearest its leaf (``_medial_paths``), where that embeds at least as many of its joints and the path is within
+    ``CLAIM_LENGTH_RATIO`` of the limb's length. Nearest leaves claim first.
+
+    Seen on a real gallop embedded into a lying cat: three limbs ran through the chest to one front paw, two paws
+    and the tail had none, and the chest tore when the three swung.
+
+    joints (J, 3), parents (J,); tree_medial: k-d tree of the target's medial samples; tips (n, 3)
+    returns : joints (J, 3) and how many limbs were laid again
+    """
+    chains = limb_chains(parents)
+    if tips.shape[0] == 0 or len(chains) < 2:
+        return joints, 0
+    distance = np.array([np.linalg.norm(tips - joints[c[-1]], axis=1) for c in chains])  # (limbs, tips)
+    nearest = distance.argmin(axis=1)
+    owner: dict[int, int] = {}
+    for limb in np.argsort(distance.min(axis=1), kind="stable"):
+        owner.setdefault(int(nearest[limb]), int(limb))
+    free = [k for k in range(tips.shape[0]) if k not in owner]
+    losers = [limb for limb in np.argsort(distance.min(axis=1), kind="stable") if owner[int(nearest[limb])] != limb]
+    if not free or not losers:
+        return joints, 0
+    graph = medial_graph(V, F, tree_medial.data, shared=shared)
+    out, moved = joints.copy(), 0
+    for limb in losers:
+        chain = chains[limb]
+        points = out[np.concatenate([[parents[chain[0]]], chain])]
+        length = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+        best, best_count = None, int(_embedded_joints(out, parents, V, F, step, threshold)[chain].sum())
+        for placed in _medial_paths(chain, out, parents, tips[free], graph, tree_medial):
+            path = float(np.linalg.norm(np.diff(np.vstack([points[:1], placed]), axis=0), axis=1).sum())
+            if not 1.0 / CLAIM_LENGTH_RATIO <= path / max(length, 1e-12) <= CLAIM_LENGTH_RATIO:
+                continue
+            trial = out.copy()
+            trial[chain] = placed
+            count = int(_embedded_joints(trial, parents, V, F, step, threshold)[chain].sum())
+            if count >= best_count:
+                best, best_count = trial, count
+        if best is not None:
+            out, moved = best, moved + 1
+            free.pop(int(np.argmin(np.linalg.norm(tips[free] - out[chain[-1]], axis=1))))
+            if not free:
+                break
+    return out, moved
+
+
 def embed_skeleton(
     target: AlignedTarget,
     rest_joint_positions: np.ndarray,
@@ -285,7 +348,7 @@ def embed_skeleton(
     refine: bool | None = None,
     max_step_scale: float = 1.15,
     scale_bounds: tuple[float, float] = (0.4, 2.5),
-    inside_threshold: float = 0.75,
+    inside_threshold: float = INSIDE_THRESHOLD,
     anchor_weight: float = 2.0,
     articulation_weight: float = 0.1,
     repair_rounds: int = 6,

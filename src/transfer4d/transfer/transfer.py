@@ -235,6 +235,8 @@ def transfer(
     skinned = _skin_and_retarget(source, aligned, embedding, embedding.embedded, settings, seconds)
     advance()
     skinned, stretch = _fold_limbs_without_a_part(source, aligned, embedding, skinned, settings, seconds)
+    embedding, skinned, stretch = _lay_limbs_to_free_tips(source, aligned, embedding, skinned, stretch, settings,
+                                                          seconds)  # fmt: skip
     advance()
     unhosted = np.flatnonzero(~skinned.hosted)
     embedding.report["not_embedded"] = [int(j) for j in unhosted]
@@ -390,6 +392,52 @@ def _fold_limbs_without_a_part(source, aligned, embedding, skinned: _Skinned, se
     if folded:
         embedding.report["stretching_chain_folded"] = folded
     return skinned, before
+
+
+def _lay_limbs_to_free_tips(source, aligned, embedding: Embedding, skinned: _Skinned, stretch, settings, seconds):
+    """(embedding, skinned, stretch): the result with limbs that share a tip laid to free ones
+    (``embed.claim_free_tips``) and then folded as the first result was, where that ends less stretched (or as
+    stretched with more joints hosted); tried only when the first result is still above ``STRETCH_WARN``. A limb
+    laid elsewhere costs no joint, so it needs no gain unless fewer joints are hosted at the end (then
+    ``FOLD_GAIN``, as a fold); the ends are compared, since the folds that follow differ."""
+    from scipy.spatial import cKDTree
+
+    from transfer4d.metrics.transfer import STRETCH_WARN
+    from transfer4d.transfer.embed import INSIDE_THRESHOLD, _target_tips, _test_trials, claim_free_tips
+
+    if stretch is None or stretch.p99_worst <= STRETCH_WARN or not embedding.report.get("refined"):
+        return embedding, skinned, stretch
+    t0 = time.perf_counter()
+    parents = np.asarray(source.joint_parents, dtype=np.int64)
+    V, F = aligned.vertices, aligned.faces
+    step = float(np.linalg.norm(V.max(0) - V.min(0))) / 80.0
+    joints, moved = claim_free_tips(
+        embedding.rest_joint_positions, parents, V, F, cKDTree(aligned.medial.points), step=step,
+        threshold=INSIDE_THRESHOLD, tips=_target_tips(aligned, parents), shared=aligned.medial.shared,
+    )  # fmt: skip
+    seconds["embed"] = seconds.get("embed", 0.0) + time.perf_counter() - t0
+    if not moved:
+        return embedding, skinned, stretch
+    inside, fraction = _test_trials([joints], parents, V, F, step)[0]
+    report = {k: v for k, v in embedding.report.items() if k not in ("limbs_without_a_part_folded",
+                                                                      "stretching_chain_folded")}  # fmt: skip
+    laid = dataclasses.replace(
+        embedding, rest_joint_positions=joints, embedded=inside & (fraction >= INSIDE_THRESHOLD),
+        bone_inside_fraction=fraction, report={**report, "limbs_laid_to_free_tips": int(moved)},
+    )  # fmt: skip
+    other = _skin_and_retarget(source, aligned, laid, laid.embedded, settings, seconds)
+    other, other_stretch = _fold_limbs_without_a_part(source, aligned, laid, other, settings, seconds)
+    log.info(
+        "limbs sharing a tip: %d laid to free tips, stretch p99 %.2f× → %.2f× (%d → %d joints hosted)", moved,
+        stretch.p99_worst, other_stretch.p99_worst, int(skinned.hosted.sum()), int(other.hosted.sum()),
+    )  # fmt: skip
+    fewer = int(other.hosted.sum()) < int(skinned.hosted.sum())
+    # fewer joints hosted at the end (the folds went otherwise): as for a fold, only for a clear gain
+    if other_stretch.p99_worst < stretch.p99_worst / (FOLD_GAIN if fewer else 1.0) or (
+        other_stretch.p99_worst == stretch.p99_worst and not fewer and other.hosted.sum() > skinned.hosted.sum()
+    ):
+        return laid, other, other_stretch
+    return embedding, skinned, stretch
 
 
 FOLD_GAIN = 1.15  # folding limbs costs joints: it must cut the worst-frame stretch p99 by this factor
