@@ -116,3 +116,23 @@ def test_shape_errors():
     V, F = tube_mesh(length=1.0, radius=0.1, max_edge=0.2)
     with pytest.raises(ShapeError):
         bone_heat_weights(V, F, np.zeros((1, 3)), np.array([-1]))
+
+
+def test_weights_from_the_per_mesh_cache_are_those_of_a_fresh_solve():
+    """The cache of bone distances, ray visibility and the Laplacian (a transfer weights one target again after
+    every fold trial) changes nothing: a second skeleton sharing some bones with the first, and the first again,
+    get the weights a cold solve gives, to the bit."""
+    import transfer4d.transfer.bone_heat as bone_heat
+
+    V, F = tube_mesh(length=2.0, radius=0.2, max_edge=0.08)
+    P, parents = chain_skeleton(2.0, 5)
+    bent = P.copy()
+    bent[3:, 0] += 0.08  # the last two bones moved, the first two shared
+    cold = []
+    for Q in (P, bent):  # each solved from an empty cache
+        bone_heat._MESH_CACHE.clear()
+        cold.append(bone_heat_weights(V, F, Q, parents).weights)
+    bone_heat._MESH_CACHE.clear()
+    warm = [bone_heat_weights(V, F, Q, parents).weights for Q in (P, bent, P)]
+    assert len(bone_heat._MESH_CACHE) == 1 and len(next(iter(bone_heat._MESH_CACHE.values()))["bones"]) == 6
+    assert all(np.array_equal(w, c) for w, c in zip(warm, [cold[0], cold[1], cold[0]], strict=True))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -266,3 +268,50 @@ def test_folding_never_leaves_a_skeleton_without_a_bone():
     skinned = _Skinned(*([None] * 7), hosted=np.array([True, True, False, False]))
     before = object()
     assert _fold_if_better(None, None, None, skinned, [1], None, {}, before) == (skinned, before)
+
+
+def test_limbs_that_share_a_foot_are_laid_to_the_free_one_when_that_tears_the_target_less(monkeypatch):
+    """Two limbs swinging against each other inside one leg of a two-legged body tear it (stretch > 1.5×): the
+    transfer's last step lays the limb farther from that foot down the other leg and keeps that result, which
+    is less stretched, with every joint still hosted."""
+    import transfer4d.transfer.embed as embed
+    from test_embed import _body_with_two_slanted_legs
+    from transfer4d.kinematics import forward_kinematics
+    from transfer4d.records import MotionSkeleton
+    from transfer4d.transfer.transfer import _lay_limbs_to_free_tips, _skin_and_retarget, _stretch
+
+    V, F, feet = _body_with_two_slanted_legs()
+    tilt = axis_angle_to_matrix(np.array([0.0, 0.0, np.radians(25.0)]))
+
+    def down_leg(s):  # the axis of the z = −0.12 leg, s metres below its top
+        return tilt @ np.array([0.0, s, 0.0]) + np.array([0.3, -0.05, -0.12])
+
+    P = np.array([[0.3, -0.12, 0.0], [-0.3, -0.15, 0.0]] + [down_leg(s) for s in (0.02, 0.14, 0.26, 0.38, 0.5)]
+                 + [down_leg(s) for s in (0.0, 0.12, 0.24, 0.36, 0.45)])  # fmt: skip
+    parents = np.array([-1, 0, 0, 2, 3, 4, 5, 0, 7, 8, 9, 10])
+    frames = 12
+    swing = 0.6 * np.sin(np.linspace(0, 2 * np.pi, frames))[:, None] * np.array([0.0, 0.0, 1.0])
+    local = np.tile(np.eye(3), (frames, len(P), 1, 1))
+    local[:, 2], local[:, 7] = axis_angle_to_matrix(swing), axis_angle_to_matrix(-swing)
+    root = np.tile(P[0], (frames, 1))
+    motion = MotionSkeleton(tuple(f"j{i}" for i in range(len(P))), parents, P, local, root,
+                            forward_kinematics(parents, P, local, root)[..., :3, 3])  # fmt: skip
+    settings = TransferSettings(rotate=np.eye(3), fold_rounds=0)  # no folds: the limbs stay where they are
+    result = transfer(motion, V, F, settings=settings)
+    embedding, aligned = result.embedding, result.aligned
+    # put both limbs back down the first leg, as a partial view's skeleton would have them, and give the target
+    # its two feet as its tips (a box body's corners outrank them in this toy)
+    A = aligned.source_from_file  # the target as the transfer placed it
+    P_target, feet_target = P @ A[:3, :3].T + A[:3, 3], feet @ A[:3, :3].T + A[:3, 3]
+    embedding = dataclasses.replace(embedding, rest_joint_positions=P_target, embedded=np.ones(len(P), bool))
+    monkeypatch.setattr(embed, "_target_tips", lambda target, joint_parents: feet_target)
+    seconds: dict = {}
+    skinned = _skin_and_retarget(motion, aligned, embedding, embedding.embedded, settings, seconds)
+    stretch = _stretch(aligned, skinned)
+    assert stretch.p99_worst > 1.5
+    laid, other, other_stretch = _lay_limbs_to_free_tips(motion, aligned, embedding, skinned, stretch, settings,
+                                                         seconds)  # fmt: skip
+    assert laid.report["limbs_laid_to_free_tips"] == 1
+    assert other_stretch.p99_worst < stretch.p99_worst and other.hosted.all()
+    assert np.allclose(laid.rest_joint_positions[:7], P_target[:7])  # the nearer limb stays in its leg
+    assert np.linalg.norm(laid.rest_joint_positions[11] - feet_target[1]) < 0.08  # the other: to the free foot

@@ -15,6 +15,7 @@ instead, and any row still without weight gets its nearest bone — both are cou
 from __future__ import annotations
 
 import logging
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,11 +52,60 @@ def point_segment_distances(points: np.ndarray, seg_a: np.ndarray, seg_b: np.nda
     points : (V, 3), seg_a / seg_b : (B, 3)
     returns: dist (V, B), closest (V, B, 3)
     """
+    dist, _, closest = _segment_distances(points, seg_a, seg_b)
+    return dist, closest
+
+
+def _segment_distances(points: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray) -> tuple:
+    """dist (V, B), t (V, B) — the closest point of segment b to point v is seg_a[b] + t (seg_b − seg_a)[b] —
+    and those closest points (V, B, 3). Every element depends on its point and segment alone, so a column
+    computed with other segments beside it is the same to the bit."""
     d = seg_b - seg_a  # (B, 3)
     dd = np.maximum((d * d).sum(1), 1e-300)
     t = np.clip(((points[:, None, :] - seg_a[None]) * d[None]).sum(-1) / dd[None], 0.0, 1.0)
     closest = seg_a[None] + t[..., None] * d[None]
-    return np.linalg.norm(points[:, None, :] - closest, axis=-1), closest
+    return np.linalg.norm(points[:, None, :] - closest, axis=-1), t, closest
+
+
+# Per mesh (by content, the last few): its Laplacian and, per bone (by its two end points), the distance of every
+# vertex to it, where on it the closest point is, and whether the vertex sees that point (−1: not yet tested). The
+# transfer weights the same target again after every fold trial (up to 8 times), mostly with bones it has seen:
+# the results are the same to the bit, half of the time is saved.
+_MESH_CACHE: OrderedDict = OrderedDict()
+_MESH_CACHE_SIZE = 4
+_BONES_PER_MESH = 512
+
+
+def _mesh_cache(V: np.ndarray, F: np.ndarray) -> dict:
+    import hashlib
+
+    key = (V.shape, F.shape, hashlib.blake2b(V.tobytes(), digest_size=16).digest(),
+           hashlib.blake2b(F.tobytes(), digest_size=16).digest())  # fmt: skip
+    entry = _MESH_CACHE.get(key)
+    if entry is None:
+        entry = _MESH_CACHE[key] = {"bones": OrderedDict()}
+        while len(_MESH_CACHE) > _MESH_CACHE_SIZE:
+            _MESH_CACHE.popitem(last=False)
+    else:
+        _MESH_CACHE.move_to_end(key)
+    return entry
+
+
+def _bone_columns(bones: OrderedDict, V: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray) -> list:
+    """Per bone, [dist (V,), t (V,), visible (V,) int8], from ``bones`` (the mesh's cache) where it has them."""
+    keys = [a.tobytes() + b.tobytes() for a, b in zip(seg_a, seg_b, strict=True)]
+    missing = [i for i, k in enumerate(keys) if k not in bones]
+    if missing:
+        dist, t, _ = _segment_distances(V, seg_a[missing], seg_b[missing])
+        for n, i in enumerate(missing):
+            bones[keys[i]] = [dist[:, n].copy(), t[:, n].copy(), np.full(V.shape[0], -1, dtype=np.int8)]
+    columns = []
+    for k in keys:
+        bones.move_to_end(k)
+        columns.append(bones[k])
+    while len(bones) > max(_BONES_PER_MESH, len(keys)):
+        bones.popitem(last=False)
+    return columns
 
 
 def _factor_and_solve(A: sp.spmatrix, B: np.ndarray) -> np.ndarray:
@@ -107,12 +157,15 @@ def bone_heat_weights(
     nV = V.shape[0]
     children = np.arange(1, J)
     owner = parents[children]  # joint that moves each bone
-    dist, closest = point_segment_distances(V, P[owner], P[children])
+    cache = _mesh_cache(V, F)
+    seg_a, seg_b = P[owner], P[children]
+    columns = _bone_columns(cache["bones"], V, seg_a, seg_b)
+    dist = np.stack([c[0] for c in columns], axis=1)
+    along = np.stack([c[1] for c in columns], axis=1)
     diag = float(np.linalg.norm(V.max(0) - V.min(0)))
     eps = 1e-5 * diag
 
     # nearest visible bone: try the k-th nearest bone for the vertices still unresolved, k = 0, 1, ...
-    intersector = intersector if intersector is not None else ray_intersector(V, F)
     order = np.argsort(dist, axis=1)
     nearest = np.full(nV, -1, dtype=np.int64)
     pending = np.arange(nV)
@@ -120,13 +173,26 @@ def bone_heat_weights(
         if pending.size == 0:
             break
         b = order[pending, k]
-        q = closest[pending, b]
-        vec = q - V[pending]
-        length = np.linalg.norm(vec, axis=1)
-        direction = vec / np.maximum(length, 1e-300)[:, None]
-        origins = V[pending] + eps * direction
-        hit = first_hit_distance(intersector, origins, direction)
-        visible = hit >= (length - eps) * (1.0 - 1e-6)
+        seen = np.empty(pending.size, dtype=np.int8)
+        for i in np.unique(b):
+            sel = b == i
+            seen[sel] = columns[i][2][pending[sel]]
+        unknown = np.flatnonzero(seen < 0)
+        if unknown.size:  # a ray from each vertex to its bone's closest point, where not cast before
+            pu, bu = pending[unknown], b[unknown]
+            q = seg_a[bu] + along[pu, bu][:, None] * (seg_b[bu] - seg_a[bu])
+            vec = q - V[pu]
+            length = np.linalg.norm(vec, axis=1)
+            direction = vec / np.maximum(length, 1e-300)[:, None]
+            origins = V[pu] + eps * direction
+            if intersector is None:
+                intersector = ray_intersector(V, F)
+            hit = first_hit_distance(intersector, origins, direction)
+            seen[unknown] = hit >= (length - eps) * (1.0 - 1e-6)
+            for i in np.unique(bu):
+                sel = bu == i
+                columns[i][2][pu[sel]] = seen[unknown][sel]
+        visible = seen == 1
         nearest[pending[visible]] = b[visible]
         pending = pending[~visible]
     invisible = nearest < 0
@@ -142,10 +208,11 @@ def bone_heat_weights(
 
     d = dist[np.arange(nV), np.maximum(nearest, 0)]
     H = np.where(heated, heat_constant / np.maximum(d, eps) ** 2, 0.0)
-    L = igl.cotmatrix(V, F)
-    M = igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI)
-    m = np.asarray(M.diagonal()).ravel()
-    m = np.where(m > 0, m, np.median(m[m > 0]) if np.any(m > 0) else 1.0)
+    if "laplacian" not in cache:
+        M = igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI)
+        m = np.asarray(M.diagonal()).ravel()
+        cache["laplacian"] = igl.cotmatrix(V, F), np.where(m > 0, m, np.median(m[m > 0]) if np.any(m > 0) else 1.0)
+    L, m = cache["laplacian"]
     reg = 1e-9 / max(diag, 1e-12) ** 2  # keeps isolated, unheated pieces solvable (they get w = 0)
     A = (-L + sp.diags(m * (H + reg))).tocsc()
     rhs = np.zeros((nV, children.size))
