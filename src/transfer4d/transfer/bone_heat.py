@@ -72,8 +72,8 @@ def _segment_distances(points: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray)
 # transfer weights the same target again after every fold trial (up to 8 times), mostly with bones it has seen:
 # the results are the same to the bit, half of the time is saved.
 _MESH_CACHE: OrderedDict = OrderedDict()
-_MESH_CACHE_SIZE = 4
-_BONES_PER_MESH = 512
+_MESH_CACHE_SIZE = 2
+_BONE_CACHE_BYTES = 150e6  # per mesh: 17 bytes per vertex and bone (≈ 200 bones of a 42k-vertex target)
 
 
 def _mesh_cache(V: np.ndarray, F: np.ndarray) -> dict:
@@ -103,7 +103,7 @@ def _bone_columns(bones: OrderedDict, V: np.ndarray, seg_a: np.ndarray, seg_b: n
     for k in keys:
         bones.move_to_end(k)
         columns.append(bones[k])
-    while len(bones) > max(_BONES_PER_MESH, len(keys)):
+    while len(bones) > max(int(_BONE_CACHE_BYTES / (17 * max(V.shape[0], 1))), len(keys)):
         bones.popitem(last=False)
     return columns
 
