@@ -70,7 +70,7 @@ def _segment_distances(points: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray)
 # Per mesh (by content, the last few): its Laplacian and, per bone (by its two end points), the distance of every
 # vertex to it, where on it the closest point is, and whether the vertex sees that point (−1: not yet tested). The
 # transfer weights the same target again after every fold trial (up to 8 times), mostly with bones it has seen:
-# the results are the same to the bit, half of the time is saved.
+# the results are the same to the bit, and a repeat on a 42k-vertex target takes half the time.
 _MESH_CACHE: OrderedDict = OrderedDict()
 _MESH_CACHE_SIZE = 2
 _BONE_CACHE_BYTES = 150e6  # per mesh: 17 bytes per vertex and bone (≈ 200 bones of a 42k-vertex target)

@@ -434,7 +434,7 @@ def _lay_limbs_to_free_tips(source, aligned, embedding: Embedding, skinned: _Ski
     fewer = int(other.hosted.sum()) < int(skinned.hosted.sum())
     # fewer joints hosted at the end (the folds went otherwise): as for a fold, only for a clear gain
     if other_stretch.p99_worst < stretch.p99_worst / (FOLD_GAIN if fewer else 1.0) or (
-        other_stretch.p99_worst == stretch.p99_worst and not fewer and other.hosted.sum() > skinned.hosted.sum()
+        other_stretch.p99_worst == stretch.p99_worst and other.hosted.sum() > skinned.hosted.sum()
     ):
         return laid, other, other_stretch
     return embedding, skinned, stretch
