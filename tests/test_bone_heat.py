@@ -136,3 +136,19 @@ def test_weights_from_the_per_mesh_cache_are_those_of_a_fresh_solve():
     warm = [bone_heat_weights(V, F, Q, parents).weights for Q in (P, bent, P)]
     assert len(bone_heat._MESH_CACHE) == 1 and len(next(iter(bone_heat._MESH_CACHE.values()))["bones"]) == 6
     assert all(np.array_equal(w, c) for w, c in zip(warm, [cold[0], cold[1], cold[0]], strict=True))
+
+
+def test_skin_beside_a_bone_under_it_goes_to_the_bone_at_its_centre():
+    """A tube with a bone along its axis (a body's spine) and a second bone 14 cm off the axis, 11 cm under the
+    +x skin and off the line from that skin to the axis (a leg's first bone running through the chest). Ranked by
+    distance from the vertex (Pinocchio), that skin goes to the second bone; ranked partly from its medial
+    point (the middle of its inward ray, on the axis), to the axis bone."""
+    V, F = tube_mesh(length=2.0, radius=0.2, max_edge=0.05)
+    P = np.array([[0, 0, -1.0], [0, 0, 0.0], [0, 0, 1.0], [0.12, 0.08, 0.0], [0.12, 0.08, 0.3]])
+    parents = np.array([-1, 0, 1, 1, 3])
+    skin = (V[:, 0] > 0.19) & (np.abs(V[:, 1]) < 0.03) & (V[:, 2] > 0.1) & (V[:, 2] < 0.2)
+    assert skin.sum() >= 2
+    by_vertex = bone_heat_weights(V, F, P, parents, medial_rank=0.0).nearest_bone[skin]
+    by_centre = bone_heat_weights(V, F, P, parents, medial_rank=0.5).nearest_bone[skin]
+    assert (by_vertex == 4).all()  # the bone 3 → 4 under the skin
+    assert (by_centre == 2).all()  # the axis bone 1 → 2

@@ -3,9 +3,11 @@
 For each bone b solve ``(−Δ + H) w_b = H p_b`` on the target surface, with Δ the cotangent Laplace–Beltrami
 operator ``M⁻¹ L`` (libigl ``cotmatrix`` L, Voronoi ``massmatrix`` M), ``H_vv = c / d(v)²`` for the distance
 d(v) to the nearest bone *visible* from v (the segment from v to the bone's closest point does not cross the
-surface; embree rays), and ``p_b(v) = 1`` when b is that bone. Multiplied by M the system is symmetric
-positive definite: ``(−L + M H) W = M H P`` — one sparse Cholesky factorisation (cholespy), one back-
-substitution for all bones at once.
+surface; embree rays), and ``p_b(v) = 1`` when b is that bone. A vertex tries its bones nearest first, by the
+mean of its own distance and its medial point's (``medial_rank``; Pinocchio uses the vertex's alone), so skin
+beside a limb's first bone, which runs through the body, goes to the bone at the centre of its part.
+Multiplied by M the system is symmetric positive definite: ``(−L + M H) W = M H P`` — one sparse Cholesky
+factorisation (cholespy), one back-substitution for all bones at once.
 
 Weights belong to joints: bone parent→child moves with the parent joint's transform, so a joint's weight is
 the sum over its child bones; leaf joints get no weight. Vertices that see no bone get heat only by
@@ -71,9 +73,10 @@ def _segment_distances(points: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray)
 # vertex to it, where on it the closest point is, and whether the vertex sees that point (−1: not yet tested). The
 # transfer weights the same target again after every fold trial (up to 8 times), mostly with bones it has seen:
 # the results are the same to the bit, and a repeat on a 42k-vertex target takes half the time.
+MEDIAL_RANK = 0.5  # measured on 12 real pairs: 0 → 0.5 lowered the stretch on 9, raised it on 1 (docs/benchmarks.md)
 _MESH_CACHE: OrderedDict = OrderedDict()
 _MESH_CACHE_SIZE = 2
-_BONE_CACHE_BYTES = 150e6  # per mesh: 17 bytes per vertex and bone (≈ 200 bones of a 42k-vertex target)
+_BONE_CACHE_BYTES = 150e6  # per mesh: 25 bytes per vertex and bone (≈ 140 bones of a 42k-vertex target)
 
 
 def _mesh_cache(V: np.ndarray, F: np.ndarray) -> dict:
@@ -91,21 +94,35 @@ def _mesh_cache(V: np.ndarray, F: np.ndarray) -> dict:
     return entry
 
 
-def _bone_columns(bones: OrderedDict, V: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray) -> list:
-    """Per bone, [dist (V,), t (V,), visible (V,) int8], from ``bones`` (the mesh's cache) where it has them."""
+def _bone_columns(bones: OrderedDict, V: np.ndarray, centres: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray):
+    """Per bone, [dist (V,), t (V,), visible (V,) int8, distance from each vertex's medial point (V,)], from
+    ``bones`` (the mesh's cache) where it has them; ``centres`` (V, 3) are the medial points."""
     keys = [a.tobytes() + b.tobytes() for a, b in zip(seg_a, seg_b, strict=True)]
     missing = [i for i, k in enumerate(keys) if k not in bones]
     if missing:
         dist, t, _ = _segment_distances(V, seg_a[missing], seg_b[missing])
+        from_centre, _, _ = _segment_distances(centres, seg_a[missing], seg_b[missing])
         for n, i in enumerate(missing):
-            bones[keys[i]] = [dist[:, n].copy(), t[:, n].copy(), np.full(V.shape[0], -1, dtype=np.int8)]
+            bones[keys[i]] = [dist[:, n].copy(), t[:, n].copy(), np.full(V.shape[0], -1, dtype=np.int8),
+                              from_centre[:, n].copy()]  # fmt: skip
     columns = []
     for k in keys:
         bones.move_to_end(k)
         columns.append(bones[k])
-    while len(bones) > max(int(_BONE_CACHE_BYTES / (17 * max(V.shape[0], 1))), len(keys)):
+    while len(bones) > max(int(_BONE_CACHE_BYTES / (25 * max(V.shape[0], 1))), len(keys)):
         bones.popitem(last=False)
     return columns
+
+
+def _medial_points(V: np.ndarray, F: np.ndarray, intersector, eps: float) -> np.ndarray:
+    """(V, 3) the middle of each vertex's inward normal ray up to where it leaves the body (the vertex itself
+    where the ray escapes): the centre of the part the vertex is the skin of."""
+    from transfer4d.transfer.medial import vertex_normals
+
+    normals = vertex_normals(V, F)
+    depth = first_hit_distance(intersector, V - eps * normals, -normals)
+    half = np.where(np.isfinite(depth), 0.5 * depth, 0.0)
+    return V - normals * half[:, None]
 
 
 def _factor_and_solve(A: sp.spmatrix, B: np.ndarray) -> np.ndarray:
@@ -135,6 +152,7 @@ def bone_heat_weights(
     heat_constant: float = 1.0,
     visibility_rounds: int = 4,
     intersector=None,
+    medial_rank: float = MEDIAL_RANK,
 ) -> BoneHeatResult:
     """Bone-heat weights on a target mesh for a skeleton embedded in it.
 
@@ -144,6 +162,8 @@ def bone_heat_weights(
     joint_parents        : (J,) root first
     heat_constant        : c in H_vv = c / d²  (Pinocchio uses 1)
     visibility_rounds    : how many nearest bones to try per vertex before declaring it invisible
+    medial_rank          : m: a vertex tries its bones in the order of (1 − m) × its distance to them + m × their
+                           distance from its medial point (``_medial_points``); 0 = by its own distance (Pinocchio)
     """
     import igl
 
@@ -158,15 +178,23 @@ def bone_heat_weights(
     children = np.arange(1, J)
     owner = parents[children]  # joint that moves each bone
     cache = _mesh_cache(V, F)
-    seg_a, seg_b = P[owner], P[children]
-    columns = _bone_columns(cache["bones"], V, seg_a, seg_b)
-    dist = np.stack([c[0] for c in columns], axis=1)
-    along = np.stack([c[1] for c in columns], axis=1)
     diag = float(np.linalg.norm(V.max(0) - V.min(0)))
     eps = 1e-5 * diag
+    if "medial_points" not in cache:
+        intersector = intersector if intersector is not None else ray_intersector(V, F)
+        cache["medial_points"] = _medial_points(V, F, intersector, eps)
+    seg_a, seg_b = P[owner], P[children]
+    columns = _bone_columns(cache["bones"], V, cache["medial_points"], seg_a, seg_b)
+    dist = np.stack([c[0] for c in columns], axis=1)
+    along = np.stack([c[1] for c in columns], axis=1)
 
-    # nearest visible bone: try the k-th nearest bone for the vertices still unresolved, k = 0, 1, ...
-    order = np.argsort(dist, axis=1)
+    # nearest visible bone: try the k-th nearest bone for the vertices still unresolved, k = 0, 1, ... Ranked
+    # partly from the vertex's medial point: chest skin beside a leg's first bone (which runs through the chest
+    # from the shoulder) is nearer that bone than the spine, but its centre is nearer the spine.
+    rank = dist if medial_rank == 0 else (1.0 - medial_rank) * dist + medial_rank * np.stack(
+        [c[3] for c in columns], axis=1
+    )
+    order = np.argsort(rank, axis=1)
     nearest = np.full(nV, -1, dtype=np.int64)
     pending = np.arange(nV)
     for k in range(min(visibility_rounds, children.size)):
