@@ -176,6 +176,11 @@ def test_a_joint_the_target_cannot_host_is_folded_into_its_parent(capture, monke
     assert name in kept_only.motion.joint_names
 
 
+# The fold tests need a target that tears: with bone heat's medial ranking the whipping tail stretches the
+# creature only 1.40× (below the 1.5× at which folding is tried); ranked as Pinocchio does, 1.95×.
+TEARS = {"medial_rank": 0.0}
+
+
 def _flailing_tail(src, angle_rad: float):
     """``src`` with its tail chain whipping through ``angle_rad`` about x at every other frame."""
     from dataclasses import replace
@@ -204,9 +209,9 @@ def test_a_limb_without_a_part_that_tears_the_target_is_folded(capture, monkeypa
     elephant's trunk laid through a wolf's chest), and the result is then less stretched."""
     gt, src = capture
     wild, tail = _flailing_tail(src, 2.5)
-    torn = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(merge_unembedded=False))
+    torn = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(merge_unembedded=False, **TEARS))
     _as_if_the_tail_had_no_tip(monkeypatch, tail)
-    result = transfer(wild, gt.vertices[0], gt.faces)
+    result = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(**TEARS))
     report = result.report()["embedding"]
     assert report["limbs_without_a_part_folded"] is True
     assert "tail1" in report["not_embedded_names"] and "tail1" not in result.motion.joint_names
@@ -219,8 +224,8 @@ def test_the_end_of_a_chain_that_crumples_the_target_is_folded_even_where_it_has
     snout, crumpling its head) has the end of its chain folded when that clearly lowers the stretch."""
     gt, src = capture
     wild, tail = _flailing_tail(src, 2.5)
-    torn = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(merge_unembedded=False))
-    result = transfer(wild, gt.vertices[0], gt.faces)
+    torn = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(merge_unembedded=False, **TEARS))
+    result = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(**TEARS))
     folded = result.report()["embedding"].get("stretching_chain_folded", [])
     assert folded and set(folded) <= {src.joint_names[j] for j in range(len(src.joint_names))} - {"root"}
     assert any(name.startswith("tail") for name in folded)
@@ -241,8 +246,8 @@ def test_two_chains_that_crumple_the_target_are_both_folded(capture):
     for t in range(1, local.shape[0], 2):
         local[t, leg] = axis_angle_to_matrix(np.array([0.0, 0.0, 2.5]))
     wild = replace(wild, local_rotations=local)
-    once = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(fold_rounds=1))
-    again = transfer(wild, gt.vertices[0], gt.faces)
+    once = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(fold_rounds=1, **TEARS))
+    again = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(**TEARS))
     folded_once = once.report()["embedding"]["stretching_chain_folded"]
     folded = again.report()["embedding"]["stretching_chain_folded"]
     assert len(folded) > len(folded_once) and folded[: len(folded_once)] == folded_once
@@ -315,3 +320,17 @@ def test_limbs_that_share_a_foot_are_laid_to_the_free_one_when_that_tears_the_ta
     assert other_stretch.p99_worst < stretch.p99_worst and other.hosted.all()
     assert np.allclose(laid.rest_joint_positions[:7], P_target[:7])  # the nearer limb stays in its leg
     assert np.linalg.norm(laid.rest_joint_positions[11] - feet_target[1]) < 0.08  # the other: to the free foot
+
+
+def test_bones_ranked_from_the_centre_tear_a_whipping_tail_less(capture):
+    """The creature's own skeleton with its tail whipping 143° every other frame: with bone heat ranking each
+    vertex's bones from its medial point (the default), the rump skin does not follow the tail as it does with
+    Pinocchio's ranking by the vertex's own distance (1.40× against 1.95× when measured)."""
+    gt, src = capture
+    wild, _ = _flailing_tail(src, 2.5)
+
+    def torn(**settings):
+        result = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(merge_unembedded=False, **settings))
+        return result.plausibility().stretch_p99_worst
+
+    assert torn() < torn(**TEARS) / 1.2

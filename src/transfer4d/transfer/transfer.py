@@ -18,6 +18,7 @@ import numpy as np
 from transfer4d.kinematics import merge_joints
 from transfer4d.records import MotionSkeleton
 from transfer4d.transfer.bone_heat import (
+    MEDIAL_RANK,
     BoneHeatResult,
     bone_heat_weights,
     dense_from_influences,
@@ -47,6 +48,8 @@ class TransferSettings:
     unit_scale     : multiply the target's coordinates by this (None: automatic for gross unit mismatches)
     refine         : articulated refinement of the embedding (None: automatic)
     heat_constant  : c in the bone-heat H_vv = c / d²
+    medial_rank    : how much a vertex's bones are ranked from its medial point (``bone_heat``; 0 = Pinocchio's
+                     ranking by the vertex's own distance)
     max_influences : joints per vertex in the exported skin
     orientation_candidates : how many of the best rigid alignments to embed before choosing
     rigid_weight   : weight of the rigid alignment cost when choosing among embedded candidates
@@ -69,6 +72,7 @@ class TransferSettings:
     unit_scale: float | None = None
     refine: bool | None = None
     heat_constant: float = 1.0
+    medial_rank: float = MEDIAL_RANK
     max_influences: int = 4
     orientation_candidates: int = 6
     rigid_weight: float = 0.25
@@ -286,7 +290,8 @@ def _skin_and_retarget(
                  ", ".join(source.joint_names[j] for j in np.flatnonzero(~hosted)))  # fmt: skip
     target_rest = embedding.rest_joint_positions[kept]
     heat = bone_heat_weights(
-        aligned.vertices, aligned.faces, target_rest, driven.joint_parents, heat_constant=settings.heat_constant
+        aligned.vertices, aligned.faces, target_rest, driven.joint_parents, heat_constant=settings.heat_constant,
+        medial_rank=settings.medial_rank,
     )
     skin_joints, skin_weights = limit_influences(heat.weights, settings.max_influences)
     t1 = time.perf_counter()
