@@ -113,6 +113,12 @@ def _body_with_two_slanted_legs():
     return np.asarray(mesh.vertices), np.asarray(mesh.faces), np.array(feet)
 
 
+def _down_first_leg(s: float) -> np.ndarray:
+    """(3,) the point of ``_body_with_two_slanted_legs``' z = −0.12 leg axis, ``s`` metres below its top."""
+    tilt = axis_angle_to_matrix(np.array([0.0, 0.0, np.radians(25.0)]))
+    return tilt @ np.array([0.0, s, 0.0]) + np.array([0.3, -0.05, -0.12])
+
+
 def test_a_limb_between_two_legs_is_laid_into_one():
     """A partial view's one chain for a pair of legs: straight down the body's mid-plane, between the target's
     two slanted legs and outside both. Laid along the medial graph to a foot, every joint of it is inside."""
@@ -216,14 +222,10 @@ def test_two_limbs_in_one_leg_give_the_free_leg_one_of_them():
     from transfer4d.transfer.medial import medial_samples
 
     V, F, feet = _body_with_two_slanted_legs()
-    tilt = axis_angle_to_matrix(np.array([0.0, 0.0, np.radians(25.0)]))
-
-    def down_leg(s):  # the axis of the z = −0.12 leg, s metres below its top
-        return tilt @ np.array([0.0, s, 0.0]) + np.array([0.3, -0.05, -0.12])
 
     # the root in the body above the legs; two five-joint limbs from it down the z = −0.12 leg
-    joints = np.array([[0.3, -0.12, 0.0]] + [down_leg(s) for s in (0.02, 0.14, 0.26, 0.38, 0.5)]
-                      + [down_leg(s) for s in (0.0, 0.12, 0.24, 0.36, 0.45)])  # fmt: skip
+    joints = np.array([[0.3, -0.12, 0.0]] + [_down_first_leg(s) for s in (0.02, 0.14, 0.26, 0.38, 0.5)]
+                      + [_down_first_leg(s) for s in (0.0, 0.12, 0.24, 0.36, 0.45)])  # fmt: skip
     parents = np.array([-1, 0, 1, 2, 3, 4, 0, 6, 7, 8, 9])
     step = float(np.linalg.norm(np.ptp(V, axis=0))) / 80.0
     tree = cKDTree(medial_samples(V, F).points)

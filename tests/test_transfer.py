@@ -280,19 +280,14 @@ def test_limbs_that_share_a_foot_are_laid_to_the_free_one_when_that_tears_the_ta
     transfer's last step lays the limb farther from that foot down the other leg and keeps that result, which
     is less stretched, with every joint still hosted."""
     import transfer4d.transfer.embed as embed
-    from test_embed import _body_with_two_slanted_legs
+    from test_embed import _body_with_two_slanted_legs, _down_first_leg
     from transfer4d.kinematics import forward_kinematics
     from transfer4d.records import MotionSkeleton
     from transfer4d.transfer.transfer import _lay_limbs_to_free_tips, _skin_and_retarget, _stretch
 
     V, F, feet = _body_with_two_slanted_legs()
-    tilt = axis_angle_to_matrix(np.array([0.0, 0.0, np.radians(25.0)]))
-
-    def down_leg(s):  # the axis of the z = −0.12 leg, s metres below its top
-        return tilt @ np.array([0.0, s, 0.0]) + np.array([0.3, -0.05, -0.12])
-
-    P = np.array([[0.3, -0.12, 0.0], [-0.3, -0.15, 0.0]] + [down_leg(s) for s in (0.02, 0.14, 0.26, 0.38, 0.5)]
-                 + [down_leg(s) for s in (0.0, 0.12, 0.24, 0.36, 0.45)])  # fmt: skip
+    P = np.array([[0.3, -0.12, 0.0], [-0.3, -0.15, 0.0]] + [_down_first_leg(s) for s in (0.02, 0.14, 0.26, 0.38, 0.5)]
+                 + [_down_first_leg(s) for s in (0.0, 0.12, 0.24, 0.36, 0.45)])  # fmt: skip
     parents = np.array([-1, 0, 0, 2, 3, 4, 5, 0, 7, 8, 9, 10])
     frames = 12
     swing = 0.6 * np.sin(np.linspace(0, 2 * np.pi, frames))[:, None] * np.array([0.0, 0.0, 1.0])

@@ -25,7 +25,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from transfer4d.errors import ShapeError
-from transfer4d.transfer.medial import first_hit_distance, ray_intersector
+from transfer4d.transfer.medial import cached_per_mesh, first_hit_distance, ray_intersector
 
 log = logging.getLogger(__name__)
 
@@ -80,18 +80,7 @@ _BONE_CACHE_BYTES = 150e6  # per mesh: 25 bytes per vertex and bone (≈ 140 bon
 
 
 def _mesh_cache(V: np.ndarray, F: np.ndarray) -> dict:
-    import hashlib
-
-    key = (V.shape, F.shape, hashlib.blake2b(V.tobytes(), digest_size=16).digest(),
-           hashlib.blake2b(F.tobytes(), digest_size=16).digest())  # fmt: skip
-    entry = _MESH_CACHE.get(key)
-    if entry is None:
-        entry = _MESH_CACHE[key] = {"bones": OrderedDict()}
-        while len(_MESH_CACHE) > _MESH_CACHE_SIZE:
-            _MESH_CACHE.popitem(last=False)
-    else:
-        _MESH_CACHE.move_to_end(key)
-    return entry
+    return cached_per_mesh(_MESH_CACHE, _MESH_CACHE_SIZE, V, F, lambda: {"bones": OrderedDict()})
 
 
 def _bone_columns(bones: OrderedDict, V: np.ndarray, centres: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray):

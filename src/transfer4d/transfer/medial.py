@@ -22,27 +22,37 @@ _WINDING_CACHE: OrderedDict = OrderedDict()
 _WINDING_CACHE_SIZE = 8
 
 
+def cached_per_mesh(cache: OrderedDict, size: int, V: np.ndarray, F: np.ndarray, make):
+    """``cache``'s entry for the content of the mesh (V, F) (its shapes and 128-bit hashes of its arrays), made by
+    ``make()`` the first time; only the ``size`` most recently used meshes are kept."""
+    import hashlib
+
+    key = (V.shape, F.shape, hashlib.blake2b(V.tobytes(), digest_size=16).digest(),
+           hashlib.blake2b(F.tobytes(), digest_size=16).digest())  # fmt: skip
+    entry = cache.get(key)
+    if entry is None:
+        entry = cache[key] = make()
+        while len(cache) > size:
+            cache.popitem(last=False)
+    else:
+        cache.move_to_end(key)
+    return entry
+
+
 def _winding_hierarchy(V: np.ndarray, F: np.ndarray):
     """libigl's fast-winding-number hierarchy of (V, F), built once per mesh content (None: this libigl has
     no cached hierarchy; ``inside`` then calls the one-shot function)."""
-    import hashlib
-
     import igl
 
     if not hasattr(igl, "FastWindingNumberBVH"):
         return None
-    key = (V.shape, F.shape, hashlib.blake2b(V.tobytes(), digest_size=16).digest(),
-           hashlib.blake2b(F.tobytes(), digest_size=16).digest())  # fmt: skip
-    bvh = _WINDING_CACHE.get(key)
-    if bvh is None:
+
+    def build():
         bvh = igl.FastWindingNumberBVH()
         bvh.init(V, F, 2)  # expansion order 2: what fast_winding_number(V, F, Q) uses
-        _WINDING_CACHE[key] = bvh
-        while len(_WINDING_CACHE) > _WINDING_CACHE_SIZE:
-            _WINDING_CACHE.popitem(last=False)
-    else:
-        _WINDING_CACHE.move_to_end(key)
-    return bvh
+        return bvh
+
+    return cached_per_mesh(_WINDING_CACHE, _WINDING_CACHE_SIZE, V, F, build)
 
 
 def inside(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
