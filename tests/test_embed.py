@@ -185,6 +185,30 @@ def test_medial_graph_is_built_once_for_the_rigid_copies_of_a_target():
     assert differ <= 0.01 * first.nnz  # edges whose midpoints lie on the surface, to rounding (8 of 4266)
 
 
+def test_tips_are_found_once_for_the_rigid_copies_of_a_target(monkeypatch):
+    """The orientation candidates share the tips found on the first: each takes the same medial samples in its
+    own frame, where a fresh search finds the same tips (its geodesics are the same, to rounding)."""
+    from transfer4d.transfer import medial
+    from transfer4d.transfer.medial import MedialSamples, extremities, medial_samples
+
+    V, F, _ = _body_with_two_slanted_legs()
+    samples = medial_samples(V, F)
+    first, first_persistence = extremities(V, F, samples)
+    assert first.shape == (2, 3)  # the body's two ends
+    R = axis_angle_to_matrix(np.array([0.3, 1.2, -0.4]))
+    shift = np.array([0.5, -0.2, 1.0])
+    copy = MedialSamples(points=samples.points @ R.T + shift, radii=samples.radii, shared=samples.shared)
+    calls = []
+    monkeypatch.setattr(medial, "_extremity_samples", lambda *a: calls.append(a))
+    turned, turned_persistence = extremities(V @ R.T + shift, F, copy, max_tips=1)
+    assert not calls  # reused, not searched again
+    np.testing.assert_allclose(turned, first[:1] @ R.T + shift, atol=1e-12)
+    np.testing.assert_array_equal(turned_persistence, first_persistence[:1])
+    monkeypatch.undo()
+    fresh = MedialSamples(points=copy.points, radii=copy.radii)
+    np.testing.assert_allclose(extremities(V @ R.T + shift, F, fresh)[0], first @ R.T + shift, atol=1e-9)
+
+
 def test_helper_joints_move_into_the_target_with_their_joint():
     """A branching joint left just outside the target (a partial view's back, on a slimmer body) has helper joints
     at its own point, the pivots of its other child bones. Repaired, it takes them along to the medial axis:

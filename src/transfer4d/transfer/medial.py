@@ -190,8 +190,21 @@ def extremities(
     are kept (a skeleton with n leaves asks for n), so small bumps (ears, a hump) drop out. Each tip
     is replaced by the nearest medial sample, so it lies inside the shape.
 
+    The tips are found once per mesh and kept in ``medial.shared``: its rigid copies (the orientation candidates
+    of a target) have the same geodesics, so each copy only takes the same medial samples in its own frame.
+
     returns : anchor points (n, 3) float64 and their persistence (n,) in metres, most persistent first
     """
+    key = ("extremities", float(min_persistence))
+    if key not in medial.shared:
+        medial.shared[key] = _extremity_samples(vertices, faces, medial, min_persistence)
+    idx, pers = medial.shared[key]
+    return medial.points[idx[:max_tips]], pers[:max_tips]
+
+
+def _extremity_samples(vertices, faces, medial: MedialSamples, min_persistence: float):
+    """(medial sample index (n,) int64, persistence (n,) metres) of every tip of ``extremities``, most
+    persistent first."""
     import scipy.sparse as sp
     from scipy.sparse.csgraph import dijkstra
     from scipy.spatial import cKDTree
@@ -208,14 +221,14 @@ def extremities(
     f = np.where(np.isfinite(f), f, -1.0)
     fmax = float(f.max())
     if fmax <= 0:
-        return np.zeros((0, 3)), np.zeros(0)
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
     tips, pers = _persistent_maxima(f, G.indptr, G.indices)
     keep = pers >= min_persistence * fmax
     tips, pers = tips[keep], pers[keep]
     order = np.argsort(-pers, kind="stable")
-    tips, pers = tips[order][:max_tips], pers[order][:max_tips]
+    tips, pers = tips[order], pers[order]
     _, idx = cKDTree(medial.points).query(V[tips]) if tips.size else (None, np.zeros(0, dtype=np.int64))
-    return medial.points[idx], pers
+    return np.asarray(idx, dtype=np.int64), pers
 
 
 @functools.cache
