@@ -234,6 +234,43 @@ def test_the_end_of_a_chain_that_crumples_the_target_is_folded_even_where_it_has
     assert "stretching_chain_folded" not in calm.report()["embedding"]
 
 
+def test_a_chain_past_a_joint_the_target_cannot_host_is_folded_when_it_crumples_the_target(capture, monkeypatch):
+    """Regression (the real chicken from the front → cheburashka, 2.39×): a joint the target cannot host is
+    folded, and the bone left in its place (shoulder → ear tip) tore the head. Its chain ran through that joint,
+    so it was never tried; chains are now read in the skeleton that drives the target."""
+    from dataclasses import replace
+
+    import transfer4d.transfer.transfer as stage
+
+    gt, src = capture
+    wild, tail = _flailing_tail(src, 2.5)
+    middle = tail[1]
+    real = stage.embed_skeleton
+
+    def middle_left_out(*args, **kwargs):
+        e = real(*args, **kwargs)
+        embedded = e.embedded.copy()
+        embedded[middle] = False
+        return replace(e, embedded=embedded)
+
+    monkeypatch.setattr(stage, "embed_skeleton", middle_left_out)
+    merged = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(fold_rounds=0, **TEARS))
+    assert src.joint_names[middle] in merged.report()["embedding"]["not_embedded_names"]
+    result = transfer(wild, gt.vertices[0], gt.faces, settings=TransferSettings(**TEARS))
+    folded = result.report()["embedding"].get("stretching_chain_folded", [])
+    assert any(name.startswith("tail") for name in folded) and src.joint_names[middle] not in folded
+    assert result.plausibility().stretch_p99_worst < merged.plausibility().stretch_p99_worst / 1.15
+    assert np.allclose(result.vertices[0], result.rest_vertices)
+
+
+def test_hosted_children_skip_the_joints_the_target_does_not_host():
+    from transfer4d.transfer.transfer import _hosted_children
+
+    parents = np.array([-1, 0, 1, 2, 2, 0])
+    hosted = np.array([True, True, False, True, False, True])
+    assert _hosted_children(parents, hosted) == [[1, 5], [3], [], [], [], []]
+
+
 def test_two_chains_that_crumple_the_target_are_both_folded(capture):
     """Two leaf chains flailing at once (two legs laid in one chest) tear the target together: folding the worst
     alone leaves the other, so the fold is repeated on its result, and stops at ``fold_rounds``."""

@@ -334,8 +334,9 @@ def _fold_if_better(source, aligned, embedding, skinned, chain, settings, second
 def _worst_leaf_chain(source, skinned: _Skinned, stretch, skip: frozenset = frozenset()) -> list[int]:
     """The source joints from the one that dominates most spiked vertices of the worst frame (``stretch``: the
     ``EdgeStretch`` of ``skinned``) down to its leaf, for the most dominant joint where that is an unbranched
-    chain of at most ``FOLD_CHAIN_MAX`` hosted joints below the root, not starting at a joint in ``skip``
-    ([] if none is)."""
+    chain of at most ``FOLD_CHAIN_MAX`` joints below the root, not starting at a joint in ``skip`` ([] if none
+    is). Chains are those of the skeleton that drives the target: the joints it does not host are folded
+    already, so the bone they leave (a shoulder joint to an ear's tip, past an unhosted joint) is a chain too."""
     from transfer4d.metrics.transfer import SPIKE_FACTOR
 
     spiked = stretch.vertex_stretch > SPIKE_FACTOR
@@ -343,7 +344,7 @@ def _worst_leaf_chain(source, skinned: _Skinned, stretch, skip: frozenset = froz
         return []
     dominant = skinned.kept[dominant_joints(skinned.skin_joints, skinned.skin_weights)]
     counts = np.bincount(dominant[spiked], minlength=len(source.joint_names))
-    children = [np.flatnonzero(source.joint_parents == j) for j in range(len(source.joint_names))]
+    children = _hosted_children(source.joint_parents, skinned.hosted)
     for worst in np.argsort(-counts, kind="stable"):
         worst = int(worst)
         if counts[worst] == 0:
@@ -354,9 +355,22 @@ def _worst_leaf_chain(source, skinned: _Skinned, stretch, skip: frozenset = froz
         while len(children[j]) == 1:
             j = int(children[j][0])
             chain.append(j)
-        if len(children[j]) <= 1 and len(chain) <= FOLD_CHAIN_MAX and skinned.hosted[chain].all():
+        if len(children[j]) <= 1 and len(chain) <= FOLD_CHAIN_MAX:
             return chain
     return []
+
+
+def _hosted_children(parents: np.ndarray, hosted: np.ndarray) -> list[list[int]]:
+    """Per source joint, its children in the skeleton that drives the target: a hosted joint hangs from its
+    nearest hosted ancestor (those not hosted are folded into it); joints not hosted have none."""
+    children: list[list[int]] = [[] for _ in range(parents.shape[0])]
+    for j in np.flatnonzero(hosted):
+        a = int(parents[j])
+        while a >= 0 and not hosted[a]:
+            a = int(parents[a])
+        if a >= 0:
+            children[a].append(int(j))
+    return children
 
 
 def _fold_limbs_without_a_part(source, aligned, embedding, skinned: _Skinned, settings, seconds):
