@@ -66,6 +66,7 @@ def test_skeleton_from_gt_on_a_short_capture(tmp_path, capsys):
         assert key in metrics, key
     assert metrics["diagonal_from"] == "ground_truth"
     assert metrics["re_rel"] < 0.01
+    assert 50.0 <= metrics["joints_inside_gt_pct"] <= 100.0  # a GT track's joints lie mostly inside the creature
     # A second run reads OUT/track.npz and finds the GT through capture.json.
     assert main(["skeleton", str(out), "--iterations", "2", "--no-baseline"]) == 0
     again = json.loads((out / "skeleton_metrics.json").read_text())

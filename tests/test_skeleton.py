@@ -134,3 +134,15 @@ def test_bad_source_frame_is_an_input_error():
     bad = Track(**{**track.__dict__, "source_frame": 99})
     with pytest.raises(InputError):
         skeletonize(bad)
+
+
+def test_joints_inside_counts_the_joints_within_the_closed_mesh():
+    import trimesh
+
+    from transfer4d.skeleton.skeleton import joints_inside_pct
+
+    box = trimesh.creation.box(extents=(2.0, 1.0, 1.0))
+    joints = np.array([[0.0, 0.0, 0.0], [0.9, 0.4, 0.0], [1.2, 0.0, 0.0], [0.0, 0.0, 0.6]])
+    assert joints_inside_pct(joints, box.vertices, box.faces) == 50.0
+    assert joints_inside_pct(np.zeros((0, 3)), box.vertices, box.faces) == 0.0
+

@@ -249,6 +249,7 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
         re_rel_skeletal=_f(skel, "re_rel_skeletal"),
         p2p_rel=_f(skel, "p2p_rel"),
         joint_err_rel=_f(skel, "joint_err_rel"),
+        joints_inside_gt_pct=_f(skel, "joints_inside_gt_pct"),
         skeleton_s=_f(skel, "seconds"),
         skeleton_peak_mb=_f(skel, "peak_rss_mb"),
     )

@@ -369,6 +369,8 @@ def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
     if gt is not None and gt.vertices.shape[0] == Y.shape[0]:
         out["p2p_m"] = rm.point_to_plane_error(AM, gt.vertices, gt.faces)
         out["p2p_rel"] = out["p2p_m"] / diag
+        out["joints_inside_gt_pct"] = joints_inside_pct(ms.rest_joint_positions, gt.vertices[int(track.source_frame)],
+                                                        gt.faces)  # fmt: skip
         if gt.has_skeleton and gt.pixel_face is not None:
             src = int(track.source_frame)
             vg = rm.source_vertex_gt_joints(gt, track.vertex_pixel, src)
@@ -387,3 +389,13 @@ def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
             "ground truth has %d frames, track %d: skipping GT metrics", gt.vertices.shape[0], Y.shape[0]
         )
     return out
+
+
+def joints_inside_pct(joint_positions: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Percentage of the joints (J, 3) inside the closed mesh (vertices (V, 3), faces): the motion skeleton's rest
+    joints against the animal's complete true body at the source frame, where a partial view puts its joints from
+    one side only (libigl's winding number)."""
+    from transfer4d.transfer.medial import inside
+
+    P = np.asarray(joint_positions, dtype=np.float64)
+    return 100.0 * float(inside(vertices, faces, P).mean()) if P.shape[0] else 0.0
