@@ -263,12 +263,21 @@ def test_a_chain_past_a_joint_the_target_cannot_host_is_folded_when_it_crumples_
     assert np.allclose(result.vertices[0], result.rest_vertices)
 
 
-def test_hosted_children_skip_the_joints_the_target_does_not_host():
-    from transfer4d.transfer.transfer import _hosted_children
+def test_driven_children_skip_the_joints_the_target_does_not_host():
+    from transfer4d.kinematics import merge_joints
+    from transfer4d.records import MotionSkeleton
+    from transfer4d.transfer.transfer import _driven_children
 
     parents = np.array([-1, 0, 1, 2, 2, 0])
     hosted = np.array([True, True, False, True, False, True])
-    assert _hosted_children(parents, hosted) == [[1, 5], [3], [], [], [], []]
+    rest = np.arange(18, dtype=np.float64).reshape(6, 3)
+    source = MotionSkeleton(
+        joint_names=tuple(f"j{k}" for k in range(6)), joint_parents=parents, rest_joint_positions=rest,
+        local_rotations=np.broadcast_to(np.eye(3), (2, 6, 3, 3)).copy(), root_translations=np.zeros((2, 3)),
+        joint_positions=np.broadcast_to(rest, (2, 6, 3)).copy(),
+    )  # fmt: skip
+    driven, kept = merge_joints(source, hosted)
+    assert _driven_children(driven.joint_parents, kept, 6) == [[1, 5], [3], [], [], [], []]
 
 
 def test_two_chains_that_crumple_the_target_are_both_folded(capture):

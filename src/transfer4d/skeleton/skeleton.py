@@ -369,10 +369,9 @@ def skeleton_metrics(track: Track, result: SkeletonResult, *, gt=None) -> dict:
     if gt is not None and gt.vertices.shape[0] == Y.shape[0]:
         out["p2p_m"] = rm.point_to_plane_error(AM, gt.vertices, gt.faces)
         out["p2p_rel"] = out["p2p_m"] / diag
-        out["joints_inside_gt_pct"] = joints_inside_pct(ms.rest_joint_positions, gt.vertices[int(track.source_frame)],
-                                                        gt.faces)  # fmt: skip
+        src = int(track.source_frame)
+        out["joints_inside_gt_pct"] = joints_inside_pct(ms.rest_joint_positions, gt.vertices[src], gt.faces)
         if gt.has_skeleton and gt.pixel_face is not None:
-            src = int(track.source_frame)
             vg = rm.source_vertex_gt_joints(gt, track.vertex_pixel, src)
             counts = np.bincount(vg[vg >= 0], minlength=len(gt.joint_names))
             visible = counts >= 20

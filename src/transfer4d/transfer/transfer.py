@@ -344,7 +344,7 @@ def _worst_leaf_chain(source, skinned: _Skinned, stretch, skip: frozenset = froz
         return []
     dominant = skinned.kept[dominant_joints(skinned.skin_joints, skinned.skin_weights)]
     counts = np.bincount(dominant[spiked], minlength=len(source.joint_names))
-    children = _hosted_children(source.joint_parents, skinned.hosted)
+    children = _driven_children(skinned.driven.joint_parents, skinned.kept, len(source.joint_names))
     for worst in np.argsort(-counts, kind="stable"):
         worst = int(worst)
         if counts[worst] == 0:
@@ -360,16 +360,14 @@ def _worst_leaf_chain(source, skinned: _Skinned, stretch, skip: frozenset = froz
     return []
 
 
-def _hosted_children(parents: np.ndarray, hosted: np.ndarray) -> list[list[int]]:
-    """Per source joint, its children in the skeleton that drives the target: a hosted joint hangs from its
-    nearest hosted ancestor (those not hosted are folded into it); joints not hosted have none."""
-    children: list[list[int]] = [[] for _ in range(parents.shape[0])]
-    for j in np.flatnonzero(hosted):
-        a = int(parents[j])
-        while a >= 0 and not hosted[a]:
-            a = int(parents[a])
-        if a >= 0:
-            children[a].append(int(j))
+def _driven_children(driven_parents: np.ndarray, kept: np.ndarray, num_joints: int) -> list[list[int]]:
+    """Per source joint (``num_joints``), its children in the skeleton that drives the target, as source joints:
+    ``driven_parents`` (J_kept,) that skeleton's parents, ``kept`` (J_kept,) the source joint of each of its joints
+    (``merge_joints`` hangs a hosted joint from its nearest hosted ancestor); folded joints have none."""
+    children: list[list[int]] = [[] for _ in range(num_joints)]
+    for n, p in enumerate(driven_parents):
+        if p >= 0:
+            children[int(kept[p])].append(int(kept[n]))
     return children
 
 
