@@ -105,3 +105,28 @@ def test_the_shape_match_fit_must_beat_the_others_by_a_margin(plane_fitter, monk
     assert _choose(plane_fitter, monkeypatch, fits, moved, features=wrong) == ("local", ["local", "features"])
     better = _fit(plane_fitter, "features", 0.80)
     assert _choose(plane_fitter, monkeypatch, fits, moved, features=better)[0] == "features"
+
+
+def _retried(fitter, monkeypatch, target):
+    """``fit`` of a frame whose local fit (the source mesh itself, quick check 0.6) dropped from 0.95 in the frame
+    before, with a canned retry (0.9); returns (kept, tried) strategies."""
+    mesh = fitter.mesh
+    info = RegistrationInfo(iterations=1, energy=np.zeros(2), inliers=mesh.num_vertices, rmse_m=0.0, seconds=0.0)
+    local = FrameFit(np.eye(3)[None], np.zeros((1, 3)), mesh.vertices, info, 0.6, "local")
+    monkeypatch.setattr(fitter, "is_distant", lambda *a, **k: (False, 0.9))
+    monkeypatch.setattr(fitter, "local", lambda *a, **k: local)
+    monkeypatch.setattr(fitter, "retry", lambda *a, **k: _fit(fitter, "retry", 0.9))
+    monkeypatch.setattr(fitter, "features", lambda *a, **k: None)
+    best, tried = fitter.fit(1, target, target.mask, None, None, 0.95, mesh.vertices)
+    return best.strategy, [f.strategy for f in tried]
+
+
+def test_a_sudden_drop_is_retried_only_where_the_local_fit_is_off_the_depth(plane_fitter, monkeypatch):
+    # the real gallop at every second frame: the quick check drops by 0.05–0.2 where a leg swings into surface the
+    # source frame never saw, with the local fit on the depth (agreement 0.90–0.97); a retry took ~3 s a frame and
+    # was never better. Off the depth (the 25 px jump of test_track), the retry is what recovers the frame.
+    assert plane_fitter.settings.retry_agreement == 0.85
+    assert _retried(plane_fitter, monkeypatch, _target(1.0)) == ("local", ["local"])
+    assert _retried(plane_fitter, monkeypatch, _target(1.3)) == ("retry", ["local", "retry"])
+    always = FrameFitter(plane_fitter.mesh, plane_fitter.graph, TrackSettings(retry_agreement=1.0), K)
+    assert _retried(always, monkeypatch, _target(1.0)) == ("retry", ["local", "retry"])

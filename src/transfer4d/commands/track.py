@@ -43,6 +43,8 @@ EXPERT_OPTIONS = (
     ("--poor-iou", "poor_iou", FRACTION, 0.8, "Frames whose silhouette IoU is below this are flagged."),
     ("--retry-drop", "retry_drop", FRACTION, 0.05,
      "A poor frame is retried only if its quick IoU dropped by more than this from the previous frame."),
+    ("--retry-agreement", "retry_agreement", FRACTION, 0.85,
+     "…and only if less of its local fit than this lies on the frame's depth (else new surface; 1: always)."),
     ("--predict-motion/--no-predict-motion", "predict_motion", None, True,
      "Start each frame from a constant-velocity prediction of the two before."),
     ("--coarse-iterations", "coarse_iterations", NON_NEGATIVE_INT, 40,

@@ -255,6 +255,15 @@ class FrameFitter:
             return False
         return fit.quick_iou < s.poor_iou and fit.quick_iou < previous_quick - s.retry_drop
 
+    def retry_needed(self, t: int, target: TargetFrame, fit: FrameFit) -> bool:
+        """Whether a frame whose quick check dropped is off the depth enough to retry (``retry_agreement``)."""
+        threshold = self.settings.retry_agreement
+        agreement = depth_agreement(fit.moved, target, self.settings.max_edge_m)
+        needed = threshold >= 1 or agreement < threshold
+        log.info("frame %d: quick IoU dropped to %.3f; the local fit lies on the depth at %.3f: %s", t, fit.quick_iou,
+                 agreement, "retried" if needed else "new surface, not retried")  # fmt: skip
+        return needed
+
     def fit(
         self, t: int, target: TargetFrame, mask: np.ndarray, R0, T0, previous_quick: float, start=None
     ) -> tuple[FrameFit, list[FrameFit]]:
@@ -278,7 +287,7 @@ class FrameFitter:
         if distant:
             log.info("frame %d: silhouette overlap at start %.3f: registered as a distant frame", t, q0)
             tried += self.distant(t, target, mask, R0, T0)
-        elif self.wants_retry(tried[0], previous_quick):
+        elif self.wants_retry(tried[0], previous_quick) and self.retry_needed(t, target, tried[0]):
             tried.append(self.retry(t, target, mask, R0, T0))
         wants = self.wants_features(tried, target)
         poor_try = wants and len(tried) == 1  # tried only because the frame is poor (``_count_futile``)

@@ -57,6 +57,10 @@ class TrackSettings:
                         ``poor_iou`` is registered again with a large-motion stage of ``coarse_iterations``
                         first (see ``GNSettings.coarse_iterations``); the better of the two fits is kept.
                         Only a sudden drop (by more than ``retry_drop`` from the neighbouring frame) is retried
+    retry_agreement   : (gn) … and only where less than this share of the local fit's visible vertices lies on the
+                        frame's depth (``frame_fit.depth_agreement``, within ``max_edge_m``): a fit on the depth
+                        whose overlap dropped shows surface the model lacks, which a re-fit does not mend;
+                        1 = every sudden drop is retried
     predict_motion    : (gn) initialise each frame by constant-velocity extrapolation of the two previous
                         frames' node transforms (instead of the previous frame's), which removes most of the
                         lag of ICP-type trackers along weakly observed directions (sliding along a body)
@@ -119,6 +123,7 @@ class TrackSettings:
     poor_iou: float = 0.8
     retry_poor: bool = True
     retry_drop: float = 0.05
+    retry_agreement: float = 0.85
     predict_motion: bool = True
     large_motion: bool = False
     coarse_iterations: int = 40
