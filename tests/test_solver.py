@@ -127,8 +127,8 @@ def test_cg_and_cholesky_agree(case):
     # the assembled matrix is symmetric
     from scipy.sparse import csr_matrix
 
-    data = blocks.reshape(-1)[reg.csr_perm]
-    A = csr_matrix((data, reg.csr_indices, reg.csr_indptr), shape=(6 * N, 6 * N))
+    data = blocks.reshape(-1)[reg.pattern.csr_perm]
+    A = csr_matrix((data, reg.pattern.csr_indices, reg.pattern.csr_indptr), shape=(6 * N, 6 * N))
     assert abs(A - A.T).max() < 1e-12 * abs(A).max()
 
 
@@ -161,7 +161,7 @@ def test_assembled_normal_equations_match_a_numerical_jacobian(case):
     blocks, rhs, energy, _ = reg._assemble(*corr, R, T)
     from scipy.sparse import bsr_matrix
 
-    H = bsr_matrix((blocks, reg.bsr_indices, reg.bsr_indptr), shape=(6 * N, 6 * N)).toarray()
+    H = bsr_matrix((blocks, reg.pattern.bsr_indices, reg.pattern.bsr_indptr), shape=(6 * N, 6 * N)).toarray()
     r0 = _residuals(reg, corr, R, T)
     assert energy == pytest.approx(r0 @ r0, rel=1e-9)
     h = 1e-6

@@ -10,8 +10,8 @@ from transfer4d.errors import InputError
 from transfer4d.track.features import FeatureSettings
 from transfer4d.track.flow import FlowSettings
 from transfer4d.track.fusion import FusionSettings
+from transfer4d.track.gn_settings import GNSettings
 from transfer4d.track.sgd import SGDSettings
-from transfer4d.track.solver import GNSettings
 
 __all__ = [
     "AUTO_SOURCE_GRID",

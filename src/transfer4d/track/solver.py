@@ -33,6 +33,10 @@ Energy (per iteration, with correspondences (v', p, n) held fixed)::
 - the linear system is solved by block-Jacobi preconditioned conjugate gradients (default; inexact steps are
   fine inside GN) or by a sparse Cholesky factorisation (cholespy); LM damping μ·(diag(H) + ε) with
   step acceptance on the fixed-correspondence energy.
+
+This module holds the iteration (sampling, the coarse-to-fine schedule, LM steps); the rest is split by what it
+does: ``gn_settings`` (the options), ``correspondences`` (each term's pairs), ``kernels`` (numba accumulation,
+energies, CG), ``normal_equations`` (the block pattern and the damped solve), ``rigid_fit`` (the rigid stages).
 """
 
 from __future__ import annotations
@@ -42,120 +46,28 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy import ndimage
-from scipy.sparse import bsr_matrix
-from scipy.spatial import cKDTree
 
-from transfer4d.errors import InputError
-from transfer4d.kinematics import axis_angle_to_matrix, kabsch, nearest_rotation
-from transfer4d.track.deformation_graph import DeformationGraph, deform_points, deform_points_and_normals
-from transfer4d.track.kernels import (
-    accumulate_arap,
-    accumulate_data,
-    arap_energy,
-    huber_energy,
-    image_plane_pull,
-    pcg,
-    pixels,
+from transfer4d.kinematics import axis_angle_to_matrix, nearest_rotation
+from transfer4d.track.correspondences import (
+    SkinnedSource,
+    backward_pairs,
+    coverage_pairs,
+    forward_pairs,
+    match_pairs,
+    nearest_mask_pixel,
+    no_pairs,
+    silhouette_pairs,
 )
+from transfer4d.track.deformation_graph import DeformationGraph, deform_points
+from transfer4d.track.gn_settings import GNSettings
+from transfer4d.track.kernels import accumulate_arap, accumulate_data, arap_energy, huber_energy
+from transfer4d.track.normal_equations import BlockPattern, solve_damped
+from transfer4d.track.rigid_fit import rigid_chamfer, rigid_plane_step
 from transfer4d.track.target import TargetFrame
 
 log = logging.getLogger(__name__)
 
 __all__ = ["GNSettings", "GraphRegistration", "RegistrationInfo", "transfer_node_transforms"]
-
-
-@dataclass(frozen=True)
-class GNSettings:
-    """Options of the Gauss–Newton / LM tracker (energy weights are for *mean* residuals).
-
-    iterations          : GN iterations per frame (correspondences re-estimated each iteration)
-    rigid_iterations    : global rigid point-to-plane ICP iterations run first (coarse stage; 0 = off)
-    points              : source points sampled per iteration (and as many target points, backward term)
-    lambda_data         : weight of the data term
-    lambda_arap         : weight of the ARAP term
-    lambda_point        : relative weight of the point-to-point part of the data term
-    backward_weight     : weight of the target → source correspondences relative to source → target
-    backward_point      : point-to-point weight of the backward pairs (0: point-to-plane only; the nearest
-                          *sampled* source point is up to a sampling gap from the true one, and a pull across
-                          that gap biases small motions, but large motions need it)
-    max_distance_m      : correspondence rejection distance, metres
-    max_normal_angle_deg: correspondence rejection angle between source and target normals
-    huber_m             : Huber scale of the point-to-plane residual, metres
-    association         : "nearest" (k-d tree) or "projective" (pixel look-up) for source → target
-    linear_solver       : "cg" (block-Jacobi PCG) or "cholesky" (cholespy)
-    cg_iterations       : most PCG iterations per GN step
-    damping             : initial LM damping μ (relative to diag(H))
-    tol                 : stop when the largest update is below this (radians / metres)
-    coarse_iterations   : large-motion stage run first (0 = off): chamfer-like, i.e. point-to-point in both
-                          directions with weight 1, rejection only beyond ``coarse_max_distance_m``, no
-                          normal test, no robust kernel, ARAP × ``coarse_arap`` and strong LM damping (0.1)
-                          so that each step stays small and correspondences are re-estimated often
-    coarse_arap         : ARAP weight of the large-motion stage relative to ``lambda_arap`` (of its first level)
-    coarse_levels       : the large-motion stage's iterations are split over this many levels whose ARAP weight
-                          and rejection distance fall geometrically from ``coarse_arap`` × ``lambda_arap`` and
-                          ``coarse_max_distance_m`` (first level) to ``lambda_arap`` and ``max_distance_m`` (last):
-                          the stiffness annealing of non-rigid ICP (1 = one level at the first level's values)
-    coarse_rigid_iterations : closed-form rigid chamfer ICP iterations (Kabsch on nearest pairs in both
-                          directions, no rejection) run before the large-motion stage's non-rigid levels
-    coarse_points       : points sampled per iteration in the large-motion stage (0 = ``points``)
-    silhouette_weight   : weight of the silhouette term relative to the data term (0 = off): a sampled source
-                          point projecting outside the target mask is pulled towards the nearest mask pixel (back-
-                          projected at the point's depth), weight λ_data · w / points per point
-    coverage_weight     : weight of the coverage term (0 = off): up to ``points`` mask pixels that no projected
-                          source vertex covers each pull the nearest projected vertex towards them (at its depth),
-                          weight λ_data · w / points per pixel; both terms act in the image plane only
-    match_weight        : weight of the fixed matches a target frame may carry (``TargetFrame.matches``, e.g. from
-                          image flow; 0 = ignored): point-to-point pulls of weight λ_data · w / points per match,
-                          each times a Geman–McClure IRLS weight 1 / (1 + (r/τ)²)² of its residual r
-    match_scale_m       : τ of that weight at the last GN iterations; the first iterations start at 8 τ and halve
-                          it each iteration (graduated non-convexity: from a far start every match is far), so a
-                          match the fitted, ARAP-smooth motion cannot explain ends with almost no weight
-    data_term           : False: the fixed matches and ARAP only, no depth data and no rigid ICP (a frame's pose
-                          initialised from matches that do not depend on the start, ``track.features``)
-    """
-
-    iterations: int = 8
-    rigid_iterations: int = 3
-    points: int = 2000
-    lambda_data: float = 1.0
-    lambda_arap: float = 1.0
-    lambda_point: float = 0.1
-    backward_weight: float = 0.5
-    backward_point: float = 0.0
-    max_distance_m: float = 0.05
-    max_normal_angle_deg: float = 60.0
-    huber_m: float = 0.01
-    association: str = "nearest"
-    linear_solver: str = "cg"
-    cg_iterations: int = 30
-    damping: float = 1e-4
-    tol: float = 1e-5
-    coarse_iterations: int = 0
-    coarse_max_distance_m: float = 1.0
-    coarse_arap: float = 0.1
-    coarse_levels: int = 1
-    coarse_rigid_iterations: int = 0
-    coarse_points: int = 0
-    silhouette_weight: float = 0.0
-    coverage_weight: float = 0.0
-    match_weight: float = 1.0
-    match_scale_m: float = 0.02
-    data_term: bool = True
-
-    def __post_init__(self):
-        if self.association not in ("nearest", "projective"):
-            raise InputError(f"association must be 'nearest' or 'projective', got {self.association!r}")
-        if self.linear_solver not in ("cg", "cholesky"):
-            raise InputError(f"linear_solver must be 'cg' or 'cholesky', got {self.linear_solver!r}")
-        if self.iterations < 1 or self.points < 1:
-            raise InputError("iterations and points must be ≥ 1")
-        if self.coarse_levels < 1:
-            raise InputError(f"coarse_levels must be ≥ 1, got {self.coarse_levels}")
-        if self.silhouette_weight < 0 or self.coverage_weight < 0 or self.match_weight < 0:
-            raise InputError("silhouette_weight, coverage_weight and match_weight must be ≥ 0")
-        if not self.match_scale_m > 0:
-            raise InputError(f"match_scale_m must be > 0, got {self.match_scale_m}")
 
 
 @dataclass(frozen=True)
@@ -184,7 +96,7 @@ class GraphRegistration:
     vertices : (V, 3) source mesh vertices at the source frame (metres)
     normals  : (V, 3) unit source normals
     graph    : the mesh's DeformationGraph
-    settings : GNSettings
+    settings : GNSettings (default: GNSettings())
     seed     : random seed of the point sampling
     """
 
@@ -193,7 +105,7 @@ class GraphRegistration:
         vertices,
         normals,
         graph: DeformationGraph,
-        settings: GNSettings = GNSettings(),
+        settings: GNSettings | None = None,
         *,
         seed=0,
         coarse_graph: DeformationGraph | None = None,
@@ -201,6 +113,7 @@ class GraphRegistration:
         self.V = np.ascontiguousarray(vertices, dtype=np.float64)
         self.normals = np.ascontiguousarray(normals, dtype=np.float64)
         self.graph = graph
+        settings = GNSettings() if settings is None else settings
         self.settings = settings
         self.rng = np.random.default_rng(seed)
         self.coarse_graph = coarse_graph
@@ -211,67 +124,11 @@ class GraphRegistration:
         self.nodes = np.ascontiguousarray(graph.vertex_nodes, dtype=np.int64)
         self.weights = np.ascontiguousarray(graph.vertex_weights, dtype=np.float64)
         self.G = np.ascontiguousarray(graph.node_positions, dtype=np.float64)
-        N = self.G.shape[0]
-        self.N = N
+        self.source = SkinnedSource(self.V, self.normals, self.nodes, self.weights, self.G)
+        self.N = self.G.shape[0]
         e = np.asarray(graph.node_edges, dtype=np.int64).reshape(-1, 2)
         self.directed_edges = np.ascontiguousarray(np.concatenate([e, e[:, ::-1]]), dtype=np.int64)
-        self._build_pattern()
-
-    # -------- fixed block sparsity pattern
-
-    def _build_pattern(self) -> None:
-        N = self.N
-        nodes = self.nodes
-        valid = nodes >= 0
-        k_idx = np.where(valid, nodes, 0)
-        pairs_v = (k_idx[:, :, None] * N + k_idx[:, None, :]).reshape(-1)
-        ok_v = (valid[:, :, None] & valid[:, None, :]).reshape(-1)
-        de = self.directed_edges
-        keys = np.concatenate(
-            [
-                pairs_v[ok_v],
-                de[:, 0] * N + de[:, 1],
-                de[:, 1] * N + de[:, 0],
-                np.arange(N) * N + np.arange(N),
-            ]
-        )
-        keys = np.unique(keys)
-        self.block_keys = keys
-        nb = keys.size
-        vb = np.searchsorted(keys, pairs_v).reshape(-1, 4, 4)
-        vb[~(valid[:, :, None] & valid[:, None, :])] = 0
-        self.vert_block = np.ascontiguousarray(vb, dtype=np.int64)
-        i, j = de[:, 0], de[:, 1]
-        self.edge_block = np.ascontiguousarray(
-            np.stack(
-                [
-                    np.searchsorted(keys, i * N + i),
-                    np.searchsorted(keys, i * N + j),
-                    np.searchsorted(keys, j * N + i),
-                    np.searchsorted(keys, j * N + j),
-                ],
-                axis=1,
-            ),
-            dtype=np.int64,
-        )
-        self.diag_block = np.searchsorted(keys, np.arange(N) * N + np.arange(N))
-        br, bc = np.divmod(keys, N)
-        self.block_transpose = np.searchsorted(keys, bc * N + br)  # the pattern is symmetric
-        # block-sparse (BSR) layout: keys are sorted row-major, so the blocks are already in BSR order
-        self.bsr_indices = bc.astype(np.int32)
-        self.bsr_indptr = np.searchsorted(br, np.arange(N + 1)).astype(np.int32)
-        # CSR of the 6N × 6N matrix from the (nb, 6, 6) blocks: rows 6·br+u, cols 6·bc+v
-        u = np.arange(6)
-        rows = (6 * br[:, None, None] + u[None, :, None]) + 0 * u[None, None, :]
-        cols = (6 * bc[:, None, None] + u[None, None, :]) + 0 * u[None, :, None]
-        rows = rows.reshape(-1)
-        cols = cols.reshape(-1)
-        order = np.lexsort((cols, rows))
-        self.csr_perm = order
-        self.csr_indices = cols[order].astype(np.int32)
-        self.csr_indptr = np.searchsorted(rows[order], np.arange(6 * N + 1)).astype(np.int32)
-        self.coo_rows = rows[order].astype(np.int32)
-        self.num_blocks = nb
+        self.pattern = BlockPattern.build(self.nodes, self.directed_edges, self.N)
 
     # -------- correspondences
 
@@ -282,52 +139,17 @@ class GraphRegistration:
         return np.sort(self.rng.choice(total, size=count, replace=False))
 
     def _correspondences(self, target: TargetFrame, R, T):
+        """Every term's pairs at the current pose, concatenated (``correspondences.Pairs``)."""
         s = self.settings
         if not s.data_term:
             return self._only_matches(target, R, T)
-        cos_max = np.cos(np.deg2rad(s.max_normal_angle_deg))
-        # forward: source samples → target
         vid = self._sample(s.points, self.V.shape[0])
-        vs, ns = deform_points_and_normals(
-            self.V[vid], self.normals[vid], self.nodes[vid], self.weights[vid], self.G, R, T
-        )
-        if s.association == "nearest":
-            d, ti = target.tree.query(vs, k=1, distance_upper_bound=s.max_distance_m)
-            ok = np.isfinite(d)
-            ti = np.where(ok, ti, 0)
-        else:
-            uv = vs @ target.K.T
-            with np.errstate(divide="ignore", invalid="ignore"):
-                col = np.rint(uv[:, 0] / uv[:, 2])
-                row = np.rint(uv[:, 1] / uv[:, 2])
-            H, W = target.valid.shape
-            inside = (uv[:, 2] > 0) & (col >= 0) & (col < W) & (row >= 0) & (row < H)
-            rr = np.where(inside, row, 0).astype(np.int64)
-            cc = np.where(inside, col, 0).astype(np.int64)
-            ti = target.pixel_index[rr, cc]
-            ok = inside & (ti >= 0)
-            ti = np.where(ok, ti, 0)
-            ok &= np.linalg.norm(target.points[ti] - vs, axis=1) < s.max_distance_m
-        ok &= np.einsum("ij,ij->i", ns, target.normals[ti]) > cos_max
-        f_vid, f_p, f_n = vid[ok], target.points[ti[ok]], target.normals[ti[ok]]
-        f_w = np.full(f_vid.size, s.lambda_data / max(vid.size, 1))
-        f_pw = np.full(f_vid.size, s.lambda_point)
-        parts = [(f_vid, f_p, f_n, f_w, f_pw)]
+        forward, vs = forward_pairs(self.source, target, R, T, vid, s)
+        parts = [forward]
         if s.backward_weight > 0:
-            # backward: target samples → nearest deformed source sample
             tid = self._sample(s.points, target.num_points)
             pool = self._sample(2 * s.points, self.V.shape[0])
-            vp, npool = deform_points_and_normals(
-                self.V[pool], self.normals[pool], self.nodes[pool], self.weights[pool], self.G, R, T
-            )
-            d, si = cKDTree(vp).query(target.points[tid], k=1, distance_upper_bound=s.max_distance_m)
-            okb = np.isfinite(d)
-            si = np.where(okb, si, 0)
-            okb &= np.einsum("ij,ij->i", npool[si], target.normals[tid]) > cos_max
-            b_vid, b_p, b_n = pool[si[okb]], target.points[tid[okb]], target.normals[tid[okb]]
-            b_w = np.full(b_vid.size, s.lambda_data * s.backward_weight / max(tid.size, 1))
-            b_pw = np.full(b_vid.size, s.backward_point)
-            parts.append((b_vid, b_p, b_n, b_w, b_pw))
+            parts.append(backward_pairs(self.source, target, R, T, tid, pool, s))
         if s.silhouette_weight > 0:
             parts.append(self._silhouette_pairs(target, vid, vs))
         if s.coverage_weight > 0:
@@ -335,7 +157,7 @@ class GraphRegistration:
         matches = getattr(target, "matches", None)
         self._match_count = 0
         if s.match_weight > 0 and matches is not None and matches.count:
-            parts.append(self._match_pairs(matches, R, T))
+            parts.append(match_pairs(self.source, matches, R, T, s, self._match_tau))
             self._match_count = parts[-1][0].size
         if len(parts) == 1:
             return parts[0]
@@ -344,89 +166,28 @@ class GraphRegistration:
     def _only_matches(self, target: TargetFrame, R, T):
         """The match pairs alone (``data_term`` off)."""
         matches = getattr(target, "matches", None)
+        self._match_count = 0  # with no depth data the matches are the data: the RMSE is theirs
         if matches is None or not matches.count:
-            self._match_count = 0
-            empty = np.zeros(0)
-            return np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)), empty, empty
-        pairs = self._match_pairs(matches, R, T)
-        self._match_count = 0  # they are the data here: the RMSE is theirs
-        return pairs
-
-    def _match_pairs(self, matches, R, T):
-        """Fixed matches → point-to-point pulls (zero normal: no plane part) with IRLS weights at scale τ."""
-        s = self.settings
-        vid = matches.vertex_ids
-        v = deform_points(self.V[vid], self.nodes[vid], self.weights[vid], self.G, R, T)
-        r = np.linalg.norm(v - matches.points, axis=1)
-        gm = 1.0 / (1.0 + (r / self._match_tau) ** 2) ** 2
-        w = s.lambda_data * s.match_weight / s.points * gm
-        return vid, matches.points, np.zeros((vid.size, 3)), w, np.ones(vid.size)
+            return no_pairs()
+        return match_pairs(self.source, matches, R, T, self.settings, self._match_tau)
 
     def match_residuals(self, matches, R, T) -> np.ndarray:
         """(M,) distance of each match's vertex, deformed by (R, T), from its target point (metres)."""
-        vid = matches.vertex_ids
-        v = deform_points(self.V[vid], self.nodes[vid], self.weights[vid], self.G, R, T)
-        return np.linalg.norm(v - matches.points, axis=1)
-
-    def _nearest_mask_pixel(self, target: TargetFrame) -> tuple[np.ndarray, np.ndarray]:
-        """(H, W) row and column of the nearest target-mask pixel of every pixel (cached per target)."""
-        if self._mask_cache is None or self._mask_cache[0] is not target:
-            _, (rows, cols) = ndimage.distance_transform_edt(~target.mask, return_indices=True)
-            self._mask_cache = (target, rows, cols)
-        return self._mask_cache[1], self._mask_cache[2]
+        return np.linalg.norm(self.source.deform(matches.vertex_ids, R, T) - matches.points, axis=1)
 
     def _silhouette_pairs(self, target: TargetFrame, vid: np.ndarray, vs: np.ndarray):
         """Silhouette term: sampled points ``vid`` (deformed: ``vs``) projecting outside the mask → pulls."""
-        s = self.settings
-        H, W = target.mask.shape
-        row, col, z = pixels(vs, target.K)
-        rr = np.clip(row, 0, H - 1)
-        cc = np.clip(col, 0, W - 1)
-        outside = (z > 0) & ~(target.mask[rr, cc] & (rr == row) & (cc == col))
-        near_r, near_c = self._nearest_mask_pixel(target)
-        i = np.flatnonzero(outside)
-        p, n, ok = image_plane_pull(vs[i], near_r[rr[i], cc[i]], near_c[rr[i], cc[i]], target.K)
-        w = np.full(int(ok.sum()), s.lambda_data * s.silhouette_weight / max(vid.size, 1))
-        return vid[i[ok]], p[ok], n[ok], w, np.zeros(w.size)
+        if self._mask_cache is None or self._mask_cache[0] is not target:  # once per target frame
+            self._mask_cache = (target, nearest_mask_pixel(target.mask))
+        return silhouette_pairs(target, vid, vs, self._mask_cache[1], self.settings)
 
     def _coverage_pairs(self, target: TargetFrame, R, T):
         """Coverage term: mask pixels that no projected vertex covers → pulls on the nearest projected vertex."""
-        s = self.settings
-        H, W = target.mask.shape
-        v = deform_points(self.V, self.nodes, self.weights, self.G, R, T)
-        row, col, z = pixels(v, target.K)
-        on = (z > 0) & (row >= 0) & (row < H) & (col >= 0) & (col < W)
-        empty = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0))
-        if not on.any():
-            return empty
-        # work on the bounding box of the mask and the projected vertices (one pixel margin)
-        mr, mc = np.nonzero(target.mask)
-        r0 = max(min(int(mr.min()), int(row[on].min())) - 1, 0)
-        c0 = max(min(int(mc.min()), int(col[on].min())) - 1, 0)
-        r1 = min(max(int(mr.max()), int(row[on].max())) + 2, H)
-        c1 = min(max(int(mc.max()), int(col[on].max())) + 2, W)
-        vertex_at = np.full((r1 - r0, c1 - c0), -1, dtype=np.int64)
-        idx = np.flatnonzero(on)
-        vertex_at[row[idx] - r0, col[idx] - c0] = idx
-        splat = vertex_at >= 0
-        # a stretched mesh leaves one-pixel gaps between its projected vertices: they count as covered
-        covered = ndimage.binary_closing(splat, structure=np.ones((3, 3), dtype=bool))
-        pr, pc = np.nonzero(target.mask[r0:r1, c0:c1] & ~covered)
-        if pr.size == 0:
-            return empty
-        if pr.size > s.points:
-            pick = self.rng.choice(pr.size, size=s.points, replace=False)
-            pr, pc = pr[pick], pc[pick]
-        _, (nr, nc) = ndimage.distance_transform_edt(~splat, return_indices=True)
-        vi = vertex_at[nr[pr, pc], nc[pr, pc]]
-        p, n, ok = image_plane_pull(v[vi], pr + r0, pc + c0, target.K)
-        w = np.full(int(ok.sum()), s.lambda_data * s.coverage_weight / s.points)
-        return vi[ok], p[ok], n[ok], w, np.zeros(w.size)
+        return coverage_pairs(self.source, target, R, T, self.settings, self.rng)
 
     def _energy(self, vid, p, n, cw, pw, R, T) -> float:
         s = self.settings
-        v = deform_points(self.V[vid], self.nodes[vid], self.weights[vid], self.G, R, T)
-        e = v - p
+        e = self.source.deform(vid, R, T) - p
         r_pl = np.einsum("ij,ij->i", e, n)
         data = huber_energy(r_pl, np.einsum("ij,ij->i", e, e), cw, s.huber_m, pw)
         return data + self._arap_weight() * arap_energy(self.directed_edges, self.G, R, T)
@@ -437,8 +198,11 @@ class GraphRegistration:
     # -------- linear algebra
 
     def _assemble(self, vid, p, n, cw, pw, R, T):
+        """The normal equations at (R, T): blocks (B, 6, 6) on ``self.pattern``, rhs (N, 6), energy, and the sum of
+        squared point-to-plane residuals."""
         s = self.settings
-        blocks = np.zeros((self.num_blocks, 6, 6))
+        pattern = self.pattern
+        blocks = np.zeros((pattern.num_blocks, 6, 6))
         rhs = np.zeros((self.N, 6))
         e_data, sq, _ = accumulate_data(
             np.ascontiguousarray(vid, dtype=np.int64),
@@ -452,115 +216,49 @@ class GraphRegistration:
             self.G,
             R,
             T,
-            self.vert_block,
+            pattern.vert_block,
             float(s.huber_m),
             blocks,
             rhs,
         )
-        blocks = self._symmetrize(blocks)
+        blocks = pattern.symmetrize(blocks)
         e_arap = accumulate_arap(
-            self.directed_edges, self.G, R, T, self._arap_weight(), self.edge_block, blocks, rhs
+            self.directed_edges, self.G, R, T, self._arap_weight(), pattern.edge_block, blocks, rhs
         )
         return blocks, rhs, e_data + e_arap, sq
 
-    def _symmetrize(self, upper: np.ndarray) -> np.ndarray:
-        """Full blocks from the data kernel's one-sided ones: H_ab = P_ab + P_baᵀ off the diagonal."""
-        full = upper + upper[self.block_transpose].transpose(0, 2, 1)
-        full[self.diag_block] = upper[self.diag_block]
-        return full
-
     def _solve(self, blocks: np.ndarray, rhs: np.ndarray, mu: float) -> np.ndarray:
-        """LM step: solve (H + μ (diag H + ε)) δ = rhs; blocks (num_blocks, 6, 6), rhs (N, 6) → δ (N, 6)."""
+        """LM step: solve (H + μ (diag H + ε)) δ = rhs; blocks (B, 6, 6), rhs (N, 6) → δ (N, 6)."""
         s = self.settings
-        N = self.N
-        diag = blocks[self.diag_block]  # (N, 6, 6)
-        dvals = np.einsum("nii->ni", diag)
-        scale = float(np.mean(dvals)) if dvals.size else 1.0
-        damp = mu * (dvals + 1e-6 * scale) + 1e-12  # (N, 6)
-        b = rhs.reshape(-1)
-        if s.linear_solver == "cholesky":
-            from cholespy import CholeskySolverD, MatrixType
-
-            damped = blocks.copy()
-            idx = np.arange(6)
-            damped[self.diag_block[:, None], idx[None, :], idx[None, :]] += damp
-            data = damped.reshape(-1)[self.csr_perm]
-            solver = CholeskySolverD(6 * N, self.coo_rows, self.csr_indices, data, MatrixType.COO)
-            x = np.zeros(6 * N)
-            solver.solve(b, x)
-            return x.reshape(N, 6)
-        # the damping stays out of the matrix (a diagonal added in the product): no copy of the blocks per trial μ
-        A = bsr_matrix((blocks, self.bsr_indices, self.bsr_indptr), shape=(6 * N, 6 * N), copy=False)
-        damp_flat = damp.reshape(-1)
-        diag = diag.copy()
-        diag[:, np.arange(6), np.arange(6)] += damp
-        Minv = np.linalg.inv(diag)  # block-Jacobi preconditioner
-
-        def matvec(x):
-            return A @ x + damp_flat * x
-
-        return pcg(matvec, b, Minv, s.cg_iterations).reshape(N, 6)
+        return solve_damped(self.pattern, blocks, rhs, mu, s.linear_solver, s.cg_iterations)
 
     def _rigid_align(self, target: TargetFrame, R, T):
-        """Global rigid ICP on the deformed source (coarse stage): x ↦ Q(x − c) + c + d on all nodes."""
+        """Global rigid ICP on the deformed source (coarse stage): x ↦ Q(x − c) + c + t on all nodes."""
         s = self.settings
         self._match_tau = 8.0 * s.match_scale_m  # a far start: every match far
         for _ in range(s.rigid_iterations):
             vid, p, n, cw, pw = self._correspondences(target, R, T)
             if vid.size < 6:
                 break
-            x = deform_points(self.V[vid], self.nodes[vid], self.weights[vid], self.G, R, T)
-            c = x.mean(axis=0)
-            xc = x - c
-            e = x - p
-            r_pl = np.einsum("ij,ij->i", e, n)
-            ar = np.abs(r_pl)
-            psi = cw * np.where(ar <= s.huber_m, 1.0, s.huber_m / np.maximum(ar, 1e-300))
-            Jp = np.concatenate([np.cross(xc, n), n], axis=1)  # (C, 6)
-            A = np.einsum("c,ci,cj->ij", psi, Jp, Jp)
-            b = -np.einsum("c,ci,c->i", psi, Jp, r_pl)
-            # point-to-point: J = [−[xc]×, I]; JᵀJ = [[[xc]×ᵀ[xc]×, [xc]×], [[xc]×ᵀ, I]] summed
-            w = pw * psi
-            xx = np.einsum("c,ci,cj->ij", w, xc, xc)
-            sx = np.einsum("c,ci->i", w, xc)
-            A[:3, :3] += np.trace(xx) * np.eye(3) - xx
-            skew = np.array([[0, -sx[2], sx[1]], [sx[2], 0, -sx[0]], [-sx[1], sx[0], 0]])
-            A[:3, 3:] += skew
-            A[3:, :3] += skew.T
-            A[3:, 3:] += w.sum() * np.eye(3)
-            b[:3] -= np.einsum("c,ci->i", w, np.cross(xc, e))
-            b[3:] -= np.einsum("c,ci->i", w, e)
-            A += 1e-9 * np.trace(A) * np.eye(6)
-            delta = np.linalg.solve(A, b)
-            Q = axis_angle_to_matrix(delta[:3])
+            x = self.source.deform(vid, R, T)
+            Q, c, t, largest = rigid_plane_step(x, p, n, cw, pw, s.huber_m)
             R = Q[None] @ R
-            T = (self.G + T - c) @ Q.T + c + delta[3:] - self.G
-            if np.abs(delta).max() < s.tol:
+            T = (self.G + T - c) @ Q.T + c + t - self.G
+            if largest < s.tol:
                 break
         return R, T
 
     def _rigid_chamfer(self, target: TargetFrame, R, T, iterations: int):
-        """Closed-form rigid chamfer ICP (large-motion stage): Kabsch on the nearest pairs in both directions
-        between ``points`` deformed source samples and as many target samples, no rejection; the rigid motion
-        x ↦ Q x + d is applied on top of the current deformation of every node."""
+        """Closed-form rigid chamfer ICP (large-motion stage, ``rigid_fit.rigid_chamfer``) between ``points``
+        deformed source samples and as many target samples; the rigid motion x ↦ Q x + d is applied on top of the
+        current deformation of every node."""
         s = self.settings
         vid = self._sample(s.points, self.V.shape[0])
-        P = deform_points(self.V[vid], self.nodes[vid], self.weights[vid], self.G, R, T)
+        P = self.source.deform(vid, R, T)
         Y = target.points[self._sample(s.points, target.num_points)]
         if P.shape[0] < 3 or Y.shape[0] < 3:
             return R, T
-        tree = cKDTree(Y)
-        Q, d = np.eye(3), np.zeros(3)
-        pairs_prev = None
-        for _ in range(iterations):
-            X = P @ Q.T + d
-            _, fwd = tree.query(X, k=1)
-            _, bwd = cKDTree(X).query(Y, k=1)
-            pairs = np.concatenate([fwd, bwd])
-            if pairs_prev is not None and np.array_equal(pairs, pairs_prev):
-                break  # converged: same pairs, same closed-form solution
-            pairs_prev = pairs
-            Q, d = kabsch(np.concatenate([P, P[bwd]]), np.concatenate([Y[fwd], Y]))
+        Q, d = rigid_chamfer(P, Y, iterations)
         return Q[None] @ R, (self.G + T) @ Q.T + d - self.G
 
     def coarse_settings(self) -> GNSettings:
