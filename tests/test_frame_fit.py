@@ -107,16 +107,18 @@ def test_the_shape_match_fit_must_beat_the_others_by_a_margin(plane_fitter, monk
     assert _choose(plane_fitter, monkeypatch, fits, moved, features=better)[0] == "features"
 
 
-def _retried(fitter, monkeypatch, target):
+def _retried(fitter, monkeypatch, target, features_quick=None):
     """``fit`` of a frame whose local fit (the source mesh itself, quick check 0.6) dropped from 0.95 in the frame
-    before, with a canned retry (0.9); returns (kept, tried) strategies."""
+    before, with a canned retry (0.9) and shape-match fit (``features_quick``, None: too few matches); returns
+    (kept, tried) strategies."""
     mesh = fitter.mesh
     info = RegistrationInfo(iterations=1, energy=np.zeros(2), inliers=mesh.num_vertices, rmse_m=0.0, seconds=0.0)
     local = FrameFit(np.eye(3)[None], np.zeros((1, 3)), mesh.vertices, info, 0.6, "local")
     monkeypatch.setattr(fitter, "is_distant", lambda *a, **k: (False, 0.9))
     monkeypatch.setattr(fitter, "local", lambda *a, **k: local)
     monkeypatch.setattr(fitter, "retry", lambda *a, **k: _fit(fitter, "retry", 0.9))
-    monkeypatch.setattr(fitter, "features", lambda *a, **k: None)
+    features = None if features_quick is None else _fit(fitter, "features", features_quick)
+    monkeypatch.setattr(fitter, "features", lambda *a, **k: features)
     best, tried = fitter.fit(1, target, target.mask, None, None, 0.95, mesh.vertices)
     return best.strategy, [f.strategy for f in tried]
 
@@ -130,3 +132,20 @@ def test_a_sudden_drop_is_retried_only_where_the_local_fit_is_off_the_depth(plan
     assert _retried(plane_fitter, monkeypatch, _target(1.3)) == ("retry", ["local", "retry"])
     always = FrameFitter(plane_fitter.mesh, plane_fitter.graph, TrackSettings(retry_agreement=1.0), K)
     assert _retried(always, monkeypatch, _target(1.0)) == ("retry", ["local", "retry"])
+
+
+def test_a_drop_on_the_depth_gets_shape_matches_until_they_prove_futile(monkeypatch):
+    # the real wolf's key poses on depth alone: a drop with the fit on the depth (0.86–0.90) was a lost leg that
+    # the shape-match fit found (0.698 → 0.773); on the gallop none of the drops was, and each try costs ≈ 1 s,
+    # so after ``feature_patience`` tries in a row that are not kept, such drops get none until one is kept
+    depth = np.full((30, 40), 1.0)
+    mesh = build_depth_mesh(depth, np.ones_like(depth, bool), K, max_edge_m=0.05)
+    fitter = FrameFitter(mesh, build_deformation_graph(mesh.vertices, mesh.faces, sigma_m=0.05), TrackSettings(), K)
+    on_depth = _target(1.0)
+    assert _retried(fitter, monkeypatch, on_depth, features_quick=0.75) == ("features", ["local", "features"])
+    futile = [_retried(fitter, monkeypatch, on_depth, features_quick=0.61) for _ in range(3)]
+    assert futile == [("local", ["local", "features"])] * 2 + [("local", ["local"])]
+    # off the depth the retry runs and the shape matches are tried whatever the count; kept, they start it again
+    off_depth = _retried(fitter, monkeypatch, _target(1.3), features_quick=0.95)
+    assert off_depth == ("features", ["local", "retry", "features"])
+    assert _retried(fitter, monkeypatch, on_depth, features_quick=0.75)[1] == ["local", "features"]

@@ -58,7 +58,7 @@ EXPERT_OPTIONS = (
     ("--distant-local/--no-distant-local", "distant_local", None, True,
      "Distant frames: also try a stiff local fit and keep the better."),
     ("--features/--no-features", "features", None, True,
-     "Distant, retried frames: also fit from matches of local shape (FPFH), which need no near start."),
+     "Distant, retried, dropped frames: also fit from matches of local shape (FPFH), which need no near start."),
     ("--feature-agreement", "feature_agreement", FRACTION, 0.85,
      "…and a frame left poor whose fit lies on the depth less than this (new surface, not a lost pose, above)."),
     ("--feature-margin", "feature_margin", FRACTION, 0.03,

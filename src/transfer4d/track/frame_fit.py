@@ -1,11 +1,13 @@
 """One frame's fit: the strategies the per-frame loop chooses between, each giving a typed ``FrameFit``.
 
 - ``local``: the default Gauss–Newton fit (or the reference optimiser) from the predicted pose;
-- ``retry``: a frame whose quick silhouette check drops suddenly after the local fit is registered again with a
-  large-motion stage first (``settings.large_motion_settings``); the better of the two is kept;
+- ``retry``: a frame whose quick silhouette check drops suddenly after the local fit, with that fit off the
+  depth (``retry_needed``), is registered again with a large-motion stage first
+  (``settings.large_motion_settings``); the better of the two is kept;
 - ``distant-global`` / ``distant-local``: a frame far from its starting pose is fitted by both of these too
   (``distant_frame_settings`` on a coarser graph, and ``local_distant_settings``);
-- ``features``: a distant or retried frame, or one the local fit leaves poor and off the depth, is also fitted
+- ``features``: a distant or retried frame, a sudden drop not retried (``feature_patience``), or one the local
+  fit leaves poor and off the depth, is also fitted
   from matches of local shape (``track.features``: FPFH, mutual nearest descriptors, spectral consistency): the
   model carried onto them, then the local fit with them added to the flow's matches; they do not depend on the
   start being near (``TrackSettings.features``).
@@ -145,6 +147,7 @@ class FrameFitter:
         self._carry: GraphRegistration | None = None  # …and so are the registrations carrying the model onto them
         self._refit: GraphRegistration | None = None  # and fitting it from there
         self._futile_tries = 0  # shape-match fits of poor frames in a row that were not kept (``feature_patience``)
+        self._futile_drops = 0  # … and of sudden drops with the local fit on the depth, since any frame kept one
 
     def deform(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
         g = self.graph
@@ -229,18 +232,23 @@ class FrameFitter:
         fit = self._run(self._refit, replace(target, matches=_joined(target.matches, found)), mask, R1, T1, "features")
         return replace(fit, matches=int(vid.size))
 
-    def wants_features(self, tried: list[FrameFit], target: TargetFrame) -> bool:
+    def wants_features(self, tried: list[FrameFit], target: TargetFrame, on_depth_drop: bool = False) -> bool:
         """Shape matches for a frame that is distant or retried, or that every fit so far leaves below
         ``poor_iou`` with the best of them off the depth (``depth_agreement`` below ``feature_agreement``): a
         frame the tracker cannot reach from its start, however slowly it got there. A low overlap with the fit on
         the depth is surface the model does not have (a real chicken's lowered head: agreement 0.90–1.0 on the
         real suite's tracked sequences, 0.71–0.79 on the lost key-pose wolf), which no other fit mends. Poor frames
-        are not tried after ``feature_patience`` futile tries in a row (``_count_futile``)."""
+        are not tried after ``feature_patience`` futile tries in a row (``_count_futile``).
+        ``on_depth_drop``: a sudden drop that ``retry_needed`` did not retry. It gets shape matches (on depth alone
+        they found the key-pose wolf's legs with the fit on the depth at 0.86–0.90) until ``feature_patience`` such
+        tries in a row are not kept (the gallop's drops: none of them was, ≈ 1 s each)."""
         s = self.settings
         if s.solver != "gn" or not s.features or s.large_motion:
             return False
         if len(tried) > 1:
             return True
+        if on_depth_drop:  # a drop the retry gate calls new surface: shape matches, until they prove futile
+            return self._futile_drops < s.feature_patience
         best = max(tried, key=lambda f: f.quick_iou)
         if best.quick_iou >= s.poor_iou or self._futile_tries >= s.feature_patience:
             return False
@@ -287,10 +295,14 @@ class FrameFitter:
         if distant:
             log.info("frame %d: silhouette overlap at start %.3f: registered as a distant frame", t, q0)
             tried += self.distant(t, target, mask, R0, T0)
-        elif self.wants_retry(tried[0], previous_quick) and self.retry_needed(t, target, tried[0]):
-            tried.append(self.retry(t, target, mask, R0, T0))
-        wants = self.wants_features(tried, target)
-        poor_try = wants and len(tried) == 1  # tried only because the frame is poor (``_count_futile``)
+        on_depth = False  # a sudden drop with the local fit on the depth: new surface, not retried
+        if not distant and self.wants_retry(tried[0], previous_quick):
+            if self.retry_needed(t, target, tried[0]):
+                tried.append(self.retry(t, target, mask, R0, T0))
+            else:
+                on_depth = True
+        wants = self.wants_features(tried, target, on_depth)
+        poor_try = wants and len(tried) == 1 and not on_depth  # tried only because it is poor (``_count_futile``)
         if wants:
             fit = self.features(t, target, mask, R0, T0, self.deform(R0, T0) if start is None else start)
             tried += [fit] if fit is not None else []
@@ -302,6 +314,10 @@ class FrameFitter:
             if f.quick_iou > best.quick_iou + margin:
                 best = f
         self._count_futile(best, poor_try)
+        if best.strategy == "features":  # shape matches mend frames here: drops on the depth get them again
+            self._futile_drops = 0
+        elif on_depth and wants:
+            self._futile_drops += 1
         return best, tried
 
     def _count_futile(self, best: FrameFit, poor_try: bool) -> None:

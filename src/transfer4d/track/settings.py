@@ -88,14 +88,17 @@ class TrackSettings:
     features          : (gn) a distant or retried frame is also fitted from matches of local shape (FPFH,
                         ``track.features``) that do not depend on the start being near; the better fit is kept. So
                         is a frame every fit leaves below ``poor_iou`` whose best fit lies on the frame's depth
-                        less than ``feature_agreement`` (``frame_fit.depth_agreement``, within ``max_edge_m``)
+                        less than ``feature_agreement`` (``frame_fit.depth_agreement``, within ``max_edge_m``), and
+                        a sudden drop that ``retry_agreement`` does not retry
     feature_margin    : (gn) … and it is kept only if its quick silhouette check beats the best other fit's by
                         more than this (the check cannot see a limb in front of the body, and a wrong fit can
                         cover the silhouette a little better: the gallop from the front with every second frame
                         dropped, 0.769 against 0.743, lost a leg)
     feature_patience  : (gn) … but after this many poor frames in a row whose shape-match fit was not kept, poor
                         frames are not fitted from them until a frame is fitted well (distant and retried frames
-                        still are): a turn declines slowly and no match mends it
+                        still are): a turn declines slowly and no match mends it. Likewise, after this many drops
+                        not retried in a row whose shape-match fit was not kept, such drops get none until some
+                        frame is fitted from shape matches
     feature_settings  : options of those matches
     fusion            : (gn) grow the model with the surface later frames see (``track.fusion``): the track's
                         vertices are then the source mesh's followed by the added ones (``Track.first_seen``)
