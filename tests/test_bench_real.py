@@ -105,6 +105,22 @@ def test_real_motion_table_does_not_count_an_iou_above_its_ceiling_as_a_win():
     assert "Frames flagged poor (IoU < 0.8) over all real-motion rows: 2." in stretched
 
 
+def test_the_moose_pair_is_judged_on_its_tracked_frame_not_the_mean_with_its_source():
+    from transfer4d.bench.report import summary_markdown
+    from transfer4d.bench.runner import _tracked_iou
+
+    # the real pair from 0015 (index 1) to 0009: the source frame's own IoU (0.988) lifted the mean to 0.951
+    track = {"iou_per_frame": [0.913, 0.988], "source_frame": 1}
+    assert _tracked_iou(track) == pytest.approx(0.913)
+    assert _tracked_iou({"iou_per_frame": [0.9], "source_frame": 0}) is None
+    anime = {"name": "a", "kind": "anime", "status": "ok", "step": 1, "iou_vs_oracle": 0.99, "track_err_rel": 0.008,
+             "epe_last_rel": 0.008, "poor_frames": 0, "per_frame": {}}  # fmt: skip
+    moose = {"name": "real-moose-0015-to-0009", "kind": "capture", "status": "ok", "iou_mean": 0.951,
+             "iou_tracked_mean": 0.913, "per_frame": {}}  # fmt: skip
+    summary = summary_markdown([anime, moose], {}, [])
+    assert "| pair | real-moose-0015-to-0009: IoU of the tracked frame | 0.913 | | | 1 | ≥ 0.930 | no |" in summary
+
+
 def test_real_transfer_suite_drives_the_real_targets_from_every_viewpoint(tmp_path, monkeypatch):
     shared = _fake_shared(tmp_path / "shared", names=("elephant-gallop", "chickenCrossing", "wolf"))
     monkeypatch.setenv("T4D_SHARED_DATA", str(shared))

@@ -21,7 +21,8 @@ from transfer4d.bench.svg import PALETTE, esc, svg_lines, svg_stacked_bars, svg_
 CSV_COLUMNS = (
     "name", "kind", "family", "preset", "motion", "target_preset", "frames", "yaw", "step", "color", "image", "seed",
     "bear_scale", "status", "error",
-    "vertices", "nodes", "iou_mean", "iou_oracle_mean", "iou_vs_oracle", "dic_mean", "track_err_rel",
+    "vertices", "nodes", "iou_mean", "iou_oracle_mean", "iou_vs_oracle", "iou_tracked_mean", "dic_mean",
+    "track_err_rel",
     "epe_last_m", "epe_last_rel", "poor_frames", "distant_frames", "retried_frames", "feature_frames",
     "feature_kept_frames", "track_s",
     "track_s_per_frame", "track_peak_mb",
@@ -166,6 +167,9 @@ def _agg_line(label: str, values: list[float], spec: str, published: str = "") -
     )
 
 
+# The real moose pair's target (issue 12): the IoU of frame 0009 tracked from 0015 (not the mean with the source frame)
+MOOSE_IOU_MIN = 0.93
+
 # Targets of the real-motion suite (issue 12), per frame step: (key, label, format, target, "≥" or "≤").
 REAL_TARGETS = {
     1: (
@@ -222,6 +226,11 @@ def _real_motion_lines(ok: list[dict]) -> list[str]:
                 f"{_fmt(max(v) if v else None, spec)} | {len(v)} | "
                 f"{'' if target is None else f'{sense} {format(target, spec)}'} | {met} |"
             )
+    for pair in (r for r in ok if r.get("kind") == "capture" and "moose" in r.get("name", "")):
+        iou = _num(pair.get("iou_tracked_mean"))
+        met = "" if iou is None else ("yes" if iou >= MOOSE_IOU_MIN else "no")
+        lines.append(f"| pair | {pair['name']}: IoU of the tracked frame | {_fmt(iou, '.3f')} | | | 1 | "
+                     f"≥ {MOOSE_IOU_MIN:.3f} | {met} |")  # fmt: skip
     poor = sum(int(_num(r.get("poor_frames")) or 0) for r in anime)
     distorted = [r["name"] for r in anime if _distorted(r)]
     lines += [

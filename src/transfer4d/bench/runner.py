@@ -82,6 +82,15 @@ def _settings_args(stage: str, pairs: tuple) -> list[str]:
     return settings_to_args(STAGES[stage], dict(pairs))
 
 
+def _tracked_iou(track: dict) -> float | None:
+    """Mean IoU over the frames other than the source frame (the source mesh is that frame's pixels: its IoU is
+    ≈ 1 and says nothing of the tracking; for a pair of frames this is the tracked frame's IoU)."""
+    per_frame = track.get("iou_per_frame") or []
+    source = track.get("source_frame")
+    tracked = [v for t, v in enumerate(per_frame) if t != source and v is not None]
+    return float(np.mean(tracked)) if tracked else None
+
+
 def _f(d: dict | None, key: str):
     """A scalar metric (float/int/str) from a metrics dict, or None."""
     if not d:
@@ -224,6 +233,7 @@ def _sequence_body(spec: SequenceSpec, seq: Path, row: dict, per_frame: dict, er
         vertices=_f(track, "vertices"),
         nodes=_f(track, "nodes"),
         iou_mean=_f(track, "iou_mean"),
+        iou_tracked_mean=_tracked_iou(track),
         iou_oracle_mean=_f(track, "iou_oracle_mean"),
         iou_vs_oracle=_f(track, "iou_vs_oracle"),
         dic_mean=_f(track, "dic_mean"),
