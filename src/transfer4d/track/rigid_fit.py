@@ -1,7 +1,8 @@
 """Rigid fits of the coarse stages: one robust point-to-plane ICP step, and closed-form rigid chamfer ICP.
 
-Both return a rigid motion that ``solver.GraphRegistration`` applies on top of the current deformation of every
-node (x ↦ Q x + d on the deformed surface).
+Both return a rigid motion of the deformed surface that ``solver.GraphRegistration`` applies on top of the current
+deformation of every node: x ↦ Q (x − c) + c + t for the ICP step (linearised about the points' centroid c), and
+x ↦ Q x + d for the chamfer ICP.
 """
 
 from __future__ import annotations
