@@ -7,7 +7,8 @@ weight), the arrays the data kernel (``kernels.accumulate_data``) and the energy
 - ``forward_pairs``: sampled source points → nearest (k-d tree) or projected target point;
 - ``backward_pairs``: sampled target points → nearest deformed source sample;
 - ``silhouette_pairs`` / ``coverage_pairs``: image-plane pulls of points off the mask / onto uncovered mask pixels;
-- ``match_pairs``: fixed matches (image flow, shape features) as point-to-point pulls with IRLS weights.
+- ``match_pairs``: fixed matches (image flow, shape features) as point-to-point pulls with IRLS weights of their
+  ``match_residuals``.
 The sampling, its random state and the per-frame caches stay in ``solver.GraphRegistration``.
 """
 
@@ -31,6 +32,7 @@ __all__ = [
     "coverage_pairs",
     "forward_pairs",
     "match_pairs",
+    "match_residuals",
     "nearest_mask_pixel",
     "no_pairs",
     "silhouette_pairs",
@@ -116,12 +118,16 @@ def backward_pairs(source: SkinnedSource, target: TargetFrame, R, T, tid: np.nda
     return b_vid, b_p, b_n, b_w, b_pw
 
 
+def match_residuals(source: SkinnedSource, matches, R, T) -> np.ndarray:
+    """(M,) distance of each match's vertex, deformed by (R, T), from its target point (metres)."""
+    return np.linalg.norm(source.deform(matches.vertex_ids, R, T) - matches.points, axis=1)
+
+
 def match_pairs(source: SkinnedSource, matches, R, T, s: GNSettings, tau_m: float):
     """Fixed matches → point-to-point pulls (zero normal: no plane part), each times a Geman–McClure IRLS weight
     1 / (1 + (r/τ)²)² of its residual r at scale ``tau_m``."""
     vid = matches.vertex_ids
-    v = source.deform(vid, R, T)
-    r = np.linalg.norm(v - matches.points, axis=1)
+    r = match_residuals(source, matches, R, T)
     gm = 1.0 / (1.0 + (r / tau_m) ** 2) ** 2
     w = s.lambda_data * s.match_weight / s.points * gm
     return vid, matches.points, np.zeros((vid.size, 3)), w, np.ones(vid.size)

@@ -54,6 +54,7 @@ from transfer4d.track.correspondences import (
     coverage_pairs,
     forward_pairs,
     match_pairs,
+    match_residuals,
     nearest_mask_pixel,
     no_pairs,
     silhouette_pairs,
@@ -173,7 +174,7 @@ class GraphRegistration:
 
     def match_residuals(self, matches, R, T) -> np.ndarray:
         """(M,) distance of each match's vertex, deformed by (R, T), from its target point (metres)."""
-        return np.linalg.norm(self.source.deform(matches.vertex_ids, R, T) - matches.points, axis=1)
+        return match_residuals(self.source, matches, R, T)
 
     def _silhouette_pairs(self, target: TargetFrame, vid: np.ndarray, vs: np.ndarray):
         """Silhouette term: sampled points ``vid`` (deformed: ``vs``) projecting outside the mask → pulls."""
