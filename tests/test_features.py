@@ -210,8 +210,11 @@ def test_features_are_tried_only_on_frames_that_need_them(source, swung):
     mesh, graph = source
     fitter = FrameFitter(mesh, graph, TrackSettings(), K)
 
+    N = graph.num_nodes
+
     def fit(quick, moved):
-        return type("F", (), {"quick_iou": quick, "moved": moved})()
+        fields = {"quick_iou": quick, "moved": moved, "rotations": np.tile(np.eye(3), (N, 1, 1))}
+        return type("F", (), {**fields, "translations": np.zeros((N, 3))})()
 
     on_depth = _swing(mesh.vertices)  # the true pose: on the frame's depth
     off_depth = mesh.vertices + [0.0, 0.0, 0.2]  # 20 cm behind it

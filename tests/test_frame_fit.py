@@ -1,9 +1,12 @@
 """The per-frame strategies' choice (track.frame_fit): when a frame is distant, which fit is kept, and the depth
 agreement that tells motion from new surface."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+from transfer4d.errors import InputError
 from transfer4d.track.deformation_graph import build_deformation_graph
 from transfer4d.track.depth_mesh import build_depth_mesh
 from transfer4d.track.frame_fit import FrameFit, FrameFitter, depth_agreement
@@ -40,10 +43,18 @@ def test_depth_agreement_tells_a_pose_on_the_data_from_one_off_it(plane_fitter):
     assert depth_agreement(v - [0, 0, 2.0], _target(1.0), 0.05) == 0.0  # behind the camera: nothing seen
 
 
-def _fit(fitter, strategy, quick):
+def _fit(fitter, strategy, quick, moved=None):
+    """A canned fit: by default the source mesh moved 1 cm along x (rigid: no stretch)."""
     V = fitter.mesh.num_vertices
     info = RegistrationInfo(iterations=1, energy=np.zeros(2), inliers=V, rmse_m=0.0, seconds=0.0)
-    return FrameFit(np.eye(3)[None], np.zeros((1, 3)), np.zeros((V, 3)), info, quick, strategy)
+    moved = fitter.mesh.vertices + [0.01, 0.0, 0.0] if moved is None else moved
+    return FrameFit(*_identity(fitter), moved, info, quick, strategy)
+
+
+def _identity(fitter):
+    """Node rotations (N, 3, 3) and translations (N, 3) that leave the source mesh where it is."""
+    N = fitter.graph.num_nodes
+    return np.tile(np.eye(3), (N, 1, 1)), np.zeros((N, 3))
 
 
 def _choose(fitter, monkeypatch, fits, target, *, overlap=0.3, features=None):
@@ -58,7 +69,7 @@ def _choose(fitter, monkeypatch, fits, target, *, overlap=0.3, features=None):
     monkeypatch.setattr(fitter, "features", lambda *a, **k: features)
     monkeypatch.setattr(fitter, "_futile_tries", 0)  # each call a frame of its own: no futile tries before it
     start = fitter.mesh.vertices
-    best, tried = fitter.fit(1, target, target.mask, None, None, 1.0, start)
+    best, tried = fitter.fit(1, target, target.mask, *_identity(fitter), 1.0, start)
     return best.strategy, [f.strategy for f in tried]
 
 
@@ -113,13 +124,13 @@ def _retried(fitter, monkeypatch, target, features_quick=None):
     (kept, tried) strategies."""
     mesh = fitter.mesh
     info = RegistrationInfo(iterations=1, energy=np.zeros(2), inliers=mesh.num_vertices, rmse_m=0.0, seconds=0.0)
-    local = FrameFit(np.eye(3)[None], np.zeros((1, 3)), mesh.vertices, info, 0.6, "local")
+    local = FrameFit(*_identity(fitter), mesh.vertices, info, 0.6, "local")
     monkeypatch.setattr(fitter, "is_distant", lambda *a, **k: (False, 0.9))
     monkeypatch.setattr(fitter, "local", lambda *a, **k: local)
     monkeypatch.setattr(fitter, "retry", lambda *a, **k: _fit(fitter, "retry", 0.9))
     features = None if features_quick is None else _fit(fitter, "features", features_quick)
     monkeypatch.setattr(fitter, "features", lambda *a, **k: features)
-    best, tried = fitter.fit(1, target, target.mask, None, None, 0.95, mesh.vertices)
+    best, tried = fitter.fit(1, target, target.mask, *_identity(fitter), 0.95, mesh.vertices)
     return best.strategy, [f.strategy for f in tried]
 
 
@@ -149,3 +160,69 @@ def test_a_drop_on_the_depth_gets_shape_matches_until_they_prove_futile(monkeypa
     off_depth = _retried(fitter, monkeypatch, _target(1.3), features_quick=0.95)
     assert off_depth == ("features", ["local", "retry", "features"])
     assert _retried(fitter, monkeypatch, on_depth, features_quick=0.75)[1] == ["local", "features"]
+
+
+def _stretched(fitter, factor):
+    """The source mesh scaled by ``factor`` along x about its centre: its x edges stretch by log(factor), its
+    diagonals by about half that (the median edge), its y edges not at all."""
+    v = fitter.mesh.vertices
+    centre = v.mean(axis=0)
+    return centre + (v - centre) * [factor, 1.0, 1.0]
+
+
+def test_stretch_is_zero_under_a_rigid_motion_and_the_log_of_a_scale(plane_fitter):
+    v = plane_fitter.mesh.vertices
+    turn = np.array([[np.cos(0.5), -np.sin(0.5), 0], [np.sin(0.5), np.cos(0.5), 0], [0, 0, 1]])
+    assert plane_fitter.stretch(v @ turn.T + [0.3, -0.1, 0.2]) == pytest.approx(0.0, abs=1e-9)
+    assert plane_fitter.stretch(v * 1.1) == pytest.approx(np.log(1.1), rel=1e-6)
+    # along x only: the grid's x edges and diagonals stretch, its y edges do not; the median edge is stretched
+    assert plane_fitter.stretch(_stretched(plane_fitter, 1.1)) == pytest.approx(0.5 * np.log(1.1), rel=0.05)
+
+
+def _best_of(fitter, fits):
+    """The kept strategy of ``fits`` (local first) by ``FrameFitter._best``, after measuring their stretch."""
+    measured = [replace(f, stretch=fitter.stretch(f.moved)) for f in fits]
+    return fitter._best(measured).strategy
+
+
+def test_a_fit_must_gain_more_silhouette_than_it_adds_stretch(plane_fitter):
+    # the synthetic spin, frame 20: the local fit (quick 0.529, median stretch 0.008) was on track, 1.4 cm off;
+    # the retry covered more of the silhouette (0.567) by stretching the mesh (0.091) and was 10 cm off
+    costly = FrameFitter(plane_fitter.mesh, plane_fitter.graph, TrackSettings(stretch_cost=1.0), K)
+    local = _fit(costly, "local", 0.529, _stretched(costly, 1.016))
+    stretched = _fit(costly, "retry", 0.567, _stretched(costly, 1.2))
+    assert _best_of(costly, [local, stretched]) == "local"
+    # a better retry that stretches no more is kept
+    assert _best_of(costly, [local, _fit(costly, "retry", 0.567, _stretched(costly, 1.016))]) == "retry"
+    # the real moose pair: the local fit is lost (0.289, 0.013); the global fit finds the frame (0.719) at 0.156
+    lost = _fit(costly, "local", 0.289, _stretched(costly, 1.026))
+    found = _fit(costly, "distant-global", 0.719, _stretched(costly, 1.37))
+    assert _best_of(costly, [lost, found]) == "distant-global"
+    # with no cost the stretched fit wins on the quick check alone
+    assert TrackSettings().stretch_cost == 1.0
+    free = FrameFitter(plane_fitter.mesh, plane_fitter.graph, TrackSettings(stretch_cost=0.0), K)
+    assert _best_of(free, [local, stretched]) == "retry"
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(InputError, match="stretch-cost"):
+            TrackSettings(stretch_cost=bad)
+
+
+def test_depth_agreement_counts_only_the_surface_facing_the_camera_when_given_normals(plane_fitter):
+    # a slab: its front on the depth at 1 m, its back 30 cm behind it, facing away and hidden by the front
+    front = plane_fitter.mesh.vertices
+    back = front + [0.0, 0.0, 0.3]
+    vertices = np.concatenate([front, back])
+    normals = np.concatenate([np.tile([0.0, 0.0, -1.0], (len(front), 1)), np.tile([0.0, 0.0, 1.0], (len(back), 1))])
+    target = _target(1.0)
+    assert depth_agreement(vertices, target, 0.05) == pytest.approx(0.5)
+    assert depth_agreement(vertices, target, 0.05, normals) == pytest.approx(1.0)
+    # the fitter passes its deformed normals only with ``agreement_facing`` (off by default): every node turned
+    # half a turn about the vertical leaves the plane where it was, on the depth, but facing away
+    facing = FrameFitter(plane_fitter.mesh, plane_fitter.graph, TrackSettings(agreement_facing=True), K)
+    R, T = _identity(facing)
+    R[:] = np.diag([-1.0, 1.0, -1.0])
+    turned = facing.deform(R, T)
+    assert np.abs(turned[:, 2] - 1.0).max() < 1e-9
+    assert facing.agreement(turned, target, R, T) == 0.0
+    assert plane_fitter.agreement(turned, target, R, T) == pytest.approx(1.0)
+    assert not TrackSettings().agreement_facing

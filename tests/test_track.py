@@ -134,10 +134,15 @@ def test_poor_frames_are_flagged_and_retried(walk, caplog):
         )
     assert 3 in metrics["poor_frames"] and metrics["retried_frames"] == []
     assert any("fit poorly" in r.message for r in caplog.records)
-    # the large-motion retry recovers (most of) the jump
-    _, retried = track(cap, settings=TrackSettings(source_frame=0, gn=gn, distant_iou=0.0, flow=False, features=False))
+    # the large-motion retry recovers (most of) the jump, judged on the quick check alone (stretch cost 0)
+    bare = TrackSettings(source_frame=0, gn=gn, distant_iou=0.0, flow=False, features=False, stretch_cost=0.0)
+    _, retried = track(cap, settings=bare)
     assert 3 in retried["retried_frames"]
     assert retried["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2)
+    # its fit gains 0.063 of quick IoU for 0.196 more median stretch, and the default cost refuses it: with the
+    # flow and the shape matches off, nothing else recovers the jump (with them on, they do: below)
+    _, refused = track(cap, settings=replace(bare, stretch_cost=TrackSettings().stretch_cost))
+    assert 3 in refused["retried_frames"] and refused["strategy_per_frame"][3] == "local"
     # the flow matches alone, without retry or distant-frame handling, follow it too
     _, flowed = track(cap, settings=TrackSettings(source_frame=0, gn=gn, retry_poor=False, distant_iou=0.0))
     assert flowed["iou_per_frame"][3] > max(0.7, metrics["iou_per_frame"][3] + 0.2), flowed["iou_per_frame"]

@@ -65,6 +65,10 @@ EXPERT_OPTIONS = (
      "The shape-match fit is kept only if its quick IoU beats the others' by more than this."),
     ("--feature-patience", "feature_patience", NON_NEGATIVE_INT, 2,
      "After this many poor frames in a row not mended by shape matches, poor frames are not tried again."),
+    ("--stretch-cost", "stretch_cost", NON_NEGATIVE, 1.0,
+     "A retried, distant or shape-match fit must beat the quick IoU by this × the median edge stretch it adds."),
+    ("--agreement-facing/--agreement-all", "agreement_facing", None, False,
+     "The depth-agreement tests count only the vertices facing the camera."),
     ("--fusion/--no-fusion", "fusion", None, False,
      "Grow the model with the surface later frames see (the far side after a turn, a far leg)."),
 )  # fmt: skip

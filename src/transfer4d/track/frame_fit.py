@@ -12,7 +12,9 @@
   model carried onto them, then the local fit with them added to the flow's matches; they do not depend on the
   start being near (``TrackSettings.features``).
 "Better" is the quick silhouette check (``quick_iou``): projected vertices against the frame's mask; a later fit
-must be strictly better (the local fit is tried first), the shape-match fit by ``feature_margin``.
+must be strictly better (the local fit is tried first), the shape-match fit by ``feature_margin``, and any fit by
+``stretch_cost`` × how much more it stretches the mesh (``FrameFitter.stretch``): a fit can cover more silhouette
+by stretching the mesh over surface the model lacks.
 
 A frame is *distant* when three things hold: the starting pose's silhouette overlap is below ``distant_iou``, it
 is still below after the local fit, and the starting pose disagrees with the depth where it is seen
@@ -21,7 +23,13 @@ lowering its head towards the camera shows surface the incomplete source mesh ne
 while its (correct) start pose lies on the observed depth wherever it projects (agreement 0.44–0.86). There the
 far-jumping fits stretched the mesh over the new surface for a few points of quick IoU and lost the whole track.
 A frame that really moved has its start pose off the data: agreement 0.004–0.22 on a synthetic 25 px jump, the
-real moose pair and the real sensor pair 300 frames apart.
+real moose pair and the real sensor pair 300 frames apart. With ``agreement_facing`` the agreement counts only the
+vertices facing the camera: a body turning away hides its far-facing surface behind itself, and those vertices,
+landing on the depth of the part in front, count a correct pose as off the data (the synthetic spin: its start pose
+at 74° of turn, 4 cm off, agrees below 0.3 over all its vertices and 0.45 over those facing the camera). It is off
+by default: it keeps the spin on its local fit for five more frames, but it also changes which frames are retried
+or fitted from shape matches, and two benchmark rows lost by it (track_err_rel of the real wolf's key poses from
+45° with colour 0.0160 → 0.0170, the synthetic ant walk 0.0094 → 0.0100) while none gained.
 """
 
 from __future__ import annotations
@@ -32,7 +40,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from transfer4d.kinematics import nearest_rotation
-from transfer4d.track.deformation_graph import DeformationGraph, build_deformation_graph, deform_points
+from transfer4d.metrics.transfer import mesh_edges
+from transfer4d.track.deformation_graph import (
+    DeformationGraph,
+    build_deformation_graph,
+    deform_points,
+    deform_points_and_normals,
+)
 from transfer4d.track.depth_mesh import DepthMesh
 from transfer4d.track.features import DescribedCloud, describe, feature_matches, rigid_start
 from transfer4d.track.flow import Matches
@@ -66,15 +80,19 @@ def quick_iou(vertices: np.ndarray, mask: np.ndarray, K: np.ndarray) -> float:
     return 1.0 if union == 0 else float(np.count_nonzero(splat & mask) / union)
 
 
-def depth_agreement(vertices: np.ndarray, target: TargetFrame, tol_m: float) -> float:
+def depth_agreement(vertices: np.ndarray, target: TargetFrame, tol_m: float, normals=None) -> float:
     """Share of the vertices in front of the camera and inside the image that land on a target depth point within
     ``tol_m`` of their own depth (0 when none is seen). A pose that is where the object is agrees; one off it lands
     on background or on other depth. Vertices hidden behind other parts of the model count against it, so a
     correct pose of a self-occluding body agrees by less than 1 (0.4–0.9 measured).
 
     vertices : (V, 3) camera frame, metres
+    normals  : (V, 3) their normals, or None; given, only the vertices facing the camera (n · v < 0) count: a body
+               turning away hides the surface facing away first, which would count against a correct pose
     """
     H, W = target.valid.shape
+    if normals is not None:
+        vertices = vertices[np.einsum("ij,ij->i", normals, vertices) < 0]
     row, col, z = pixels(vertices, target.K)
     seen = (col >= 0) & (col < W) & (row >= 0) & (row < H)
     if not seen.any():
@@ -109,6 +127,8 @@ class FrameFit:
     quick_iou    : the quick silhouette check of ``moved`` against the frame's mask
     strategy     : "local", "retry", "distant-global", "distant-local" or "features"
     matches      : how many feature matches the fit started from ("features" only)
+    stretch      : median |log(l / l_rest)| of the source mesh's edges in ``moved`` (``FrameFitter.stretch``;
+                   NaN where only one fit was tried)
     """
 
     rotations: np.ndarray
@@ -118,6 +138,7 @@ class FrameFit:
     quick_iou: float
     strategy: str
     matches: int = 0
+    stretch: float = float("nan")
 
 
 def _joined(first: Matches | None, second: Matches) -> Matches:
@@ -148,10 +169,36 @@ class FrameFitter:
         self._refit: GraphRegistration | None = None  # and fitting it from there
         self._futile_tries = 0  # shape-match fits of poor frames in a row that were not kept (``feature_patience``)
         self._futile_drops = 0  # … and of sudden drops with the local fit on the depth, since any frame kept one
+        self._edges: np.ndarray | None = None  # the source mesh's edges (E, 2) and rest lengths (E,), on first use
+        self._rest_lengths: np.ndarray | None = None
+
+    def agreement(self, moved: np.ndarray, target: TargetFrame, R: np.ndarray, T: np.ndarray) -> float:
+        """``depth_agreement`` of ``moved`` (V, 3), the source deformed by the node transforms R, T, over the
+        vertices facing the camera where ``TrackSettings.agreement_facing``."""
+        normals = None
+        if self.settings.agreement_facing:
+            g = self.graph
+            _, normals = deform_points_and_normals(self.mesh.vertices, self.mesh.normals, g.vertex_nodes,
+                                                   g.vertex_weights, g.node_positions, R, T)  # fmt: skip
+        return depth_agreement(moved, target, self.settings.max_edge_m, normals)
 
     def deform(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
         g = self.graph
         return deform_points(self.mesh.vertices, g.vertex_nodes, g.vertex_weights, g.node_positions, R, T)
+
+    def stretch(self, moved: np.ndarray) -> float:
+        """Median over the source mesh's edges of |log(l / l_rest)| in ``moved`` (V, 3): 0 for a rigid motion,
+        about 0.01 for a local fit, 0.05–0.3 for the large-motion fits (``stretch_cost``)."""
+        if self._edges is None:
+            self._edges = mesh_edges(self.mesh.faces)
+            v = self.mesh.vertices
+            self._rest_lengths = np.linalg.norm(v[self._edges[:, 1]] - v[self._edges[:, 0]], axis=1)
+        if self._edges.shape[0] == 0:
+            return 0.0
+        e = self._edges
+        lengths = np.linalg.norm(moved[e[:, 1]] - moved[e[:, 0]], axis=1)
+        ratio = np.maximum(lengths, 1e-12) / np.maximum(self._rest_lengths, 1e-12)
+        return float(np.median(np.abs(np.log(ratio))))
 
     def _run(self, reg, target: TargetFrame, mask: np.ndarray, R0, T0, strategy: str) -> FrameFit:
         R, T, info = reg.register(target, R0, T0)
@@ -178,11 +225,11 @@ class FrameFitter:
         q0 = quick_iou(start, mask, self.K)
         return q0 < self.settings.distant_iou, q0
 
-    def start_agrees(self, target: TargetFrame, start: np.ndarray) -> tuple[bool, float]:
-        """Whether the starting pose ``start`` (V, 3) lies on the frame's depth wherever it is seen
-        (``depth_agreement`` ≥ ``distant_agreement``), and that agreement."""
+    def start_agrees(self, target: TargetFrame, start: np.ndarray, R0, T0) -> tuple[bool, float]:
+        """Whether the starting pose ``start`` (V, 3; the source deformed by R0, T0) lies on the frame's depth
+        wherever it is seen (``agreement`` ≥ ``distant_agreement``), and that agreement."""
         threshold = self.settings.distant_agreement  # 0: off, every low-overlap frame is distant
-        agreement = depth_agreement(start, target, self.settings.max_edge_m)
+        agreement = self.agreement(start, target, R0, T0)
         return threshold > 0 and agreement >= threshold, agreement
 
     def local(self, target: TargetFrame, mask: np.ndarray, R0, T0) -> FrameFit:
@@ -252,7 +299,7 @@ class FrameFitter:
         best = max(tried, key=lambda f: f.quick_iou)
         if best.quick_iou >= s.poor_iou or self._futile_tries >= s.feature_patience:
             return False
-        return depth_agreement(best.moved, target, s.max_edge_m) < s.feature_agreement
+        return self.agreement(best.moved, target, best.rotations, best.translations) < s.feature_agreement
 
     def wants_retry(self, fit: FrameFit, previous_quick: float) -> bool:
         """A sudden drop of the quick check below ``poor_iou`` after a local GN fit (a slow decline is the
@@ -266,7 +313,7 @@ class FrameFitter:
     def retry_needed(self, t: int, target: TargetFrame, fit: FrameFit) -> bool:
         """Whether a frame whose quick check dropped is off the depth enough to retry (``retry_agreement``)."""
         threshold = self.settings.retry_agreement
-        agreement = depth_agreement(fit.moved, target, self.settings.max_edge_m)
+        agreement = self.agreement(fit.moved, target, fit.rotations, fit.translations)
         needed = threshold >= 1 or agreement < threshold
         log.info("frame %d: quick IoU dropped to %.3f; the local fit lies on the depth at %.3f: %s", t, fit.quick_iou,
                  agreement, "retried" if needed else "new surface, not retried")  # fmt: skip
@@ -287,7 +334,7 @@ class FrameFitter:
         # the local fit often recovers a low start overlap by itself (then the distant fits are not needed)
         distant = distant and tried[0].quick_iou < self.settings.distant_iou
         if distant:
-            agrees, agreement = self.start_agrees(target, start)
+            agrees, agreement = self.start_agrees(target, start, R0, T0)
             if agrees:
                 log.info("frame %d: overlap at start %.3f, but the start lies on the depth (%.2f): new surface, "
                          "not a distant frame", t, q0, agreement)  # fmt: skip
@@ -307,18 +354,31 @@ class FrameFitter:
             fit = self.features(t, target, mask, R0, T0, self.deform(R0, T0) if start is None else start)
             tried += [fit] if fit is not None else []
         if len(tried) > 1:
-            log.info("frame %d: quick IoU %s", t, ", ".join(f"{f.strategy} {f.quick_iou:.3f}" for f in tried))
-        best = tried[0]
-        for f in tried[1:]:  # the local fit first: a later one must be strictly better
-            margin = self.settings.feature_margin if f.strategy == "features" else 0.0
-            if f.quick_iou > best.quick_iou + margin:
-                best = f
+            tried = [replace(f, stretch=self.stretch(f.moved)) for f in tried]
+            log.info("frame %d: quick IoU (stretch) %s", t,
+                     ", ".join(f"{f.strategy} {f.quick_iou:.3f} ({f.stretch:.3f})" for f in tried))  # fmt: skip
+        best = self._best(tried)
         self._count_futile(best, poor_try)
         if best.strategy == "features":  # shape matches mend frames here: drops on the depth get them again
             self._futile_drops = 0
         elif on_depth and wants:
             self._futile_drops += 1
         return best, tried
+
+    def _best(self, tried: list[FrameFit]) -> FrameFit:
+        """The kept one of several fits (the local one first). A later fit must beat the best so far on the quick
+        check by a margin: ``feature_margin`` for the shape-match fit, and for any fit ``stretch_cost`` × how much
+        more than that best it stretches the mesh. Covering a little more of the silhouette by stretching the mesh
+        over surface it lacks is not a better pose (the spin, frame 20: a retry +0.038 of quick IoU for +0.083 of
+        median stretch, 1.4 → 10 cm off), while a lost frame found again gains far more than it stretches (the real
+        moose pair: +0.43 for +0.14)."""
+        best = tried[0]
+        for f in tried[1:]:
+            margin = self.settings.feature_margin if f.strategy == "features" else 0.0
+            margin += self.settings.stretch_cost * max(f.stretch - best.stretch, 0.0)
+            if f.quick_iou > best.quick_iou + margin:
+                best = f
+        return best
 
     def _count_futile(self, best: FrameFit, poor_try: bool) -> None:
         """After ``feature_patience`` poor frames in a row whose shape-match fit was not kept, poor frames are

@@ -99,6 +99,14 @@ class TrackSettings:
                         still are): a turn declines slowly and no match mends it. Likewise, after this many drops
                         not retried in a row whose shape-match fit was not kept, such drops get none until some
                         frame is fitted from shape matches
+    stretch_cost      : (gn) a fit other than the local one (retry, distant, shape matches) is kept only if its
+                        quick check beats the best fit's so far by this × how much more it stretches the mesh (the
+                        median |log| of its edges' length ratios to the source mesh, ``FrameFitter.stretch``):
+                        covering a little more of the silhouette by stretching the mesh over surface it does not
+                        have is not a better pose; 0 = the quick check alone
+    agreement_facing  : (gn) the depth agreement of those tests counts only the vertices facing the camera: a body
+                        turning away hides its far-facing surface behind itself, which counts against a pose
+                        that is right (off by default: see ``track.frame_fit``)
     feature_settings  : options of those matches
     fusion            : (gn) grow the model with the surface later frames see (``track.fusion``): the track's
                         vertices are then the source mesh's followed by the added ones (``Track.first_seen``)
@@ -140,6 +148,8 @@ class TrackSettings:
     feature_agreement: float = 0.85
     feature_margin: float = 0.03
     feature_patience: int = 2
+    stretch_cost: float = 1.0
+    agreement_facing: bool = False
     feature_settings: FeatureSettings = field(default_factory=FeatureSettings)
     fusion: bool = False
     fusion_settings: FusionSettings = field(default_factory=FusionSettings)
@@ -159,6 +169,8 @@ class TrackSettings:
             raise InputError(f"--sigma must be > 0 m, got {self.sigma_m}")
         if self.near_m is not None and self.far_m is not None and not self.far_m > self.near_m:
             raise InputError(f"--near ({self.near_m} m) must be smaller than --far ({self.far_m} m)")
+        if not self.stretch_cost >= 0:  # NaN too: it would make every later fit lose
+            raise InputError(f"--stretch-cost must be ≥ 0, got {self.stretch_cost}")
 
 
 def large_motion_settings(gn: GNSettings, coarse_iterations: int) -> GNSettings:
