@@ -99,15 +99,43 @@ class EdgeStretch:
         return float(self.max_per_frame.max())
 
 
-def _stretch_factors(frames: np.ndarray, difference: sp.csr_matrix, rest: np.ndarray) -> np.ndarray:
-    """(t, E) stretch factor max(l / l_rest, l_rest / l) = exp(|log(l / l_rest)|) of the edges in ``frames``
-    (t, V, 3); ``difference`` (E, V) takes vertex positions to edge vectors (+1 at an edge's second end, −1 at
-    its first); rest lengths (E,) > 0. On a 42k-vertex target this is 5× faster than gathering both ends and
-    taking log and exp (the fold step measures the stretch after every trial)."""
-    t, V = frames.shape[:2]
-    d = (difference @ frames.transpose(1, 0, 2).reshape(V, 3 * t)).reshape(-1, t, 3)
-    ratio = np.maximum(np.sqrt(np.einsum("eti,eti->te", d, d)), 1e-300) / rest
-    return np.maximum(ratio, 1.0 / ratio)
+@dataclass(frozen=True)
+class EdgeLengths:
+    """A mesh's edges at rest, to measure how far deformed copies of it stray from their lengths.
+
+    edges      : (E, 2) int64, edges shorter than 1e-3 × the median rest length (degenerate slivers, whose ratio
+                 means nothing) left out
+    difference : (E, V) csr, takes vertex positions to edge vectors (+1 at an edge's second end, −1 at its first)
+    rest       : (E,) rest lengths > 0, metres
+    """
+
+    edges: np.ndarray
+    difference: sp.csr_matrix
+    rest: np.ndarray
+
+    @classmethod
+    def of(cls, rest_vertices: np.ndarray, faces: np.ndarray) -> EdgeLengths:
+        """The edges of ``faces`` (F, 3) at ``rest_vertices`` (V, 3)."""
+        X = np.asarray(rest_vertices, dtype=np.float64)
+        E = mesh_edges(faces)
+        nE = E.shape[0]
+        difference = sp.csr_matrix(
+            (np.repeat([1.0, -1.0], nE), (np.tile(np.arange(nE), 2), np.concatenate([E[:, 1], E[:, 0]]))),
+            shape=(nE, X.shape[0]),
+        )
+        # rest lengths the same way as the frames' (an unmoved edge is exactly 1×)
+        rest = np.sqrt(np.einsum("ei,ei->e", *(2 * [difference @ X])))
+        keep = rest > 1e-3 * max(float(np.median(rest)), 1e-300) if rest.size else rest.astype(bool)
+        return cls(E[keep], difference[keep], rest[keep])
+
+    def stretch_factors(self, frames: np.ndarray) -> np.ndarray:
+        """(t, E) stretch factor max(l / l_rest, l_rest / l) = exp(|log(l / l_rest)|) of the edges in ``frames``
+        (t, V, 3). On a 42k-vertex target this is 5× faster than gathering both ends and taking log and exp (the
+        fold step measures the stretch after every trial)."""
+        t, V = frames.shape[:2]
+        d = (self.difference @ frames.transpose(1, 0, 2).reshape(V, 3 * t)).reshape(-1, t, 3)
+        ratio = np.maximum(np.sqrt(np.einsum("eti,eti->te", d, d)), 1e-300) / self.rest
+        return np.maximum(ratio, 1.0 / ratio)
 
 
 def edge_stretch(
@@ -118,34 +146,26 @@ def edge_stretch(
     rest_vertices : (V, 3) metres
     faces         : (F, 3) int
     animated      : (T, V, 3) metres, same vertex order
-    Edges shorter than 1e-3 × the median rest length (degenerate slivers) are left out: their ratio means
-    nothing. Frames are processed in chunks, so memory stays O(chunk × E).
+    Degenerate slivers are left out (``EdgeLengths``). Frames are processed in chunks, so memory stays
+    O(chunk × E).
     """
     X = np.asarray(rest_vertices, dtype=np.float64)
     Y = np.asarray(animated, dtype=np.float64)
     if Y.ndim != 3 or Y.shape[1:] != X.shape:
         raise ShapeError(f"animated {Y.shape} must be (T, V={X.shape[0]}, 3)")
-    E = mesh_edges(faces)
-    nE = E.shape[0]
-    difference = sp.csr_matrix(
-        (np.repeat([1.0, -1.0], nE), (np.tile(np.arange(nE), 2), np.concatenate([E[:, 1], E[:, 0]]))),
-        shape=(nE, X.shape[0]),
-    )
-    # rest lengths the same way as the frames' (an unmoved edge is exactly 1×)
-    rest = np.sqrt(np.einsum("ei,ei->e", *(2 * [difference @ X])))
-    keep = rest > 1e-3 * max(float(np.median(rest)), 1e-300) if rest.size else rest.astype(bool)
-    E, rest, difference = E[keep], rest[keep], difference[keep]
+    lengths = EdgeLengths.of(X, faces)
+    E = lengths.edges
     T = Y.shape[0]
     p99, worst = np.ones(T), np.ones(T)
     for t0 in range(0, T, chunk_frames):
-        factor = _stretch_factors(Y[t0 : t0 + chunk_frames], difference, rest)
+        factor = lengths.stretch_factors(Y[t0 : t0 + chunk_frames])
         if factor.shape[1]:
             p99[t0 : t0 + chunk_frames] = np.percentile(factor, 99, axis=1)
             worst[t0 : t0 + chunk_frames] = factor.max(axis=1)
     worst_frame = int(np.argmax(p99)) if T else 0
     vertex_stretch = np.ones(X.shape[0])
     if T and E.shape[0]:
-        factor = _stretch_factors(Y[worst_frame : worst_frame + 1], difference, rest)[0]
+        factor = lengths.stretch_factors(Y[worst_frame : worst_frame + 1])[0]
         np.maximum.at(vertex_stretch, E[:, 0], factor)
         np.maximum.at(vertex_stretch, E[:, 1], factor)
     return EdgeStretch(p99, worst, worst_frame, vertex_stretch)

@@ -40,7 +40,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from transfer4d.kinematics import nearest_rotation
-from transfer4d.metrics.transfer import mesh_edges
+from transfer4d.metrics.transfer import EdgeLengths
 from transfer4d.track.deformation_graph import (
     DeformationGraph,
     build_deformation_graph,
@@ -169,8 +169,7 @@ class FrameFitter:
         self._refit: GraphRegistration | None = None  # and fitting it from there
         self._futile_tries = 0  # shape-match fits of poor frames in a row that were not kept (``feature_patience``)
         self._futile_drops = 0  # … and of sudden drops with the local fit on the depth, since any frame kept one
-        self._edges: np.ndarray | None = None  # the source mesh's edges (E, 2) and rest lengths (E,), on first use
-        self._rest_lengths: np.ndarray | None = None
+        self._edge_lengths: EdgeLengths | None = None  # the source mesh's edges at rest, on first use
 
     def agreement(self, moved: np.ndarray, target: TargetFrame, R: np.ndarray, T: np.ndarray) -> float:
         """``depth_agreement`` of ``moved`` (V, 3), the source deformed by the node transforms R, T, over the
@@ -189,16 +188,12 @@ class FrameFitter:
     def stretch(self, moved: np.ndarray) -> float:
         """Median over the source mesh's edges of |log(l / l_rest)| in ``moved`` (V, 3): 0 for a rigid motion,
         about 0.01 for a local fit, 0.05–0.3 for the large-motion fits (``stretch_cost``)."""
-        if self._edges is None:
-            self._edges = mesh_edges(self.mesh.faces)
-            v = self.mesh.vertices
-            self._rest_lengths = np.linalg.norm(v[self._edges[:, 1]] - v[self._edges[:, 0]], axis=1)
-        if self._edges.shape[0] == 0:
+        if self._edge_lengths is None:
+            self._edge_lengths = EdgeLengths.of(self.mesh.vertices, self.mesh.faces)
+        if self._edge_lengths.edges.shape[0] == 0:
             return 0.0
-        e = self._edges
-        lengths = np.linalg.norm(moved[e[:, 1]] - moved[e[:, 0]], axis=1)
-        ratio = np.maximum(lengths, 1e-12) / np.maximum(self._rest_lengths, 1e-12)
-        return float(np.median(np.abs(np.log(ratio))))
+        factors = self._edge_lengths.stretch_factors(np.asarray(moved, dtype=np.float64)[None])[0]
+        return float(np.median(np.log(factors)))  # log(max(r, 1/r)) = |log r|
 
     def _run(self, reg, target: TargetFrame, mask: np.ndarray, R0, T0, strategy: str) -> FrameFit:
         R, T, info = reg.register(target, R0, T0)
