@@ -149,7 +149,8 @@ def test_real_transfer_table_counts_the_targets_and_leaves_the_mismatch_out():
 
     def row(name, joints, skeletal, self_lpe, **pairs):
         out = {"name": name, "kind": "anime", "status": "ok", "joints": joints, "skeletal_vs_ssdr": skeletal,
-               "self_pje": 80.0, "self_lpe_rel": self_lpe, "per_frame": {}}  # fmt: skip
+               "self_pje": 80.0, "self_lpe_rel": self_lpe, "self_lpe_rel_seen": self_lpe / 3,
+               "self_seen_area_pct": 25.0, "per_frame": {}}  # fmt: skip
         for target, (pje, stretch, mismatch) in pairs.items():
             out.update({f"xfer_{target}_pje": pje, f"xfer_{target}_stretch_p99": stretch,
                         f"xfer_{target}_mismatch": mismatch})  # fmt: skip
@@ -159,11 +160,12 @@ def test_real_transfer_table_counts_the_targets_and_leaves_the_mismatch_out():
             row("c", 53, 3.5, 0.01, cheburashka=(97.0, 1.3, False), wolf=(10.0, 9.0, True))]  # fmt: skip
     text = summary_markdown(rows, {}, [])
     assert "## Real shapes: the estimated skeleton transferred onto real targets" in text
-    assert "| g | 24 | 1.5 | wolf 96.0 / 1.40; cat 90.0 / 2.00 | 80.0 / 0.0300 |" in text
+    assert "| g | 24 | 1.5 | wolf 96.0 / 1.40; cat 90.0 / 2.00 | 80.0 / 0.0300 / 0.0100 (25%) |" in text
     assert "cheburashka 97.0 / 1.30; wolf × 10.0 / 9.00" in text
     assert "| PJE % (≥ 95) | 96.0 | 2 of 3 |" in text  # the mismatch (10%) is left out
     assert "| worst-frame stretch p99 (≤ 1.5×) | 1.40 | 2 of 3 |" in text
     assert "| self lpe_rel (≤ 0.02) | 0.0200 | 1 of 2 |" in text
+    assert "| self lpe_rel on the surface the camera saw (≤ 0.02) | 0.0067 | 2 of 2 |" in text
     assert "| joints (≤ 40) | 38 | 1 of 2 |" in text and "(≤ 2) | 2.5 | 1 of 2 |" in text
     assert "Real shapes" not in summary_markdown([row("n", 24, 1.5, 0.03)], {}, [])
 

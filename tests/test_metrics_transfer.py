@@ -133,6 +133,16 @@ def test_transfer_metrics_record_round_trips_and_names_the_file_when_malformed(t
     without_truth = TransferMetrics(**{**record.__dict__, "ground_truth": None})
     assert "re_rel" not in without_truth.to_json()
     assert TransferMetrics.from_json(without_truth.to_json()).ground_truth is None
+    # a self-transfer's seen-surface fields round-trip; files written before them load with None
+    from dataclasses import replace
+
+    seen = replace(record, ground_truth=replace(record.ground_truth, lpe_rel_seen=0.01, seen_points=9,
+                                                seen_area_pct=25.0))  # fmt: skip
+    assert TransferMetrics.from_json(seen.to_json()) == seen
+    before = {k: v for k, v in seen.to_json().items() if k not in ("lpe_rel_seen", "seen_points", "seen_area_pct")}
+    assert TransferMetrics.from_json(before).ground_truth.lpe_rel_seen is None
+    with pytest.raises(ArtefactError, match="'seen_points' is 2.5, not int"):
+        TransferMetrics.from_json({**seen.to_json(), "seen_points": 2.5})
     # a file written before --rest-frame: the rest was the source frame
     older = {k: v for k, v in data.items() if k != "rest_frame"}
     assert TransferMetrics.from_json(older).rest_frame == 4
@@ -143,3 +153,43 @@ def test_transfer_metrics_record_round_trips_and_names_the_file_when_malformed(t
         with pytest.raises(ArtefactError, match=message) as err:
             load_transfer_metrics(path)
         assert str(path) in str(err.value)
+
+
+def _two_patches():
+    """Two unit squares (2 triangles each) 1 m apart; the camera's 4 × 4 image shows only the first."""
+    quad = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64)
+    V = np.vstack([quad, quad + [3.0, 0, 0]])
+    F = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    pixel_face = -np.ones((4, 4), dtype=np.int32)
+    pixel_face[:2, :] = 0
+    pixel_face[2:, :] = 1
+    rng = np.random.default_rng(0)
+    bary = rng.dirichlet(np.ones(3), size=(4, 4)).astype(np.float32)
+    vertex_pixel = np.array([[r, c] for r in range(4) for c in range(4)] + [[-1, -1]])  # the last: fused
+    return V, F, pixel_face, bary, vertex_pixel
+
+
+def test_seen_surface_error_compares_only_the_points_the_camera_saw():
+    from transfer4d.metrics.transfer import local_pose_error, seen_surface_error
+
+    V, F, pixel_face, bary, vertex_pixel = _two_patches()
+    T = 3
+    angle = np.linspace(0, 0.6, T)
+    gt = np.stack([V @ axis_angle_to_matrix(np.array([0.0, 0.0, a])).T for a in angle])
+    hidden_wrong = gt.copy()
+    hidden_wrong[:, 4:] += np.array([0.0, 0.0, 0.5]) * np.arange(T)[:, None, None]  # the unseen patch lifts
+    args = (F, vertex_pixel, pixel_face, bary)
+    seen = seen_surface_error(hidden_wrong, gt, *args, diagonal=1.0)
+    assert local_pose_error(hidden_wrong, gt, diagonal=1.0).mean() > 0.05
+    assert seen["lpe_rel_seen"] < 1e-9 and seen["seen_points"] == 16 and abs(seen["seen_area_pct"] - 50.0) < 1e-9
+    seen_wrong = gt.copy()
+    seen_wrong[:, 2] += np.array([0.0, 0.0, 0.3]) * np.arange(T)[:, None]  # a seen corner bends away
+    assert seen_surface_error(seen_wrong, gt, *args, diagonal=1.0)["lpe_rel_seen"] > 0.01
+    # vertices the target's preparation dropped (NaN) leave out the points on their faces
+    dropped = hidden_wrong.copy()
+    dropped[:, 2] = np.nan  # in both seen faces
+    assert seen_surface_error(dropped, gt, *args, diagonal=1.0)["lpe_rel_seen"] is None
+    dropped[:, 2] = gt[:, 2]
+    dropped[:, 3] = np.nan  # in face 1 only
+    partial = seen_surface_error(dropped, gt, *args, diagonal=1.0)
+    assert partial["seen_points"] == 8 and partial["lpe_rel_seen"] < 1e-9

@@ -50,6 +50,10 @@ def test_run_skip_and_resume(tiny_capture, capsys):
     )
     first = run_pipeline(config)
     assert [o.status for o in first] == ["ran", "ran", "ran"]
+    # a self-transfer of a tracked capture is also scored on the surface the camera saw
+    transfer = json.loads((out / "transfer_metrics.json").read_text())
+    assert 0 < transfer["seen_area_pct"] < 100 and transfer["seen_points"] > 100
+    assert 0 < transfer["lpe_rel_seen"] < 0.05
     for name in ("track.npz", "skeleton.npz", "skeleton.bvh", "result.glb", "config.toml", "run.json"):
         assert (out / name).is_file(), name
     run = json.loads((out / "run.json").read_text())

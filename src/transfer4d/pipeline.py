@@ -70,7 +70,7 @@ STAGES = {
         "transfer4d.commands.transfer",
         ("out", "target", "output", "from_gt", "source_frame"),
         ("result.glb", "transfer_metrics.json"),
-        ("joints_embedded_pct", "stretch_p99_worst", "re_rel", "lpe_rel"),
+        ("joints_embedded_pct", "stretch_p99_worst", "re_rel", "lpe_rel", "lpe_rel_seen"),
     ),
 }
 

@@ -31,7 +31,7 @@ CSV_COLUMNS = (
     "sgd_time_ratio", "sgd_err_ratio",
     "joints", "bones", "re_rel", "re_rel_ssdr_only", "skel_vs_ssdr", "p2p_rel", "joint_err_rel", "joints_inside_gt_pct",
     "skeleton_s", "skeleton_peak_mb",
-    "self_pje", "self_re_rel", "self_lpe_rel", "self_s",
+    "self_pje", "self_re_rel", "self_lpe_rel", "self_lpe_rel_seen", "self_seen_area_pct", "self_s",
     "cross_pje", "cross_re_rel", "cross_lpe_rel", "cross_s", "embed_s", "weights_s", "retarget_s",
     "transfer_peak_mb",
     "gtskel_cross_pje", "gtskel_cross_re_rel", "gtskel_cross_lpe_rel", "gtskel_cross_s", "pje_vs_gtskel",
@@ -60,6 +60,7 @@ AGGREGATE = (
     ("self_pje", "self-transfer PJE %", ".1f"),
     ("self_re_rel", "self-transfer RE", ".3f"),
     ("self_lpe_rel", "self-transfer LPE", ".3f"),
+    ("self_lpe_rel_seen", "self-transfer LPE on the surface the camera saw (source frame)", ".3f"),
     ("self_stretch_p99", "self-transfer edge stretch p99, worst frame (×)", ".2f"),
     ("cross_pje", "cross-creature PJE %", ".1f"),
     ("cross_re_rel", "cross-creature RE", ".3f"),
@@ -268,7 +269,8 @@ def _real_transfer_lines(ok: list[dict]) -> list[str]:
         "## Real shapes: the estimated skeleton transferred onto real targets",
         "",
         "Cells: PJE % / worst-frame stretch p99 (× = the deliberate mismatch). Self: onto the capture's own "
-        "ground-truth mesh, PJE % / lpe_rel.",
+        "ground-truth mesh, PJE % / lpe_rel / lpe_rel on the surface the camera saw (`lpe_rel_seen`, the "
+        "share of the animal's area seen at the source frame in brackets).",
         "",
         "| capture | joints | skeletal ÷ SSDR-only | targets | self |",
         "|---|---|---|---|---|",
@@ -282,7 +284,10 @@ def _real_transfer_lines(ok: list[dict]) -> list[str]:
             cells.append(f"{t}{' ×' if mismatch else ''} {_fmt(pje, '.1f')} / {_fmt(stretch, '.2f')}")
             if not mismatch and pje is not None and stretch is not None:
                 pairs.append((pje, stretch))
-        self_cell = f"{_fmt(_num(r.get('self_pje')), '.1f')} / {_fmt(_num(r.get('self_lpe_rel')), '.4f')}"
+        self_cell = (
+            f"{_fmt(_num(r.get('self_pje')), '.1f')} / {_fmt(_num(r.get('self_lpe_rel')), '.4f')} / "
+            f"{_fmt(_num(r.get('self_lpe_rel_seen')), '.4f')} ({_fmt(_num(r.get('self_seen_area_pct')), '.0f')}%)"
+        )
         lines.append(
             f"| {r['name']} | {_fmt(_num(r.get('joints')), 'd')} | {_fmt(_num(r.get('skeletal_vs_ssdr')), '.1f')} | "
             f"{'; '.join(cells)} | {self_cell} |"
@@ -295,6 +300,8 @@ def _real_transfer_lines(ok: list[dict]) -> list[str]:
          lambda v: v <= XFER_STRETCH_MAX),
         (f"self lpe_rel (≤ {XFER_SELF_LPE_MAX})", _values(rows, "self_lpe_rel"), ".4f",
          lambda v: v <= XFER_SELF_LPE_MAX),
+        (f"self lpe_rel on the surface the camera saw (≤ {XFER_SELF_LPE_MAX})", _values(rows, "self_lpe_rel_seen"),
+         ".4f", lambda v: v <= XFER_SELF_LPE_MAX),
         (f"joints (≤ {XFER_JOINTS_MAX})", joints, ".0f", lambda v: v <= XFER_JOINTS_MAX),
         (f"re_rel_skeletal ÷ re_rel_ssdr_only (≤ {XFER_SKELETAL_MAX:.0f})", skeletal, ".1f",
          lambda v: v <= XFER_SKELETAL_MAX),

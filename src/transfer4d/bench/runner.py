@@ -115,6 +115,8 @@ def _transfer_fields(prefix: str, m) -> dict:
         f"{prefix}_pje": m.joints_embedded_pct,
         f"{prefix}_re_rel": None if gt is None else gt.re_rel,
         f"{prefix}_lpe_rel": None if gt is None else gt.lpe_rel,
+        f"{prefix}_lpe_rel_seen": None if gt is None else gt.lpe_rel_seen,
+        f"{prefix}_seen_area_pct": None if gt is None else gt.seen_area_pct,
         f"{prefix}_stretch_p99": m.plausibility.stretch_p99_worst,
         f"{prefix}_stretch_max": m.plausibility.stretch_max,
         f"{prefix}_s": m.total_seconds if m.seconds else None,

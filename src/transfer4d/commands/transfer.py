@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import click
@@ -37,13 +38,16 @@ def _target_up(up: str | None, target: str, rotate: str | None):
     return None if target == "gt" or rotate else axis
 
 
-def _source_skeleton(out: Path, from_gt: Path | None):
+def _source_skeleton(out: Path, from_gt: Path | None, *, source_pixels: bool = False):
     """(MotionSkeleton, its own rest frame (the track's source frame; 0 for the ground truth), capture path or
     None, GroundTruth of the capture or None, frames per second: the ground truth's, else the track's
-    (``track.npz`` since 0.3.0), else 30)."""
+    (``track.npz`` since 0.3.0), else 30).
+
+    source_pixels : also read the capture's per-pixel truth at the track's source frame (a self-transfer's
+                    ``lpe_rel_seen``); otherwise transfer uses the GT meshes and skeleton only and skips it
+    """
     from transfer4d.io.ground_truth import find_ground_truth, motion_skeleton_from_gt
 
-    # transfer uses the GT meshes and skeleton, never the per-pixel truth: skip reading it (pixel_frames=[])
     if from_gt is not None:
         gt = find_ground_truth(from_gt, pixel_frames=[])
         if gt is None:
@@ -67,8 +71,31 @@ def _source_skeleton(out: Path, from_gt: Path | None):
         capture = recorded_capture_path(out)
     except ArtefactError:
         capture = None
-    gt = find_ground_truth(capture, pixel_frames=[]) if capture is not None and capture.exists() else None
+    pixel_frames = [int(frame)] if source_pixels else []
+    gt = find_ground_truth(capture, pixel_frames=pixel_frames) if capture is not None and capture.exists() else None
     return skeleton, int(frame), capture, gt, fps
+
+
+def _seen_surface(out: Path, pred: np.ndarray, kept: np.ndarray, capture_gt, source_frame: int, diagonal: float):
+    """``metrics.transfer.seen_surface_error`` of a self-transfer, or {} without the track's source pixels."""
+    from transfer4d.metrics.transfer import seen_surface_error
+    from transfer4d.records import FrameNotLoadedError
+    from transfer4d.track.track import read_track_vertex_pixels
+
+    track = out / "track.npz"
+    if not track.is_file() or capture_gt.pixel_face is None or capture_gt.pixel_bary is None:
+        return {}
+    try:
+        pixel_face, pixel_bary = capture_gt.pixel_face[source_frame], capture_gt.pixel_bary[source_frame]
+    except FrameNotLoadedError:
+        return {}
+    T = pred.shape[0]
+    full = np.full((T, capture_gt.vertices.shape[1], 3), np.nan)
+    full[:, kept] = pred
+    return seen_surface_error(
+        full, capture_gt.vertices[:T], capture_gt.faces, read_track_vertex_pixels(track), pixel_face, pixel_bary,
+        diagonal=diagonal,
+    )  # fmt: skip
 
 
 def _rest_frame(skeleton, own_rest_frame: int, rest_frame: str | None, source_frame: int | None, from_gt: bool):
@@ -251,7 +278,9 @@ def command(
         in_place=target == "gt",  # the capture's own mesh is in the source frame already, in metres
     )
     prepare_out(out)
-    skeleton, own_rest, capture, capture_gt, stored_fps = _source_skeleton(out, from_gt)
+    skeleton, own_rest, capture, capture_gt, stored_fps = _source_skeleton(
+        out, from_gt, source_pixels=target == "gt" and from_gt is None
+    )
     skeleton, frame = _rest_frame(skeleton, own_rest, rest_frame, source_frame, from_gt is not None)
     if from_gt is not None and not (out / "capture.json").is_file():
         record_capture_path(out, from_gt)
@@ -284,6 +313,9 @@ def command(
                 T,
             )
         comparison = GroundTruthComparison.of(pred[:T], np.asarray(gt_vertices)[:T, kept], protocol)
+        if protocol == "self" and from_gt is None:
+            seen = _seen_surface(out, pred[:T], kept, capture_gt, own_rest, comparison.gt_diagonal_m)
+            comparison = replace(comparison, **seen)
     plausibility = result.plausibility()
     metrics = TransferMetrics(
         joints_embedded_pct=joints_embedded_pct(result.embedding.embedded),
@@ -305,6 +337,11 @@ def command(
     line = f"transfer: {metrics.joints_embedded_pct:.1f}% joints embedded"
     if comparison is not None:
         line += f", re_rel {comparison.re_rel:.4f}, lpe_rel {comparison.lpe_rel:.4f} ({protocol})"
+        if comparison.lpe_rel_seen is not None:
+            line += (
+                f"; on the surface the camera saw ({comparison.seen_area_pct:.0f}% of the area at the source "
+                f"frame) {comparison.lpe_rel_seen:.4f}"
+            )
     missing = metrics.report["embedding"]["not_embedded_names"]
     if missing:
         line += f"; not embedded: {', '.join(missing)}"

@@ -234,6 +234,47 @@ def peak_rss_mb() -> float:
     return float(rss) / (1024.0 * 1024.0 if sys.platform == "darwin" else 1024.0)
 
 
+def seen_surface_error(
+    pred: np.ndarray,
+    gt: np.ndarray,
+    faces: np.ndarray,
+    vertex_pixel: np.ndarray,
+    pixel_face: np.ndarray,
+    pixel_bary: np.ndarray,
+    *,
+    diagonal: float,
+) -> dict:
+    """A self-transfer's local pose error on the surface the camera saw, apart from the surface it never saw.
+
+    From one view most of an animal is never seen (58–77% of the real gallop's vertices in every frame): what
+    its far legs did is not in the capture, and it dominates ``lpe_rel``. Here the prediction and the truth are
+    compared at the GT surface points under the source mesh's pixels (the points the track follows), aligned
+    rigidly on those points per frame.
+
+    pred, gt     : (T, V, 3) the retargeted and the true GT-mesh vertices (file order), metres; NaN rows in pred
+                   (vertices the target's preparation dropped) leave out the points on their faces
+    faces        : (F, 3) the GT mesh's faces
+    vertex_pixel : (n, 2) (row, column) of each source vertex in the source frame (negative: not from it)
+    pixel_face, pixel_bary : (H, W) and (H, W, 3) the GT face and barycentrics under each source-frame pixel
+    diagonal     : normaliser, metres (``GroundTruthComparison.gt_diagonal_m``, so that it compares with lpe_rel)
+    returns      : {"lpe_rel_seen": mean over frames, "seen_points": points compared, "seen_area_pct": share of
+                   the GT mesh's area under some pixel of the source frame (at the first frame's shape), percent}
+    """
+    from transfer4d.metrics.tracking import true_trajectory
+
+    true_points, ok = true_trajectory(vertex_pixel, pixel_face, pixel_bary, faces, gt)
+    pred_points, _ = true_trajectory(vertex_pixel, pixel_face, pixel_bary, faces, pred)
+    ok &= np.isfinite(pred_points).all(axis=(0, 2))
+    tri = np.asarray(gt, dtype=np.float64)[0][np.asarray(faces)]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    under = np.unique(np.asarray(pixel_face)[np.asarray(pixel_face) >= 0])
+    seen_area_pct = 100.0 * float(area[under].sum() / max(area.sum(), 1e-30))
+    if ok.sum() < 3:
+        return {"lpe_rel_seen": None, "seen_points": int(ok.sum()), "seen_area_pct": seen_area_pct}
+    lpe = local_pose_error(pred_points[:, ok], true_points[:, ok], diagonal=diagonal)
+    return {"lpe_rel_seen": float(lpe.mean()), "seen_points": int(ok.sum()), "seen_area_pct": seen_area_pct}
+
+
 @dataclass(frozen=True)
 class GroundTruthComparison:
     """The retargeted motion against the target's ground-truth motion (synthetic captures, self-transfer).
@@ -243,6 +284,8 @@ class GroundTruthComparison:
     re_rel_frames, lpe_rel_frames : their mean / median / max over frames
     gt_diagonal_m   : the normaliser (ground truth's bounding-box diagonal at its first frame)
     frames_compared : frames compared (the shorter of the two)
+    lpe_rel_seen, seen_points, seen_area_pct : self-transfers with the capture's per-pixel truth only (else
+                      None): ``seen_surface_error``
     """
 
     protocol: str | None
@@ -252,6 +295,9 @@ class GroundTruthComparison:
     lpe_rel_frames: dict[str, float]
     gt_diagonal_m: float
     frames_compared: int
+    lpe_rel_seen: float | None = None
+    seen_points: int | None = None
+    seen_area_pct: float | None = None
 
     @classmethod
     def of(cls, pred: np.ndarray, gt: np.ndarray, protocol: str | None) -> GroundTruthComparison:
@@ -321,21 +367,24 @@ class TransferMetrics:
         if "rest_frame" not in data and "source_frame" in data:  # written before --rest-frame: the source frame
             data = {**data, "rest_frame": data["source_frame"]}
 
-        def pick(kinds: dict) -> dict:
-            values = {}
-            for name, kind in kinds.items():
-                if name not in data:
-                    raise ArtefactError(f"{source}: no {name!r} (not written by this version's t4d transfer?)")
-                if not _is_json_kind(data[name], kind):
-                    raise ArtefactError(f"{source}: {name!r} is {data[name]!r}, not {_kind_name(kind)}")
-                values[name] = data[name]
+        def pick_from(values: dict, kinds: dict) -> dict:
+            for name, value in values.items():
+                if not _is_json_kind(value, kinds[name]):
+                    raise ArtefactError(f"{source}: {name!r} is {value!r}, not {_kind_name(kinds[name])}")
             return values
+
+        def pick(kinds: dict) -> dict:
+            missing = [name for name in kinds if name not in data]
+            if missing:
+                raise ArtefactError(f"{source}: no {missing[0]!r} (not written by this version's t4d transfer?)")
+            return pick_from({name: data[name] for name in kinds}, kinds)
 
         plaus = pick(_PLAUSIBILITY_KINDS)
         plaus["stretch_p99_per_frame"] = tuple(plaus["stretch_p99_per_frame"])
         ground_truth = None
         if "re_rel" in data:
-            ground_truth = GroundTruthComparison(**pick(_GT_KINDS))
+            seen = {k: data[k] for k in _GT_SEEN_KINDS if data.get(k) is not None}  # optional: since 0.3.0's
+            ground_truth = GroundTruthComparison(**pick(_GT_KINDS), **pick_from(seen, _GT_SEEN_KINDS))
         return cls(
             plausibility=Plausibility(**plaus), ground_truth=ground_truth, **pick(_TOP_KINDS)
         )
@@ -350,6 +399,7 @@ _GT_KINDS = {
     "protocol": (str, type(None)), "re_rel": float, "lpe_rel": float, "re_rel_frames": dict, "lpe_rel_frames": dict,
     "gt_diagonal_m": float, "frames_compared": int,
 }  # fmt: skip
+_GT_SEEN_KINDS = {"lpe_rel_seen": float, "seen_points": int, "seen_area_pct": float}
 _TOP_KINDS = {
     "joints_embedded_pct": float, "seconds": dict, "peak_rss_mb": float, "target": str, "result": str,
     "fps": float, "source_frame": int, "rest_frame": int, "joints": int, "frames": int, "retarget": str,

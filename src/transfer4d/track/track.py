@@ -417,17 +417,24 @@ def load_track(path, *, trajectory_dtype=np.float64) -> Track:
     return track
 
 
+_TRACK_EXTRA_KEYS = ("vertex_nodes", "vertex_weights", "first_seen", "first_pixel")  # optional bulk arrays
+
+
+def read_track_vertex_pixels(path) -> np.ndarray:
+    """(V, 2) int64 ``vertex_pixel`` of ``track.npz`` (row, column in the source frame; −1: not from it), without
+    reading the other arrays."""
+    from transfer4d.artefacts import load_npz
+
+    bulk = tuple(k for k in TRACK_KEYS if k != "vertex_pixel") + _TRACK_EXTRA_KEYS
+    return np.asarray(load_npz(path, required=("vertex_pixel",), skip=bulk)["vertex_pixel"], dtype=np.int64)
+
+
 def read_track_timing(path) -> tuple[int, float]:
     """(source frame, frames per second) of ``track.npz``, without reading its bulk arrays."""
     from transfer4d.artefacts import load_npz
     from transfer4d.errors import ArtefactError
 
-    bulk = tuple(k for k in TRACK_KEYS if k not in ("source_frame", "fps")) + (
-        "vertex_nodes",
-        "vertex_weights",
-        "first_seen",
-        "first_pixel",
-    )
+    bulk = tuple(k for k in TRACK_KEYS if k not in ("source_frame", "fps")) + _TRACK_EXTRA_KEYS
     a = load_npz(path, required=("source_frame",), skip=bulk)
     fps = float(a["fps"]) if "fps" in a else 30.0  # written since 0.3.0
     if not (np.isfinite(fps) and fps > 0) or int(a["source_frame"]) < 0:
