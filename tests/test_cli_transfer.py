@@ -166,3 +166,22 @@ def test_rest_frame_option(capture_dir, capsys):
         assert main([*base, *extra]) == 2
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_seen_surface_score_is_skipped_when_the_track_does_not_fit_the_capture(tmp_path, caplog):
+    from types import SimpleNamespace
+
+    from transfer4d.commands.transfer import _seen_surface
+
+    quad = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64)
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    truth = np.stack([quad, quad + [0, 0, 0.1]])
+    gt = SimpleNamespace(vertices=truth, faces=faces, pixel_face=np.zeros((2, 4, 4), dtype=np.int32),
+                         pixel_bary=np.full((2, 4, 4, 3), 1 / 3, dtype=np.float32))  # fmt: skip
+    pixels = np.array([[r, c] for r in range(4) for c in range(4)])
+    np.savez(tmp_path / "track.npz", vertex_pixel=pixels)
+    seen = _seen_surface(tmp_path, truth, np.arange(4), gt, 0, diagonal=1.0)
+    assert seen["seen_points"] == 16 and seen["lpe_rel_seen"] < 1e-12
+    np.savez(tmp_path / "track.npz", vertex_pixel=pixels * 2)  # a track of another, larger capture
+    assert _seen_surface(tmp_path, truth, np.arange(4), gt, 0, diagonal=1.0) == {}
+    assert "outside the capture" in caplog.text

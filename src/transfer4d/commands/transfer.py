@@ -89,13 +89,16 @@ def _seen_surface(out: Path, pred: np.ndarray, kept: np.ndarray, capture_gt, sou
         pixel_face, pixel_bary = capture_gt.pixel_face[source_frame], capture_gt.pixel_bary[source_frame]
     except FrameNotLoadedError:
         return {}
+    vertex_pixel = read_track_vertex_pixels(track)
+    if vertex_pixel.size and (vertex_pixel.max(axis=0) >= np.asarray(pixel_face.shape)).any():
+        log.warning("%s: its pixels lie outside the capture's %s frames; no lpe_rel_seen", track, pixel_face.shape)
+        return {}
     T = pred.shape[0]
     full = np.full((T, capture_gt.vertices.shape[1], 3), np.nan)
     full[:, kept] = pred
     return seen_surface_error(
-        full, capture_gt.vertices[:T], capture_gt.faces, read_track_vertex_pixels(track), pixel_face, pixel_bary,
-        diagonal=diagonal,
-    )  # fmt: skip
+        full, capture_gt.vertices[:T], capture_gt.faces, vertex_pixel, pixel_face, pixel_bary, diagonal=diagonal
+    )
 
 
 def _rest_frame(skeleton, own_rest_frame: int, rest_frame: str | None, source_frame: int | None, from_gt: bool):

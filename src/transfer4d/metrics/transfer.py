@@ -246,8 +246,8 @@ def seen_surface_error(
 ) -> dict:
     """A self-transfer's local pose error on the surface the camera saw, apart from the surface it never saw.
 
-    From one view most of an animal is never seen (58–77% of the real gallop's vertices in every frame): what
-    its far legs did is not in the capture, and it dominates ``lpe_rel``. Here the prediction and the truth are
+    From one view most of an animal is never seen (58–77% of the real gallop's vertices, in no frame): what its
+    far legs did is not in the capture, and it dominates ``lpe_rel``. Here the prediction and the truth are
     compared at the GT surface points under the source mesh's pixels (the points the track follows), aligned
     rigidly on those points per frame.
 
@@ -383,7 +383,7 @@ class TransferMetrics:
         plaus["stretch_p99_per_frame"] = tuple(plaus["stretch_p99_per_frame"])
         ground_truth = None
         if "re_rel" in data:
-            seen = {k: data[k] for k in _GT_SEEN_KINDS if data.get(k) is not None}  # optional: since 0.3.0's
+            seen = {k: data[k] for k in _GT_SEEN_KINDS if data.get(k) is not None}  # optional: older files lack them
             ground_truth = GroundTruthComparison(**pick(_GT_KINDS), **pick_from(seen, _GT_SEEN_KINDS))
         return cls(
             plausibility=Plausibility(**plaus), ground_truth=ground_truth, **pick(_TOP_KINDS)
