@@ -267,3 +267,29 @@ def test_flow_reference_is_checked():
 
     with pytest.raises(InputError, match="reference"):
         FlowSettings(reference="keyframe")
+
+
+def test_the_flow_runs_the_descent_iterations_it_is_given():
+    """DIS refines each scale's patches by gradient descent; with a single iteration it never reaches a 30 px
+    shift of a textured block, with the colour default (50, twice the medium preset's) it finds it exactly."""
+    from scipy import ndimage
+
+    from transfer4d.errors import InputError
+    from transfer4d.track.flow import image_flow
+
+    rng = np.random.default_rng(0)
+    texture = ndimage.gaussian_filter(rng.uniform(0, 255, (240, 320)), 2.0)
+    texture = 30 + 200 * (texture - texture.min()) / np.ptp(texture)
+    a, b = np.zeros((240, 320), np.uint8), np.zeros((240, 320), np.uint8)
+    a[60:150, 40:90] = texture[60:150, 40:90]
+    b[60:150, 70:120] = texture[60:150, 40:90]
+
+    def error(**kw) -> float:
+        forward, _ = image_flow(a, b, **kw)
+        return float(np.median(np.linalg.norm(forward[65:145, 45:85] - [30.0, 0.0], axis=-1)))
+
+    assert error(descent_iterations=FlowSettings().color_descent_iterations) < 0.5
+    assert error() < 0.5  # the preset's own 25
+    assert error(descent_iterations=1) > 10.0
+    with pytest.raises(InputError, match="color_descent_iterations"):
+        FlowSettings(color_descent_iterations=0)

@@ -56,6 +56,12 @@ class FlowSettings:
     """Options of the flow correspondences.
 
     preset        : DIS preset, "ultrafast", "fast" or "medium" (slower, finer)
+    color_descent_iterations : DIS gradient-descent iterations per patch and scale on colour images (the medium
+                    preset has 25, which a shading of the depth keeps). A galloping foot moves 40–70 px a frame:
+                    with 25 the backward flow often stops short and the round trip drops the foot's matches (on
+                    the real gallop, 0% of them on a 73 px step, 75% with 50). Colour is fixed to the surface;
+                    a shading of the depth is not, and more iterations there follow its changes (the real suite,
+                    depth only: track_err_rel 0.0098 → 0.0122 at every second frame)
     fb_max_px     : forward–backward round-trip error above which a pixel's flow is dropped (pixels)
     visible_m     : a model vertex is visible in the previous frame where its depth is within this of the
                     observed depth at its pixel (metres)
@@ -79,6 +85,7 @@ class FlowSettings:
     """
 
     preset: str = "medium"
+    color_descent_iterations: int = 50
     fb_max_px: float = 1.0
     visible_m: float = 0.02
     consistency_m: float = 0.03
@@ -91,6 +98,8 @@ class FlowSettings:
     def __post_init__(self):
         if self.reference not in ("model", "previous"):
             raise InputError(f"flow reference must be 'model' or 'previous', got {self.reference!r}")
+        if self.color_descent_iterations < 1:
+            raise InputError(f"flow color_descent_iterations must be ≥ 1, got {self.color_descent_iterations}")
 
 
 @dataclass(frozen=True)
@@ -174,7 +183,7 @@ def model_image(
     return depth, mask, image
 
 
-def _dis(preset: str):
+def _dis(preset: str, descent_iterations: int | None = None):
     import cv2
 
     presets = {
@@ -184,7 +193,10 @@ def _dis(preset: str):
     }
     if preset not in presets:
         raise InputError(f"flow preset must be one of {', '.join(presets)}, got {preset!r}")
-    return cv2.DISOpticalFlow_create(presets[preset])
+    dis = cv2.DISOpticalFlow_create(presets[preset])
+    if descent_iterations is not None:
+        dis.setGradientDescentIterations(int(descent_iterations))
+    return dis
 
 
 def _bbox(masks, margin: int, shape) -> tuple[slice, slice] | None:
@@ -200,18 +212,24 @@ def _bbox(masks, margin: int, shape) -> tuple[slice, slice] | None:
 
 
 def image_flow(
-    image_a: np.ndarray, image_b: np.ndarray, preset: str = "medium", *, min_size_px: int = 512
+    image_a: np.ndarray,
+    image_b: np.ndarray,
+    preset: str = "medium",
+    *,
+    min_size_px: int = 512,
+    descent_iterations: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """DIS flow a → b and b → a of two (H, W) uint8 images: two (H, W, 2) float32 arrays of (dx, dy) pixels.
 
     The longer side is zero-padded to at least ``min_size_px``: DIS sizes its pyramid by the image's longer
     side, and a small crop would get too few levels to find displacements of more than a few patch widths
-    (padding one side only costs less than padding both)."""
+    (padding one side only costs less than padding both). ``descent_iterations``: DIS gradient-descent
+    iterations (None: the preset's)."""
     h, w = image_a.shape
     grow = max(min_size_px - max(h, w), 0)
     pad = ((0, 0), (0, grow)) if w >= h else ((0, grow), (0, 0))
     a, b = np.pad(image_a, pad), np.pad(image_b, pad)
-    dis = _dis(preset)
+    dis = _dis(preset, descent_iterations)
     forward = dis.calc(a, b, None)[:h, :w]
     backward = dis.calc(b, a, None)[:h, :w]
     return forward, backward
@@ -228,6 +246,7 @@ def flow_matches(
     settings: FlowSettings = FlowSettings(),
     seed: int = 0,
     only: np.ndarray | None = None,
+    color: bool = False,
 ) -> Matches:
     """Matches from the model in the previous frame to this frame's points, by image flow.
 
@@ -236,6 +255,8 @@ def flow_matches(
     previous_image, image : (H, W) uint8 ``frame_image`` of the previous frame and of this one
     target           : this frame's TargetFrame (its points, pixel index and mask)
     only             : (M,) int vertex ids: match only these (None: every visible vertex)
+    color            : the images are the capture's colour (or the model rendered with it), not a shading of
+                       the depth: the flow runs ``settings.color_descent_iterations``
     returns          : Matches (at most ``settings.max_matches``)
     """
     K = target.K
@@ -243,7 +264,8 @@ def flow_matches(
     box = _bbox((previous_mask, target.mask), settings.margin_px, (H, W))
     if box is None or target.num_points == 0:
         return Matches.empty()
-    forward, backward = image_flow(previous_image[box], image[box], settings.preset)
+    iterations = settings.color_descent_iterations if color else None
+    forward, backward = image_flow(previous_image[box], image[box], settings.preset, descent_iterations=iterations)
     r0, c0 = box[0].start, box[1].start
     h, w = forward.shape[:2]
     # visible model vertices: projection onto a previous-frame pixel whose depth agrees

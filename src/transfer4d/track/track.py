@@ -179,13 +179,13 @@ def run_track(
             flow = settings.flow_settings
             target.matches = flow_matches(
                 trajectory[prev], capture.depth_m[prev], masks[prev], images[prev], target, images[t],
-                settings=flow, seed=settings.seed + t,
+                settings=flow, seed=settings.seed + t, color=capture.color is not None,
             )  # fmt: skip
             if grey is not None:  # the model at the predicted pose, rendered with its own colours, as a reference
                 rendered = model_image(start, model.mesh.faces, grey, capture.K, capture.image_size)
                 drift_free = flow_matches(
                     start, *rendered, target, images[t], settings=flow, seed=settings.seed + t,
-                    only=target.matches.vertex_ids,
+                    only=target.matches.vertex_ids, color=True,
                 )  # fmt: skip
                 target.matches, from_model[t] = confirmed_matches(drift_free, target.matches, flow.consistency_m)
             match_counts[t] = target.matches.count
