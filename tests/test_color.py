@@ -65,3 +65,23 @@ def test_tracker_uses_colour_when_the_capture_has_it(tmp_path):
     assert metrics["flow_image"] == "color" and min(metrics["flow_matches_per_frame"][1:]) > 0
     assert main(["track", str(cap), "--out", str(tmp_path / "off"), "--no-flow"]) == 0
     assert "flow_image" not in read_json(tmp_path / "off" / "track_metrics.json")
+
+
+def test_the_flow_runs_more_descent_iterations_on_colour_than_on_depth_shading(tmp_path, monkeypatch):
+    import transfer4d.track.flow as flow
+    from transfer4d.cli import main
+
+    real, used = flow.image_flow, []
+
+    def recording(*args, **kw):
+        used.append(kw.get("descent_iterations"))
+        return real(*args, **kw)
+
+    monkeypatch.setattr(flow, "image_flow", recording)
+    size = ["--frames", "3", "--width", "96", "--height", "80", "--vertices", "3000"]
+    for name, extra, expected in (("rgb", ["--color"], {flow.FlowSettings().color_descent_iterations}),
+                                  ("depth", [], {None})):  # fmt: skip
+        used.clear()
+        assert main(["synth", "-o", str(tmp_path / name), *size, *extra]) == 0
+        assert main(["track", str(tmp_path / name), "--out", str(tmp_path / f"run_{name}")]) == 0
+        assert used and set(used) == expected, (name, used)
