@@ -258,7 +258,9 @@ def seen_surface_error(
     pixel_face, pixel_bary : (H, W) and (H, W, 3) the GT face and barycentrics under each source-frame pixel
     diagonal     : normaliser, metres (``GroundTruthComparison.gt_diagonal_m``, so that it compares with lpe_rel)
     returns      : {"lpe_rel_seen": mean over frames, "seen_points": points compared, "seen_area_pct": share of
-                   the GT mesh's area under some pixel of the source frame (at the first frame's shape), percent}
+                   the GT mesh's area under some pixel of the source frame (at the first frame's shape), percent;
+                   the pixel-exact counterpart of the track stage's ``coverage_source`` (``track.evaluate.coverage``:
+                   GT area within 1 cm of the source mesh), which reads a few points higher}
     """
     from transfer4d.metrics.tracking import true_trajectory
 
