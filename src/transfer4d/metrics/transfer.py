@@ -260,7 +260,7 @@ def seen_surface_error(
     returns      : {"lpe_rel_seen": mean over frames, "seen_points": points compared, "seen_area_pct": share of
                    the GT mesh's area under some pixel of the source frame (at the first frame's shape), percent;
                    the pixel-exact counterpart of the track stage's ``coverage_source`` (``track.evaluate.coverage``:
-                   GT area within 1 cm of the source mesh; 4 points apart or less on the real captures)}
+                   GT area within 1 cm of the source mesh; 1–10 points apart on the six real-transfer captures)}
     """
     from transfer4d.metrics.tracking import true_trajectory
 
