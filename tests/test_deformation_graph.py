@@ -6,6 +6,7 @@ import pytest
 from transfer4d.errors import InputError, ShapeError
 from transfer4d.kinematics import axis_angle_to_matrix
 from transfer4d.track.deformation_graph import (
+    bridge_edges,
     build_deformation_graph,
     deform_normals,
     deform_points,
@@ -65,19 +66,49 @@ def test_node_count_scales_with_sigma():
     assert n_small > 4 * n_large
 
 
+def _strips(*offsets_y):
+    """Parallel 0.39 m × 0.04 m strips, one per y offset (m), not connected along the surface."""
+    parts = [grid_mesh(40, 5, 0.01, origin=(0.0, y, 1.0)) for y in offsets_y]
+    starts = np.cumsum([0] + [len(V) for V, _ in parts])[:-1]
+    faces = [F + k for (_, F), k in zip(parts, starts, strict=True)]
+    return np.concatenate([V for V, _ in parts]), np.concatenate(faces)
+
+
 def test_geodesic_edges_do_not_jump_between_pieces():
     # two parallel strips 2 cm apart (closer than σ) but not connected along the surface
-    V1, F1 = grid_mesh(40, 5, 0.01)
-    V2, F2 = grid_mesh(40, 5, 0.01, origin=(0.0, 0.06, 1.0))
-    V = np.concatenate([V1, V2])
-    F = np.concatenate([F1, F2 + len(V1)])
-    g = build_deformation_graph(V, F, sigma_m=0.05)
-    piece = (g.node_positions[:, 1] > 0.05).astype(int)
-    assert np.all(piece[g.node_edges[:, 0]] == piece[g.node_edges[:, 1]])
+    V, F = _strips(0.0, 0.06)
     vpiece = (V[:, 1] > 0.05).astype(int)
-    used = g.vertex_nodes >= 0
-    assert np.all(piece[g.vertex_nodes[used]] == np.broadcast_to(vpiece[:, None], used.shape)[used])
-    assert {0, 1} <= set(piece)
+    for links in (0, 3):
+        g = build_deformation_graph(V, F, sigma_m=0.05, bridge_links=links)
+        piece = (g.node_positions[:, 1] > 0.05).astype(int)
+        crossing = piece[g.node_edges[:, 0]] != piece[g.node_edges[:, 1]]
+        # the only edges between the pieces are the bridges, and they carry no skin
+        assert crossing.sum() == links
+        used = g.vertex_nodes >= 0
+        assert np.all(piece[g.vertex_nodes[used]] == np.broadcast_to(vpiece[:, None], used.shape)[used])
+        assert {0, 1} <= set(piece)
+
+
+def test_bridges_join_the_pieces_along_a_minimum_spanning_tree():
+    # strips at y = 0, 0.06 and 0.30 m: the tree links 0–0.06 and 0.06–0.30, never 0–0.30
+    V, F = _strips(0.0, 0.06, 0.30)
+    g = build_deformation_graph(V, F, sigma_m=0.05, bridge_links=2)
+    piece = np.digitize(g.node_positions[:, 1], [0.05, 0.2])
+    a, b = piece[g.node_edges[:, 0]], piece[g.node_edges[:, 1]]
+    links = sorted(zip(*np.sort([a[a != b], b[a != b]], axis=0).tolist(), strict=True))
+    assert links == [(0, 1), (0, 1), (1, 2), (1, 2)]
+    np.testing.assert_array_equal(g.arap_weights, np.where(a != b, 0.1, 1.0))  # bridges are weak ARAP edges
+    # each bridge is among the nearest node pairs of its two pieces
+    for i, j in g.node_edges[a != b]:
+        gap = np.linalg.norm(g.node_positions[piece == piece[i]][:, None] - g.node_positions[piece == piece[j]], axis=2)
+        assert np.linalg.norm(g.node_positions[i] - g.node_positions[j]) <= np.sort(gap.min(axis=1))[1] + 1e-12
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    e = g.node_edges
+    A = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(g.num_nodes,) * 2)
+    assert connected_components(A, directed=False)[0] == 1
+    assert bridge_edges(g.node_positions, e).shape == (0, 2)  # a connected graph needs none
 
 
 def test_farthest_point_cover():

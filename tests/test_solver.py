@@ -4,6 +4,8 @@ Case builders (also used by test_track, test_sgd and benchmarks/bench_track.py):
 with the project rasteriser, so source mesh and target frame come from real depth images.
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import trimesh
@@ -142,18 +144,21 @@ def _residuals(reg, corr, R, T):
     i, j = reg.directed_edges.T
     G = reg.G
     arap = np.einsum("nab,nb->na", R[i], G[j] - G[i]) + G[i] + T[i] - G[j] - T[j]
-    return np.concatenate([plane, point.ravel(), np.sqrt(reg._arap_weight()) * arap.ravel()])
+    arap *= np.sqrt(reg._arap_weight() * reg.directed_edge_weights)[:, None]
+    return np.concatenate([plane, point.ravel(), arap.ravel()])
 
 
 def test_assembled_normal_equations_match_a_numerical_jacobian(case):
     """The data kernel's closed-form 6×6 blocks (written one-sided, then symmetrised) equal JᵀJ and −Jᵀr of a
-    finite-difference Jacobian of the residuals in the solver's own tangent parametrisation."""
+    finite-difference Jacobian of the residuals in the solver's own tangent parametrisation (ARAP edges weighted
+    unequally, as bridges are)."""
     V0, F, mesh, graph = case
     depth, mask = render_depth(bend(V0, 0.08) + CENTRE, F)
     target = TargetFrame.from_depth(depth, mask, K)
+    rng = np.random.default_rng(3)
+    graph = replace(graph, edge_weights=rng.uniform(0.05, 1.0, graph.node_edges.shape[0]))
     reg = GraphRegistration(mesh.vertices, mesh.normals, graph, GNSettings(points=300, huber_m=10.0))
     N = graph.num_nodes
-    rng = np.random.default_rng(3)
     R = axis_angle_to_matrix(rng.normal(scale=0.05, size=(N, 3)))
     T = rng.normal(scale=0.005, size=(N, 3))
     corr = reg._correspondences(target, R, T)
@@ -184,6 +189,29 @@ def test_projective_association_works(case):
     _, _, _, moved = _register(mesh, graph, target, iterations=10, association="projective")
     err = np.linalg.norm(moved - (mesh.vertices + tg), axis=1)
     assert err.mean() < 3e-3
+
+
+def test_a_piece_of_the_mesh_with_no_data_moves_with_the_body_it_is_bridged_to():
+    # a ball beside the body, cut from it by a depth step; the next frame moves the body 3.7 cm and does not see
+    # the ball (as a real trunk tip seen end-on gives almost no data). Without a bridge nothing holds the ball.
+    body_V, body_F = bumpy_blob(size=(0.3, 0.2, 0.2))
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.06)
+    V = np.concatenate([body_V, ball.vertices + [body_V[:, 0].max() + 0.14, 0.0, 0.0]])
+    F = np.concatenate([body_F, ball.faces + len(body_V)])
+    depth, mask = render_depth(V + CENTRE, F)
+    mesh = build_depth_mesh(depth, mask, K, min_component_fraction=0.0)
+    shift = np.array([0.03, -0.02, 0.01])
+    target = TargetFrame.from_depth(*render_depth(body_V + CENTRE + shift, body_F), K)
+    in_ball = mesh.vertices[:, 0] > CENTRE[0] + body_V[:, 0].max() + 0.03
+    assert in_ball.sum() > 100
+    error = {}
+    for links in (0, 3):
+        graph = build_deformation_graph(mesh.vertices, mesh.faces, sigma_m=0.05, bridge_links=links)
+        _, _, _, moved = _register(mesh, graph, target, iterations=15, rigid_iterations=0)
+        error[links] = np.linalg.norm(moved - (mesh.vertices + shift), axis=1)
+        assert error[links][~in_ball].mean() < 2e-3  # the body is fitted either way
+    assert error[0][in_ball].mean() > 0.03  # alone, the ball stays where it was
+    assert error[3][in_ball].mean() < 0.005  # bridged, it goes with the body
 
 
 def test_settings_validation():

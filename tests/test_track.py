@@ -215,6 +215,12 @@ def test_errors(walk):
         TrackSettings(near_m=2.0, far_m=1.0)
     with pytest.raises(InputError):
         TrackSettings(sigma_m=0)
+    for links in (-1, 1.5, True):
+        with pytest.raises(InputError, match="bridge-links"):
+            TrackSettings(bridge_links=links)
+    for weight in (0.0, -1.0, float("nan")):
+        with pytest.raises(InputError, match="bridge-weight"):
+            TrackSettings(bridge_weight=weight)
 
 
 def test_constant_velocity_prediction_is_exact_for_constant_motion():

@@ -12,6 +12,14 @@ Construction (``build_deformation_graph``):
    shortest of both its ends.
 4. **Skinning** — each vertex is bound to the ≤4 nearest (Euclidean) nodes among its cell's node and that
    node's graph neighbours, with w ∝ exp(−‖v − g‖² / (2σ²)), normalised.
+5. **Bridges** (``bridge_edges``) — the mesh of one object seen from one side often falls into pieces at depth
+   steps (a trunk in front of the chest, a foot below a belly). Steps 3–4 leave such a piece a graph of its own:
+   no ARAP term holds it to the body, and where its data is thin it drifts (a real gallop's trunk tip, 645 of
+   34k vertices, ended 1.7 m from the animal). The pieces are linked into one graph along a minimum spanning tree
+   of the pieces (piece-to-piece distance: their nearest two nodes), by the ``bridge_links`` nearest node pairs
+   of each linked pair. Bridges are ARAP edges only (skinning, step 4, stays within each piece), and weak ones
+   (``bridge_weight``, 0.1 × a geodesic edge's weight): they are a guess at how the pieces join, and at full
+   weight a swinging foot bridged to the belly was dragged by it.
 
 Deformation of a point bound to nodes j with weights w_j: ``v' = Σ_j w_j (R_j (v − g_j) + g_j + T_j)``.
 """
@@ -32,6 +40,7 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "DeformationGraph",
+    "bridge_edges",
     "build_deformation_graph",
     "deform_normals",
     "deform_points",
@@ -49,11 +58,14 @@ class DeformationGraph:
     """Embedded deformation graph on the source mesh.
 
     node_positions : (N, 3) float64 — metres, camera frame of the source frame
-    node_edges     : (E, 2) int64 — node pairs, i < j, ≤ 8 neighbours per node
+    node_edges     : (E, 2) int64 — node pairs, i < j: ≤ 8 geodesic neighbours per node, then the bridges between
+                     pieces of the mesh (module docstring, step 5)
     vertex_nodes   : (V, 4) int64 — the ≤4 nodes influencing each vertex (-1 = unused)
     vertex_weights : (V, 4) float64 — rows sum to 1 (0 where unused)
     node_vertex    : (N,) int64 — the mesh vertex each node sits on
     sigma_m        : node spacing / Gaussian width in metres
+    edge_weights   : (E,) float64 — ARAP weight of each edge: 1, and ``bridge_weight`` on the bridges (None: all 1).
+                     The tracker's alone: ``track.npz`` keeps the edges, not their weights
     """
 
     node_positions: np.ndarray
@@ -62,10 +74,18 @@ class DeformationGraph:
     vertex_weights: np.ndarray
     node_vertex: np.ndarray
     sigma_m: float
+    edge_weights: np.ndarray | None = None
 
     @property
     def num_nodes(self) -> int:
         return self.node_positions.shape[0]
+
+    @property
+    def arap_weights(self) -> np.ndarray:
+        """(E,) float64 ARAP weight of each edge (``edge_weights``, or 1 where none are given)."""
+        if self.edge_weights is None:
+            return np.ones(self.node_edges.shape[0])
+        return np.asarray(self.edge_weights, dtype=np.float64)
 
 
 @njit(cache=True)
@@ -154,6 +174,8 @@ def build_deformation_graph(
     *,
     sigma_m: float = 0.05,
     max_neighbours: int = 8,
+    bridge_links: int = 3,
+    bridge_weight: float = 0.1,
 ) -> DeformationGraph:
     """Build the embedded deformation graph of a mesh (see the module docstring for the method).
 
@@ -162,7 +184,9 @@ def build_deformation_graph(
     vertices : (V, 3) float64 metres
     faces    : (F, 3) int64
     sigma_m  : coverage radius and Gaussian skinning width, metres
-    max_neighbours : most graph neighbours per node
+    max_neighbours : most geodesic graph neighbours per node
+    bridge_links   : node pairs linking two pieces of the mesh (step 5; 0: pieces stay separate graphs)
+    bridge_weight  : ARAP weight of a bridge, relative to a geodesic edge's
 
     Returns
     -------
@@ -201,10 +225,15 @@ def build_deformation_graph(
 
     # 4. skinning: ≤4 nearest among the cell node and its neighbours
     vertex_nodes, w = skin_to_cells(V, cell, node_pos, node_edges, sigma_m)
+    # 5. bridges between the pieces, after the skinning: they carry ARAP, not skin
+    bridges = bridge_edges(node_pos, node_edges, links=bridge_links) if bridge_links > 0 else node_edges[:0]
+    edge_weights = np.r_[np.ones(node_edges.shape[0]), np.full(bridges.shape[0], float(bridge_weight))]
+    node_edges = np.concatenate([node_edges, bridges])
     log.info(
-        "deformation graph: %d nodes, %d edges (σ = %.3f m) on %d vertices",
+        "deformation graph: %d nodes, %d edges (%d bridging pieces of the mesh; σ = %.3f m) on %d vertices",
         node_vertex.size,
         node_edges.shape[0],
+        bridges.shape[0],
         sigma_m,
         n_vert,
     )
@@ -215,7 +244,42 @@ def build_deformation_graph(
         vertex_weights=w,
         node_vertex=node_vertex,
         sigma_m=float(sigma_m),
+        edge_weights=edge_weights,
     )
+
+
+def bridge_edges(node_positions: np.ndarray, node_edges: np.ndarray, *, links: int = 3) -> np.ndarray:
+    """Edges that join a graph's connected pieces into one (step 5 of ``build_deformation_graph``).
+
+    The pieces are joined along a minimum spanning tree, the distance between two pieces being that of their
+    nearest two nodes; each tree edge gives the ``links`` nearest node pairs of its two pieces (more than one,
+    so that the link holds the pieces' relative rotation too).
+
+    node_positions : (N, 3) metres; node_edges : (E, 2) int64, the graph without bridges
+    returns        : (B, 2) int64 node pairs, i < j, unique (empty when the graph is connected)
+    """
+    from scipy.sparse.csgraph import minimum_spanning_tree
+    from scipy.spatial import cKDTree
+
+    N = node_positions.shape[0]
+    e = np.asarray(node_edges, dtype=np.int64).reshape(-1, 2)
+    adjacency = coo_matrix((np.ones(e.shape[0]), (e[:, 0], e[:, 1])), shape=(N, N))
+    n_pieces, piece = connected_components(adjacency, directed=False)
+    if n_pieces < 2 or links < 1:
+        return np.zeros((0, 2), dtype=np.int64)
+    members = [np.flatnonzero(piece == k) for k in range(n_pieces)]
+    trees = [cKDTree(node_positions[m]) for m in members]
+    gap = np.zeros((n_pieces, n_pieces))
+    for a in range(n_pieces):  # pieces are few (one per depth step): a loop over pairs is cheap
+        for b in range(a + 1, n_pieces):
+            gap[a, b] = trees[b].query(node_positions[members[a]])[0].min() + 1e-9  # 0 reads as "no edge"
+    tree = minimum_spanning_tree(gap).tocoo()
+    pairs = []
+    for a, b in zip(tree.row, tree.col, strict=True):
+        distance, nearest = trees[b].query(node_positions[members[a]])
+        for i in np.argsort(distance, kind="stable")[:links]:
+            pairs.append(sorted((int(members[a][i]), int(members[b][nearest[i]]))))
+    return np.unique(np.asarray(pairs, dtype=np.int64).reshape(-1, 2), axis=0)
 
 
 def skin_to_cells(

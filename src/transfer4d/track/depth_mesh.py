@@ -81,9 +81,9 @@ def build_depth_mesh(
     max_edge_m : longest allowed triangle edge in metres (cuts depth discontinuities)
     min_component_vertices : connected pieces with fewer vertices are dropped
     min_component_fraction : and so are pieces with less than this share of all the pieces' vertices: a small
-                             piece gets a graph component of its own with a few nodes and no ARAP edge to the
-                             body, and with little data it drifts (a real elephant's trunk tip, 158 vertices,
-                             went 1.5 m astray and was 39% of the skeleton's error)
+                             piece gets a few deformation nodes of its own, held to the body only by the graph's
+                             bridges, and with little data it drifts (a real elephant's trunk tip, 158 vertices,
+                             went 1.5 m astray, before there were bridges, and was 39% of the skeleton's error)
 
     Returns
     -------

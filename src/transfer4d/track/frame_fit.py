@@ -235,7 +235,10 @@ class FrameFitter:
         s = self.settings
         if self._coarse_graph is None and s.coarse_sigma_factor > 1:
             m = self.mesh
-            self._coarse_graph = build_deformation_graph(m.vertices, m.faces, sigma_m=s.coarse_sigma_factor * s.sigma_m)
+            self._coarse_graph = build_deformation_graph(
+                m.vertices, m.faces, sigma_m=s.coarse_sigma_factor * s.sigma_m, bridge_links=s.bridge_links,
+                bridge_weight=s.bridge_weight,
+            )  # fmt: skip
         fits = []
         if s.distant_local:
             fits.append(

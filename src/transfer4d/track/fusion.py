@@ -397,6 +397,7 @@ def extend_graph(
         vertex_weights=np.concatenate([graph.vertex_weights, vertex_weights]),
         node_vertex=np.concatenate([graph.node_vertex, first_vertex + node_local]),
         sigma_m=sigma,
+        edge_weights=np.r_[graph.arap_weights, np.ones(new_edges.shape[0])],
     )
     return extended, node_local
 

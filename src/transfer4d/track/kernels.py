@@ -148,7 +148,7 @@ def accumulate_data(vid, p, n, cw, pw, V, nodes, weights, G, R, T, vert_block, h
 
 @njit(cache=True)
 def accumulate_arap(edges, G, R, T, ew, edge_block, blocks, rhs):
-    """ARAP over directed edges (i, j): r = R_i(g_j − g_i) + g_i + T_i − g_j − T_j.
+    """ARAP over directed edges (i, j): r = R_i(g_j − g_i) + g_i + T_i − g_j − T_j, edge e weighted by ew[e].
 
     J_i = [−[b]×, I], J_j = [0, −I] with b = R_i (g_j − g_i). edge_block (E, 4): blocks (ii, ij, ji, jj).
     """
@@ -166,7 +166,8 @@ def accumulate_arap(edges, G, R, T, ew, edge_block, blocks, rhs):
         r0 = bx + G[i, 0] + T[i, 0] - G[j, 0] - T[j, 0]
         r1 = by + G[i, 1] + T[i, 1] - G[j, 1] - T[j, 1]
         r2 = bz + G[i, 2] + T[i, 2] - G[j, 2] - T[j, 2]
-        energy += ew * (r0 * r0 + r1 * r1 + r2 * r2)
+        w = ew[e]
+        energy += w * (r0 * r0 + r1 * r1 + r2 * r2)
         Ji[0, 0] = 0.0
         Ji[0, 1] = bz
         Ji[0, 2] = -by
@@ -186,22 +187,23 @@ def accumulate_arap(edges, G, R, T, ew, edge_block, blocks, rhs):
         bjj = edge_block[e, 3]
         for u in range(6):
             g = Ji[0, u] * r[0] + Ji[1, u] * r[1] + Ji[2, u] * r[2]
-            rhs[i, u] -= ew * g
+            rhs[i, u] -= w * g
             for v in range(6):
-                blocks[bii, u, v] += ew * (Ji[0, u] * Ji[0, v] + Ji[1, u] * Ji[1, v] + Ji[2, u] * Ji[2, v])
+                blocks[bii, u, v] += w * (Ji[0, u] * Ji[0, v] + Ji[1, u] * Ji[1, v] + Ji[2, u] * Ji[2, v])
         # J_j = [0, −I]: Jiᵀ J_j → −Ji[:, u] in column 3+s ; J_jᵀ J_j = I on translations
         for u in range(6):
             for s in range(3):
-                blocks[bij, u, 3 + s] -= ew * Ji[s, u]
-                blocks[bji, 3 + s, u] -= ew * Ji[s, u]
+                blocks[bij, u, 3 + s] -= w * Ji[s, u]
+                blocks[bji, 3 + s, u] -= w * Ji[s, u]
         for s in range(3):
-            blocks[bjj, 3 + s, 3 + s] += ew
-            rhs[j, 3 + s] += ew * r[s]
+            blocks[bjj, 3 + s, 3 + s] += w
+            rhs[j, 3 + s] += w * r[s]
     return energy
 
 
 @njit(cache=True)
-def arap_energy(edges, G, R, T):
+def arap_energy(edges, G, R, T, ew):
+    """Σ_e ew[e] ‖r_e‖² over directed edges (``accumulate_arap``'s energy)."""
     energy = 0.0
     for e in range(edges.shape[0]):
         i = edges[e, 0]
@@ -213,7 +215,7 @@ def arap_energy(edges, G, R, T):
                 + R[i, a, 2] * (G[j, 2] - G[i, 2])
             )
             r = b + G[i, a] + T[i, a] - G[j, a] - T[j, a]
-            energy += r * r
+            energy += ew[e] * r * r
     return energy
 
 

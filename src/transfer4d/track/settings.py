@@ -45,6 +45,9 @@ class TrackSettings:
     min_component_vertices : smaller connected pieces of the depth mesh are dropped
     min_component_fraction : and so are pieces with less than this share of the mesh's vertices
     sigma_m           : deformation graph node spacing and skinning width
+    bridge_links      : node pairs joining two pieces of the source mesh in its deformation graph (0: none; the
+                        pieces then have no ARAP term between them: ``deformation_graph``, step 5)
+    bridge_weight     : ARAP weight of those bridges, relative to a geodesic edge's
     solver            : "gn" (Gauss–Newton/LM) or "sgd" (published reference optimiser)
     gn, sgd           : settings of either solver
     range_margin_m    : depth margin around the tracked object for frames without a mask
@@ -125,6 +128,8 @@ class TrackSettings:
     min_component_vertices: int = 50
     min_component_fraction: float = 0.01
     sigma_m: float = 0.05
+    bridge_links: int = 3
+    bridge_weight: float = 0.1
     solver: str = "gn"
     gn: GNSettings = field(default_factory=GNSettings)
     sgd: SGDSettings = field(default_factory=SGDSettings)
@@ -167,6 +172,11 @@ class TrackSettings:
             raise InputError(f"--solver must be 'gn' or 'sgd', got {self.solver!r}")
         if not self.sigma_m > 0:
             raise InputError(f"--sigma must be > 0 m, got {self.sigma_m}")
+        links = self.bridge_links
+        if isinstance(links, bool) or not isinstance(links, int | np.integer) or links < 0:
+            raise InputError(f"--bridge-links must be a whole number ≥ 0, got {self.bridge_links!r}")
+        if not self.bridge_weight > 0:  # NaN too
+            raise InputError(f"--bridge-weight must be > 0, got {self.bridge_weight}")
         if self.near_m is not None and self.far_m is not None and not self.far_m > self.near_m:
             raise InputError(f"--near ({self.near_m} m) must be smaller than --far ({self.far_m} m)")
         if not self.stretch_cost >= 0:  # NaN too: it would make every later fit lose

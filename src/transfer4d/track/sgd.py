@@ -72,6 +72,7 @@ class SGDRegistration:
         self.G = np.asarray(graph.node_positions, dtype=np.float64)
         e = np.asarray(graph.node_edges, dtype=np.int64).reshape(-1, 2)
         self.edges = np.concatenate([e, e[:, ::-1]])
+        self.edge_weights = np.tile(graph.arap_weights, 2)
 
     def _energy_and_gradient(self, target: TargetFrame, R, T, vid, tid):
         s = self.settings
@@ -107,8 +108,9 @@ class SGDRegistration:
             b = np.einsum("eab,eb->ea", R[i], self.G[j] - self.G[i])
             r = b + self.G[i] + T[i] - self.G[j] - T[j]
             ne = self.edges.shape[0]
-            energy += s.lambda_arap * np.einsum("ij,ij->", r, r) / ne
-            gr = (2 * s.lambda_arap / ne) * r
+            we = self.edge_weights[:, None]
+            energy += s.lambda_arap * np.einsum("ij,ij->", we * r, r) / ne
+            gr = (2 * s.lambda_arap / ne) * we * r
             cb = np.cross(b, gr)
             for d in range(3):
                 g_theta[:, d] += np.bincount(i, weights=cb[:, d], minlength=N)

@@ -7,7 +7,7 @@ A source point v bound to nodes k with weights w_k moves to v' = Σ_k w_k (R_k (
 Energy (per iteration, with correspondences (v', p, n) held fixed)::
 
     E = λ_data · mean_c ψ(c) [ (n·(v'−p))² + λ_pt ‖v'−p‖² ]
-      + λ_arap · mean_(i,j) ‖R_i(g_j−g_i) + g_i + T_i − g_j − T_j‖²
+      + λ_arap · mean_(i,j) w_ij ‖R_i(g_j−g_i) + g_i + T_i − g_j − T_j‖²     (w_ij: the graph's ``arap_weights``)
 
 - correspondences in both directions: sampled source points → nearest target point (k-d tree, or projective
   look-up), and sampled target points → nearest deformed source point, each with the *target* normal n;
@@ -129,6 +129,7 @@ class GraphRegistration:
         self.N = self.G.shape[0]
         e = np.asarray(graph.node_edges, dtype=np.int64).reshape(-1, 2)
         self.directed_edges = np.ascontiguousarray(np.concatenate([e, e[:, ::-1]]), dtype=np.int64)
+        self.directed_edge_weights = np.ascontiguousarray(np.tile(graph.arap_weights, 2), dtype=np.float64)
         self.pattern = BlockPattern.build(self.nodes, self.directed_edges, self.N)
 
     # -------- correspondences
@@ -191,7 +192,7 @@ class GraphRegistration:
         e = self.source.deform(vid, R, T) - p
         r_pl = np.einsum("ij,ij->i", e, n)
         data = huber_energy(r_pl, np.einsum("ij,ij->i", e, e), cw, s.huber_m, pw)
-        return data + self._arap_weight() * arap_energy(self.directed_edges, self.G, R, T)
+        return data + self._arap_weight() * arap_energy(self.directed_edges, self.G, R, T, self.directed_edge_weights)
 
     def _arap_weight(self) -> float:
         return self.settings.lambda_arap / max(self.directed_edges.shape[0], 1)
@@ -224,7 +225,8 @@ class GraphRegistration:
         )
         blocks = pattern.symmetrize(blocks)
         e_arap = accumulate_arap(
-            self.directed_edges, self.G, R, T, self._arap_weight(), pattern.edge_block, blocks, rhs
+            self.directed_edges, self.G, R, T, self._arap_weight() * self.directed_edge_weights, pattern.edge_block,
+            blocks, rhs,
         )
         return blocks, rhs, e_data + e_arap, sq
 

@@ -122,7 +122,10 @@ def run_track(
         min_component_vertices=settings.min_component_vertices,
         min_component_fraction=settings.min_component_fraction,
     )
-    graph = build_deformation_graph(mesh.vertices, mesh.faces, sigma_m=settings.sigma_m)
+    graph = build_deformation_graph(
+        mesh.vertices, mesh.faces, sigma_m=settings.sigma_m, bridge_links=settings.bridge_links,
+        bridge_weight=settings.bridge_weight,
+    )  # fmt: skip
     N = graph.num_nodes
     fitter = FrameFitter(mesh, graph, settings, capture.K)
     model = Model.from_source(mesh, graph, s)
