@@ -14,12 +14,12 @@ Construction (``build_deformation_graph``):
    node's graph neighbours, with w ∝ exp(−‖v − g‖² / (2σ²)), normalised.
 5. **Bridges** (``bridge_edges``) — the mesh of one object seen from one side often falls into pieces at depth
    steps (a trunk in front of the chest, a foot below a belly). Steps 3–4 leave such a piece a graph of its own:
-   no ARAP term holds it to the body, and where its data is thin it drifts (a real gallop's trunk tip, 645 of
-   34k vertices, ended 1.7 m from the animal). The pieces are linked into one graph along a minimum spanning tree
-   of the pieces (piece-to-piece distance: their nearest two nodes), by the ``bridge_links`` nearest node pairs
-   of each linked pair. Bridges are ARAP edges only (skinning, step 4, stays within each piece), and weak ones
-   (``bridge_weight``, 0.1 × a geodesic edge's weight): they are a guess at how the pieces join, and at full
-   weight a swinging foot bridged to the belly was dragged by it.
+   no ARAP term holds it to the body, and where its data is thin it drifts (on a real gallop seen from the front,
+   a front leg cut off under the head, 645 of 34k vertices, ended 1.7 m from the animal). The pieces are linked
+   into one graph along a minimum spanning tree of the pieces (piece-to-piece distance: their nearest two nodes),
+   by the ``bridge_links`` nearest node pairs of each linked pair. Bridges are ARAP edges only (skinning, step 4,
+   stays within each piece), and weak ones (``bridge_weight``, 0.1 × a geodesic edge's weight): they are a guess
+   at how the pieces join, and at full weight a swinging foot bridged to the belly was dragged by it.
 
 Deformation of a point bound to nodes j with weights w_j: ``v' = Σ_j w_j (R_j (v − g_j) + g_j + T_j)``.
 """
