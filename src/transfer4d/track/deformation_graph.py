@@ -226,7 +226,7 @@ def build_deformation_graph(
     # 4. skinning: ≤4 nearest among the cell node and its neighbours
     vertex_nodes, w = skin_to_cells(V, cell, node_pos, node_edges, sigma_m)
     # 5. bridges between the pieces, after the skinning: they carry ARAP, not skin
-    bridges = bridge_edges(node_pos, node_edges, links=bridge_links) if bridge_links > 0 else node_edges[:0]
+    bridges = bridge_edges(node_pos, node_edges, links=bridge_links)
     edge_weights = np.r_[np.ones(node_edges.shape[0]), np.full(bridges.shape[0], float(bridge_weight))]
     node_edges = np.concatenate([node_edges, bridges])
     log.info(
@@ -256,17 +256,20 @@ def bridge_edges(node_positions: np.ndarray, node_edges: np.ndarray, *, links: i
     so that the link holds the pieces' relative rotation too).
 
     node_positions : (N, 3) metres; node_edges : (E, 2) int64, the graph without bridges
-    returns        : (B, 2) int64 node pairs, i < j, unique (empty when the graph is connected)
+    returns        : (B, 2) int64 node pairs, i < j, unique (empty when the graph is connected or links < 1)
     """
     from scipy.sparse.csgraph import minimum_spanning_tree
     from scipy.spatial import cKDTree
 
+    none = np.zeros((0, 2), dtype=np.int64)
+    if links < 1:
+        return none
     N = node_positions.shape[0]
     e = np.asarray(node_edges, dtype=np.int64).reshape(-1, 2)
     adjacency = coo_matrix((np.ones(e.shape[0]), (e[:, 0], e[:, 1])), shape=(N, N))
     n_pieces, piece = connected_components(adjacency, directed=False)
-    if n_pieces < 2 or links < 1:
-        return np.zeros((0, 2), dtype=np.int64)
+    if n_pieces < 2:
+        return none
     members = [np.flatnonzero(piece == k) for k in range(n_pieces)]
     trees = [cKDTree(node_positions[m]) for m in members]
     gap = np.zeros((n_pieces, n_pieces))
